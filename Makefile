@@ -1,0 +1,40 @@
+# One-command entry points. Each target creates .venv if it is missing.
+# TORCH_SPEC pins the CPU build available on CPU-only machines; override it
+# (e.g. `make venv TORCH_SPEC="torch==2.13.0 --index-url <your CUDA index>"`) on GPU boxes.
+PYTHON ?= python3
+VENV   ?= .venv
+TORCH_SPEC ?= torch==2.13.0
+PY := $(VENV)/bin/python
+PYTEST_ARGS ?=
+
+.PHONY: venv demo test test-slow lint bench clean
+
+$(VENV)/.installed: pyproject.toml
+	$(PYTHON) -m venv $(VENV)
+	$(PY) -m pip install -q --upgrade pip
+	$(PY) -m pip install -q $(TORCH_SPEC)
+	$(PY) -m pip install -q -e ".[dev]"
+	touch $@
+
+venv: $(VENV)/.installed
+
+## demo: generate the embedded dataset (cached) and run the main job on it.
+demo: venv
+	$(PY) -m ems_lightning demo
+
+## test: the whole (non-slow) test suite; CI runs exactly this.
+test: venv
+	$(PY) -m pytest -q $(PYTEST_ARGS)
+
+test-slow: venv
+	$(PY) -m pytest -q -m slow $(PYTEST_ARGS)
+
+lint: venv
+	$(PY) -m ruff check .
+
+bench: venv
+	$(PY) tools/bench_synth.py
+	$(PY) tools/bench_gabor.py
+
+clean:
+	rm -rf $(VENV) outputs multirun .pytest_cache

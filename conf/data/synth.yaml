@@ -1,0 +1,35 @@
+# The embedded procedural EBStore-like dataset (CPU default size).
+# Generated into the cache on first use; see ems_lightning.data.synth_config.SynthConfig.
+name: synth
+root: null                  # a dataset folder in the on-disk format (e.g. real data); null = generated cache
+cache_dir: ${paths.cache_dir}/datasets
+generation_workers: 1
+
+# --- generator (change any of these and a new dataset is generated: the cache is keyed by a hash)
+seed: 0
+num_identities: 60
+val_identities: 4
+test_identities: 6
+flip: true
+views_per_model: 3
+image_width: 384
+image_height: 160
+camera_radius: 4.0
+azimuth_range_deg: 10.0
+polar_range_deg: 15.0
+view_half_width: 1.05
+mean_fibers: 973.6
+between_brows_prob: 0.35
+head_samples: 50000
+min_clearance: 0.0012
+fiber_width_px: 0.6
+
+# --- loading
+orientation_source: rendered   # rendered | gabor (estimated from photo.png on the device)
+batch_size: 4
+num_workers: 0
+splits: {train: train, val: val, test: test}
+density: {k: 3, beta: 0.3, sigma_min: 0.8, sigma_max: 4.0}
+gabor: {name: gabor, params: {}}
+augment:
+  enabled: false

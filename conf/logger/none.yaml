@@ -1,0 +1,2 @@
+# No logger (fast tests).
+{}

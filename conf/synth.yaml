@@ -1,0 +1,20 @@
+# Generate the procedural EBStore-like dataset. Example:
+#   python -m ems_lightning synth out=data/brows data.num_identities=10 seed=1
+defaults:
+  - _self_
+  - paths: default
+  - hydra: quiet
+  - data: synth
+
+task_name: synth
+seed: 0
+# Output folder; null = the cache folder that training uses for this config.
+out: null
+# Replace an existing finished dataset at `out`.
+overwrite: false
+# Write preview.png (one view of the first models) beside dataset.json.
+preview: true
+plugins: []
+
+data:
+  seed: ${seed}

@@ -1,0 +1,1 @@
+"""Data: datasets, image preprocessing and 2D orientation maps."""

@@ -1,0 +1,206 @@
+"""``EyebrowDataModule``: the splits of a dataset folder as Lightning loaders.
+
+The default dataset is generated into a cache folder named by its config hash on
+first use (``prepare_data``) and reused afterwards; ``data.root`` points at any other
+folder in the on-disk format instead (real EBStore-style data). After a batch
+reaches its device, ``on_after_batch_transfer`` optionally replaces the rendered
+orientation by a Gabor estimate from the photo (``orientation_source=gabor``) and
+applies the Kornia batch augmentation during training.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import lightning.pytorch as pl
+import torch
+from torch.utils.data import DataLoader
+
+from ..errors import ConfigError, DataError
+from ..registry import ORIENTATION_FILTERS
+from .dataset import DensityParams, EyebrowViews, collate_views
+from .format import read_dataset_index
+from .generate import generate_dataset, synth_dataset_path
+from .synth_config import SynthConfig
+
+ORIENTATION_SOURCES = ("rendered", "gabor")
+
+
+def _plain(node: Any) -> Any:
+    try:
+        from omegaconf import OmegaConf
+
+        if OmegaConf.is_config(node):
+            return OmegaConf.to_container(node, resolve=True)
+    except ImportError:  # pragma: no cover
+        pass
+    return node
+
+
+class EyebrowDataModule(pl.LightningDataModule):
+    """Train/val/test loaders over a dataset folder (see :class:`~.dataset.EyebrowViews` for items).
+
+    Args:
+        synth: generator settings of the default (cached) dataset.
+        root: an explicit dataset folder; when set, nothing is generated.
+        cache_dir: where generated datasets are cached.
+        orientation_source: ``rendered`` (the dataset's orientation maps) or ``gabor``
+            (estimated from the photo on the batch's device, masked by the fiber mask).
+        batch_size, num_workers: loader settings.
+        splits: names of the train/val/test splits in ``dataset.json``.
+        density: ground-truth density kernel settings.
+        augment: keyword arguments of :class:`~.augment.BatchAugment` (training only).
+        gabor: ``{"name": registry name, "params": {...}}`` of the orientation filter.
+        generation_workers: processes used when the dataset must be generated.
+    """
+
+    def __init__(
+        self,
+        synth: SynthConfig | None = None,
+        root: str | None = None,
+        cache_dir: str = ".cache/ems_lightning/datasets",
+        orientation_source: str = "rendered",
+        batch_size: int = 4,
+        num_workers: int = 0,
+        splits: dict | None = None,
+        density: dict | None = None,
+        augment: dict | None = None,
+        gabor: dict | None = None,
+        generation_workers: int = 1,
+    ) -> None:
+        super().__init__()
+        if orientation_source not in ORIENTATION_SOURCES:
+            raise ConfigError(
+                f"data.orientation_source must be one of {list(ORIENTATION_SOURCES)}, got {orientation_source!r}"
+            )
+        if int(batch_size) < 1:
+            raise ConfigError(f"data.batch_size must be >= 1, got {batch_size!r}")
+        if int(num_workers) < 0:
+            raise ConfigError(f"data.num_workers must be >= 0, got {num_workers!r}")
+        self.synth = synth or SynthConfig()
+        self.root = Path(root) if root else None
+        self.cache_dir = Path(cache_dir)
+        self.orientation_source = orientation_source
+        self.batch_size = int(batch_size)
+        self.num_workers = int(num_workers)
+        self.splits = {"train": "train", "val": "val", "test": "test", **(splits or {})}
+        try:
+            self.density = DensityParams(**(density or {}))
+        except TypeError as err:
+            raise ConfigError(f"data.density: {err}") from None
+        self.augment_kwargs = dict(augment or {})
+        self.gabor_cfg = {"name": "gabor", "params": {}, **(gabor or {})}
+        self.generation_workers = int(generation_workers)
+        self._augment: torch.nn.Module | None = None
+        self._orientation_filter: torch.nn.Module | None = None
+        self.datasets: dict[str, EyebrowViews] = {}
+
+    @classmethod
+    def from_config(cls, cfg: Any) -> EyebrowDataModule:
+        """Build from the ``data`` config node (``conf/data/*.yaml``)."""
+        cfg = _plain(cfg)
+        return cls(
+            synth=SynthConfig.from_cfg(cfg, prefix="data"),
+            root=cfg.get("root"),
+            cache_dir=cfg.get("cache_dir", ".cache/ems_lightning/datasets"),
+            orientation_source=cfg.get("orientation_source", "rendered"),
+            batch_size=cfg.get("batch_size", 4),
+            num_workers=cfg.get("num_workers", 0),
+            splits=cfg.get("splits"),
+            density=cfg.get("density"),
+            augment=cfg.get("augment"),
+            gabor=cfg.get("gabor"),
+            generation_workers=cfg.get("generation_workers", 1),
+        )
+
+    # ------------------------------------------------------------------ data
+    @property
+    def dataset_dir(self) -> Path:
+        return self.root if self.root is not None else synth_dataset_path(self.synth, self.cache_dir)
+
+    def prepare_data(self) -> None:
+        """Generate the cached default dataset if it is missing (rank 0 only, atomic)."""
+        if self.root is not None:
+            read_dataset_index(self.root)
+            return
+        path = self.dataset_dir
+        if (path / "dataset.json").is_file():
+            index = read_dataset_index(path)
+            if index.get("config_hash") != self.synth.config_hash():
+                raise DataError(f"{path / 'dataset.json'}: made with a different config (hash mismatch)")
+            return
+        from tqdm.auto import tqdm
+
+        with tqdm(total=self.synth.num_identities, desc=f"generating {path.name}", unit="identity") as bar:
+            generate_dataset(
+                self.synth, path, workers=self.generation_workers,
+                progress=lambda done, total: bar.update(done - bar.n),
+            )
+
+    def setup(self, stage: str | None = None) -> None:
+        need_photo = self.orientation_source == "gabor"
+        wanted = {"fit": ("train", "val"), "validate": ("val",), "test": ("test",), "predict": ("test",)}
+        for role in wanted.get(stage, ("train", "val", "test")) if stage else ("train", "val", "test"):
+            if role not in self.datasets:
+                self.datasets[role] = EyebrowViews(
+                    self.dataset_dir, self.splits[role], load_photo=need_photo, density=self.density
+                )
+
+    def _loader(self, role: str, shuffle: bool) -> DataLoader:
+        if role not in self.datasets:
+            self.setup(None)
+        ds = self.datasets[role]
+        if len(ds) == 0:
+            raise DataError(f"{self.dataset_dir}: split '{self.splits[role]}' is empty")
+        return DataLoader(
+            ds,
+            batch_size=self.batch_size,
+            shuffle=shuffle,
+            num_workers=self.num_workers,
+            collate_fn=collate_views,
+            persistent_workers=self.num_workers > 0,
+        )
+
+    def train_dataloader(self) -> DataLoader:
+        return self._loader("train", shuffle=True)
+
+    def val_dataloader(self) -> DataLoader:
+        return self._loader("val", shuffle=False)
+
+    def test_dataloader(self) -> DataLoader:
+        return self._loader("test", shuffle=False)
+
+    # ------------------------------------------------------------- on device
+    @property
+    def augment(self) -> torch.nn.Module:
+        if self._augment is None:
+            from .augment import BatchAugment
+
+            try:
+                self._augment = BatchAugment(**self.augment_kwargs, key_prefix="data.augment")
+            except TypeError as err:
+                raise ConfigError(f"data.augment: {err}") from None
+        return self._augment
+
+    def orientation_from_photo(self, batch: dict) -> dict:
+        """Replace ``orientation`` by the Gabor estimate from ``photo`` (masked by ``mask``)."""
+        if self._orientation_filter is None:
+            cls = ORIENTATION_FILTERS.get(self.gabor_cfg["name"])
+            self._orientation_filter = cls(**self.gabor_cfg.get("params", {}))
+        photo = batch["photo"]
+        filt = self._orientation_filter.to(photo.device)
+        with torch.no_grad():
+            field = filt(photo)
+        mask = batch["mask"]
+        batch["orientation"] = torch.cat([mask, field.double_angle() * mask], dim=1)
+        return batch
+
+    def on_after_batch_transfer(self, batch: dict, dataloader_idx: int) -> dict:
+        if self.orientation_source == "gabor":
+            batch = self.orientation_from_photo(batch)
+        trainer = getattr(self, "trainer", None)
+        training = bool(trainer is not None and trainer.training)
+        aug = self.augment
+        aug.train(training)
+        return aug(batch)

@@ -1,0 +1,181 @@
+"""The on-disk dataset format (EBStore-style), shared by the generator and real data.
+
+::
+
+    DIR/
+      dataset.json                  format, splits, generator config + hash, content hash
+      heads/<name>.ply              head meshes, each with <name>.brow.npy (V,) bool
+      models/<model>/
+        fibers.npy                  (N, 20, 3) float32, root first, world units
+        meta.json                   identity, split, flip, style, head (path relative to DIR)
+        views/<k>/
+          camera.json               {"P": 3×4 list, "width": W, "height": H}
+          orientation.png           RGB: R = mask, G = (cos 2θ+1)/2, B = (sin 2θ+1)/2
+          mask.png                  fiber mask (0/255)
+          photo.png                 grey synthetic photo
+          roots2d.npy               (N, 3) float32: u, v, visible — same order as fibers.npy
+
+``dataset.json`` keys: ``format`` (``"ems-ebstore"``), ``format_version``,
+``splits`` (``{"train": [model, ...], "val": [...], "test": [...]}``), and for
+generated data ``generator`` (the config), ``config_hash`` and ``content_hash``
+(SHA-256 over every file's relative path and bytes, in sorted order). The ground-truth
+density map is derived from ``roots2d.npy`` when loading (see :mod:`.density`).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import io
+import json
+from dataclasses import dataclass
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from ..errors import DataError
+from ..geometry.camera import Camera
+from ..geometry.fibers import NUM_FIBER_POINTS
+
+FORMAT_NAME = "ems-ebstore"
+FORMAT_VERSION = 1
+SPLITS = ("train", "val", "test")
+
+
+# ---------------------------------------------------------------- encoding
+def png_bytes(image: np.ndarray, rgb: bool = False) -> bytes:
+    """PNG bytes of an (H, W) or (H, W, 3) uint8 image (``rgb=True``: channels are R, G, B)."""
+    img = image[..., ::-1] if rgb and image.ndim == 3 else image
+    ok, buf = cv2.imencode(".png", np.ascontiguousarray(img))
+    if not ok:
+        raise DataError("cannot encode PNG")
+    return buf.tobytes()
+
+
+def npy_bytes(array: np.ndarray) -> bytes:
+    bio = io.BytesIO()
+    np.save(bio, array, allow_pickle=False)
+    return bio.getvalue()
+
+
+def json_bytes(data) -> bytes:
+    return (json.dumps(data, indent=1, sort_keys=True) + "\n").encode()
+
+
+class ContentWriter:
+    """Writes files under a root and accumulates their hash for ``content_hash``."""
+
+    def __init__(self, root: Path) -> None:
+        self.root = Path(root)
+        self._digests: dict[str, str] = {}
+
+    def write(self, rel: str, data: bytes) -> None:
+        path = self.root / rel
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.write_bytes(data)
+        self._digests[rel] = hashlib.sha256(data).hexdigest()
+
+    def write_file_digest(self, rel: str) -> None:
+        """Account for a file written by someone else (e.g. trimesh's exporter)."""
+        self._digests[rel] = hashlib.sha256((self.root / rel).read_bytes()).hexdigest()
+
+    def content_hash(self) -> str:
+        h = hashlib.sha256()
+        for rel in sorted(self._digests):
+            h.update(rel.encode() + b"\0" + self._digests[rel].encode() + b"\n")
+        return h.hexdigest()
+
+
+# ----------------------------------------------------------------- reading
+def read_json(path: Path) -> dict:
+    if not path.is_file():
+        raise DataError(f"{path}: file not found")
+    try:
+        data = json.loads(path.read_text())
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as err:
+        raise DataError(f"{path}: not valid JSON ({err})") from None
+    if not isinstance(data, dict):
+        raise DataError(f"{path}: expected a JSON object")
+    return data
+
+
+def read_dataset_index(root: Path) -> dict:
+    """``dataset.json`` of ``root``, checked for format and splits."""
+    root = Path(root)
+    if not root.is_dir():
+        raise DataError(f"{root}: dataset folder not found")
+    index = read_json(root / "dataset.json")
+    if index.get("format") != FORMAT_NAME:
+        raise DataError(f"{root / 'dataset.json'}: format must be '{FORMAT_NAME}', got {index.get('format')!r}")
+    splits = index.get("splits")
+    if not isinstance(splits, dict) or not all(isinstance(v, list) for v in splits.values()):
+        raise DataError(f"{root / 'dataset.json'}: 'splits' must map split names to lists of model folders")
+    return index
+
+
+def read_fibers(path: Path) -> np.ndarray:
+    """``fibers.npy`` as (N, 20, 3) float32."""
+    arr = _read_npy(path)
+    if arr.ndim != 3 or arr.shape[1:] != (NUM_FIBER_POINTS, 3):
+        raise DataError(f"{path}: expected shape (N, {NUM_FIBER_POINTS}, 3), got {arr.shape}")
+    if len(arr) == 0:
+        raise DataError(f"{path}: no fibers")
+    if not np.all(np.isfinite(arr)):
+        raise DataError(f"{path}: contains NaN or infinite values")
+    return arr.astype(np.float32, copy=False)
+
+
+def _read_npy(path: Path) -> np.ndarray:
+    if not path.is_file():
+        raise DataError(f"{path}: file not found")
+    try:
+        return np.load(path, allow_pickle=False)
+    except Exception as err:  # numpy raises ValueError/OSError/EOFError on corrupt files
+        raise DataError(f"{path}: cannot read ({err})") from None
+
+
+def read_image(path: Path, color: bool) -> np.ndarray:
+    """An 8-bit PNG: (H, W, 3) RGB when ``color`` else (H, W)."""
+    if not path.is_file():
+        raise DataError(f"{path}: file not found")
+    img = cv2.imread(str(path), cv2.IMREAD_COLOR if color else cv2.IMREAD_GRAYSCALE)
+    if img is None:
+        raise DataError(f"{path}: cannot decode image")
+    return img[..., ::-1].copy() if color else img
+
+
+@dataclass
+class ViewFiles:
+    """One view as read from disk (numpy, no derived data)."""
+
+    camera: Camera
+    orientation_rgb: np.ndarray  # (H, W, 3) uint8
+    mask: np.ndarray  # (H, W) uint8
+    photo: np.ndarray | None  # (H, W) uint8
+    roots2d: np.ndarray  # (N, 3) float32
+
+
+def read_view(view_dir: Path, num_fibers: int | None = None, need_photo: bool = True) -> ViewFiles:
+    """Read and validate ``views/<k>/``; ``num_fibers`` checks ``roots2d.npy`` against ``fibers.npy``."""
+    camera = Camera.from_json(read_json(view_dir / "camera.json"), source=str(view_dir / "camera.json"))
+    orient = read_image(view_dir / "orientation.png", color=True)
+    mask = read_image(view_dir / "mask.png", color=False)
+    size = (camera.height, camera.width)
+    for name, img in (("orientation.png", orient), ("mask.png", mask)):
+        if img.shape[:2] != size:
+            raise DataError(f"{view_dir / name}: size {img.shape[1]}x{img.shape[0]} != camera {size[1]}x{size[0]}")
+    if not (mask > 127).any():
+        raise DataError(f"{view_dir / 'mask.png'}: the fiber mask is empty")
+    photo = None
+    if need_photo:
+        photo = read_image(view_dir / "photo.png", color=False)
+        if photo.shape != size:
+            raise DataError(f"{view_dir / 'photo.png'}: size does not match camera.json")
+    roots = _read_npy(view_dir / "roots2d.npy")
+    if roots.ndim != 2 or roots.shape[1] != 3:
+        raise DataError(f"{view_dir / 'roots2d.npy'}: expected shape (N, 3), got {roots.shape}")
+    if num_fibers is not None and len(roots) != num_fibers:
+        raise DataError(f"{view_dir / 'roots2d.npy'}: {len(roots)} roots for {num_fibers} fibers")
+    if not np.all(np.isfinite(roots)):
+        raise DataError(f"{view_dir / 'roots2d.npy'}: contains NaN or infinite values")
+    return ViewFiles(camera, orient, mask, photo, roots.astype(np.float32, copy=False))

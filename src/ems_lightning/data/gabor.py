@@ -1,0 +1,392 @@
+"""Dense 2D hair orientation maps from a bank of rotated Gabor filters.
+
+The EMS paper computes the orientation map "with a bank of rotated filters that detects the
+dominant orientation at each pixel (Luo et al. 2012), then enhances it with 3 passes of iterative
+refinement (Chai et al. 2012)". This module implements exactly that, twice:
+
+* :class:`GaborOrientationFilter` -- batched torch implementation (one ``conv2d`` call with the
+  whole bank per pass), differentiable through the responses, CPU or GPU. Registered as
+  ``ORIENTATION_FILTERS["gabor"]``.
+* :func:`opencv_gabor_orientation` -- the same computation with one ``cv2.filter2D`` per kernel on
+  a single ``(H, W)`` image; the reference used by the equality test and ``tools/bench_gabor.py``.
+
+Conventions (see :mod:`ems_lightning.geometry`): pixel centres on integers, u to the right, v
+*down*; an orientation θ is the direction of a fibre measured from +u toward +v, undirected
+(θ ≡ θ + π) and reported in [0, π); its double-angle form is (cos 2θ, sin 2θ).
+
+Algorithm of one pass on a map ``I`` (the inverted grey image for the first pass, the previous
+pass's confidence for the refinement passes):
+
+1. ``F_i = K_i ⋆ I`` for the N kernels (correlation, reflect-101 borders). Kernel ``K_i`` is an even
+   Gabor whose *positive* centre lobe lies along the direction θ_i = i·π/N, so ``F_i`` is large on a
+   bright ridge of direction θ_i (dark fibres become bright ridges through ``invert``).
+2. θ = θ_{i*} with ``i* = argmax_i F_i``, optionally refined to sub-bin precision by fitting a
+   parabola through the three responses around the peak (circularly in i).
+3. Confidence (Paris et al. 2004, also used by Luo et al. 2012): the root-mean-square of the
+   response drop from the peak, weighted by the angular distance from the peak::
+
+       w = sqrt( (1/N) Σ_i d(θ_i, θ)² · (F_i − F_{i*})² )
+
+   with ``d`` the undirected angular distance in radians (in [0, π/2]). It is large when the
+   response is sharply peaked *and* strong, zero on flat regions, and homogeneous of degree one in
+   the image contrast (so repeated passes neither blow up nor vanish).
+
+Refinement pass k (Chai et al. 2012) runs the same bank on the confidence map of pass k−1 (no
+inversion: confidence ridges are already bright) and yields a new orientation and confidence; the
+result of the last pass is returned.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+
+from ..errors import ConfigError
+from ..registry import ORIENTATION_FILTERS
+
+__all__ = [
+    "OrientationField",
+    "GaborOrientationFilter",
+    "angular_error_deg",
+    "bank_angles",
+    "default_kernel_size",
+    "gabor_bank",
+    "opencv_gabor_orientation",
+]
+
+# Smallest value under the square root of the confidence (keeps sqrt's gradient finite).
+_CONF_FLOOR = 1e-20
+# A parabola through the three responses around the peak is only fitted where it is this curved.
+_CURV_EPS = 1e-12
+
+
+def default_kernel_size(sigma_u: float, sigma_v: float, truncate: float = 2.5) -> int:
+    """Odd kernel side that covers ``truncate`` standard deviations of the wider envelope axis.
+
+    Args:
+        sigma_u: envelope std across the line, pixels.
+        sigma_v: envelope std along the line, pixels.
+        truncate: half-width in units of the larger sigma.
+
+    Returns:
+        ``2 * ceil(truncate * max(sigma_u, sigma_v)) + 1`` (at least 3).
+    """
+    half = max(1, int(math.ceil(truncate * max(sigma_u, sigma_v) - 1e-6)))
+    return 2 * half + 1
+
+
+def bank_angles(num_orientations: int) -> np.ndarray:
+    """Line directions of the bank, ``θ_i = i·π/N`` in radians; shape ``(N,)`` float64."""
+    return np.arange(num_orientations, dtype=np.float64) * (math.pi / num_orientations)
+
+
+def gabor_bank(
+    num_orientations: int = 32,
+    sigma_u: float = 1.8,
+    sigma_v: float = 3.6,
+    wavelength: float = 4.0,
+    size: int | None = None,
+    dtype: torch.dtype = torch.float32,
+    device: torch.device | str | None = None,
+) -> torch.Tensor:
+    """Build a bank of real (even, cosine-phase) Gabor kernels tuned to thin bright lines.
+
+    In the kernel's own frame, ``b`` runs *across* the line and ``a`` *along* it; for kernel ``i``
+    with line direction ``θ_i = i·π/N`` (from +u toward +v, v down) a pixel offset (u, v) maps to
+    ``a = u cosθ_i + v sinθ_i`` and ``b = −u sinθ_i + v cosθ_i``. The kernel is::
+
+        K_i(u, v) = exp(−b²/(2σ_u²) − a²/(2σ_v²)) · cos(2π b / λ)
+
+    then made zero-mean by subtracting a multiple of its envelope (so the DC removal stays
+    inside the window) and scaled so that its positive coefficients sum to 1 (the negative ones
+    then sum to −1; a response to an image in [0, 1] lies in [−1, 1]).
+
+    Args:
+        num_orientations: N, the number of directions sampled uniformly in [0, π).
+        sigma_u: envelope std across the line (the oscillation axis), pixels.
+        sigma_v: envelope std along the line, pixels; larger = sharper angular tuning but less
+            tolerance to curvature.
+        wavelength: carrier period λ across the line, pixels; the positive centre lobe is λ/2 wide.
+        size: odd kernel side; ``None`` picks :func:`default_kernel_size`.
+        dtype: dtype of the result.
+        device: device of the result.
+
+    Returns:
+        Tensor ``(N, 1, k, k)``; ``[i, 0, r, c]`` is the weight at offset (u, v) = (c − k//2, r − k//2).
+
+    Raises:
+        ConfigError: on a non-positive parameter or an even ``size``.
+    """
+    if num_orientations < 1:
+        raise ConfigError(f"gabor: num_orientations must be >= 1, got {num_orientations}")
+    if min(sigma_u, sigma_v, wavelength) <= 0:
+        raise ConfigError(
+            f"gabor: sigma_u, sigma_v and wavelength must be > 0, got {sigma_u}, {sigma_v}, {wavelength}"
+        )
+    if size is None:
+        size = default_kernel_size(sigma_u, sigma_v)
+    if size < 3 or size % 2 != 1:
+        raise ConfigError(f"gabor: kernel size must be odd and >= 3, got {size}")
+    half = size // 2
+    coords = torch.arange(-half, half + 1, dtype=torch.float64)
+    v, u = torch.meshgrid(coords, coords, indexing="ij")  # rows = v, columns = u
+    theta = torch.as_tensor(bank_angles(num_orientations)).view(-1, 1, 1)
+    cos_t, sin_t = torch.cos(theta), torch.sin(theta)
+    along = u * cos_t + v * sin_t
+    across = -u * sin_t + v * cos_t
+    envelope = torch.exp(-0.5 * (across / sigma_u) ** 2 - 0.5 * (along / sigma_v) ** 2)
+    kernel = envelope * torch.cos((2.0 * math.pi / wavelength) * across)
+    dc = kernel.sum(dim=(1, 2), keepdim=True) / envelope.sum(dim=(1, 2), keepdim=True)
+    kernel = kernel - dc * envelope
+    kernel = kernel / kernel.square().sum(dim=(1, 2), keepdim=True).sqrt()
+    return kernel.unsqueeze(1).to(dtype=dtype, device=device)
+
+
+@dataclass
+class OrientationField:
+    """A dense undirected 2D orientation map with a per-pixel confidence.
+
+    Attributes:
+        theta: ``(B, 1, H, W)`` fibre direction in [0, π) radians, from +u toward +v (v down).
+        confidence: ``(B, 1, H, W)`` non-negative reliability (Paris et al. 2004 measure; units of
+            filter response, not normalised to [0, 1]).
+    """
+
+    theta: torch.Tensor
+    confidence: torch.Tensor
+
+    def double_angle(self) -> torch.Tensor:
+        """Return ``(B, 2, H, W)``: channel 0 = cos 2θ, channel 1 = sin 2θ."""
+        return torch.cat([torch.cos(2.0 * self.theta), torch.sin(2.0 * self.theta)], dim=1)
+
+    def to(self, *args, **kwargs) -> OrientationField:
+        """Move / cast both maps like :meth:`torch.Tensor.to`."""
+        return OrientationField(self.theta.to(*args, **kwargs), self.confidence.to(*args, **kwargs))
+
+
+def _undirected_distance(a, b, xp):
+    """|a − b| modulo π folded into [0, π/2]; ``xp`` is ``torch`` or ``numpy``."""
+    d = xp.remainder(a - b, math.pi)
+    return xp.minimum(d, math.pi - d)
+
+
+def angular_error_deg(theta_a, theta_b):
+    """Undirected angular difference in degrees, in [0, 90].
+
+    Args:
+        theta_a: angles in radians (tensor, array or float), any shape.
+        theta_b: angles in radians, broadcastable with ``theta_a``.
+
+    Returns:
+        Same type as the inputs (tensor if either is a tensor, else ndarray), broadcast shape.
+    """
+    if isinstance(theta_a, torch.Tensor) or isinstance(theta_b, torch.Tensor):
+        ref = theta_a if isinstance(theta_a, torch.Tensor) else theta_b
+        a = torch.as_tensor(theta_a, dtype=ref.dtype, device=ref.device)
+        b = torch.as_tensor(theta_b, dtype=ref.dtype, device=ref.device)
+        return torch.rad2deg(_undirected_distance(a, b, torch))
+    a = np.asarray(theta_a, dtype=np.float64)
+    b = np.asarray(theta_b, dtype=np.float64)
+    return np.degrees(_undirected_distance(a, b, np))
+
+
+def _moment_weights(n: int) -> np.ndarray:
+    """``(3, N)`` float64 rows ``1, cos 2θ_i, sin 2θ_i`` used to accumulate the confidence."""
+    two = 2.0 * bank_angles(n)
+    return np.stack([np.ones(n), np.cos(two), np.sin(two)])
+
+
+def _peak_orientation_torch(
+    response: torch.Tensor, interpolate: bool, rectify: bool = True
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """Orientation and confidence from bank responses (torch path).
+
+    Args:
+        response: ``(B, N, H, W)`` bank responses.
+        interpolate: parabolic sub-bin refinement of the peak.
+        rectify: half-wave rectify the responses before measuring the confidence.
+
+    Returns:
+        ``(theta, confidence)``, each ``(B, 1, H, W)``.
+    """
+    n = response.shape[1]
+    step = math.pi / n
+    peak, idx = response.max(dim=1, keepdim=True)
+    pos = idx.to(response.dtype)
+    if interpolate and n >= 3:
+        prev = response.gather(1, (idx - 1) % n)
+        nxt = response.gather(1, (idx + 1) % n)
+        curv = prev - 2.0 * peak + nxt  # <= 0 at a maximum
+        ok = curv < -_CURV_EPS
+        delta = torch.where(ok, 0.5 * (prev - nxt) / torch.where(ok, curv, -torch.ones_like(curv)), 0.0)
+        pos = pos + delta.clamp(-0.5, 0.5)
+    theta = torch.remainder(pos * step, math.pi)
+    if rectify:
+        response, peak = torch.relu(response), torch.relu(peak)
+    drop_sq = (response - peak).square()
+    weights = torch.as_tensor(_moment_weights(n), dtype=response.dtype, device=response.device)
+    moments = F.conv2d(drop_sq, weights.view(3, n, 1, 1))  # (B, 3, H, W)
+    two = 2.0 * theta
+    var = moments[:, :1] - torch.cos(two) * moments[:, 1:2] - torch.sin(two) * moments[:, 2:3]
+    confidence = (var * (0.5 / n)).clamp_min(_CONF_FLOOR).sqrt()
+    return theta, confidence
+
+
+def _peak_orientation_numpy(
+    response: np.ndarray, interpolate: bool, rectify: bool = True
+) -> tuple[np.ndarray, np.ndarray]:
+    """Numpy twin of :func:`_peak_orientation_torch` for ``response (N, H, W)``; returns ``(H, W)`` maps."""
+    n = response.shape[0]
+    dtype = response.dtype.type
+    step = dtype(math.pi / n)
+    idx = response.argmax(axis=0)[None]
+    peak = np.take_along_axis(response, idx, axis=0)
+    pos = idx.astype(response.dtype)
+    if interpolate and n >= 3:
+        prev = np.take_along_axis(response, (idx - 1) % n, axis=0)
+        nxt = np.take_along_axis(response, (idx + 1) % n, axis=0)
+        curv = prev - dtype(2.0) * peak + nxt
+        ok = curv < -_CURV_EPS
+        delta = np.where(ok, dtype(0.5) * (prev - nxt) / np.where(ok, curv, dtype(-1.0)), dtype(0.0))
+        pos = pos + np.clip(delta, -0.5, 0.5).astype(response.dtype)
+    theta = np.remainder(pos * step, dtype(math.pi))
+    if rectify:
+        response, peak = np.maximum(response, 0), np.maximum(peak, 0)
+    drop_sq = np.square(response - peak)
+    moments = np.tensordot(_moment_weights(n).astype(response.dtype), drop_sq, axes=(1, 0))  # (3, H, W)
+    two = dtype(2.0) * theta[0]
+    var = moments[0] - np.cos(two) * moments[1] - np.sin(two) * moments[2]
+    confidence = np.sqrt(np.maximum(var * dtype(0.5 / n), dtype(_CONF_FLOOR)))
+    return theta[0], confidence
+
+
+@ORIENTATION_FILTERS.register("gabor")
+class GaborOrientationFilter(torch.nn.Module):
+    """Gabor filter-bank orientation estimator with iterative refinement (Luo 2012, Chai 2012).
+
+    Args:
+        num_orientations: number of kernel directions N (bin width π/N).
+        sigma_u: envelope std across the line, pixels.
+        sigma_v: envelope std along the line, pixels.
+        wavelength: carrier period across the line, pixels.
+        size: odd kernel side, ``None`` for :func:`default_kernel_size`.
+        refine_passes: extra passes run on the previous confidence map (paper: 3).
+        invert: filter ``1 − gray`` in the first pass (dark fibres on lighter skin).
+        interpolate: parabolic sub-bin refinement of the argmax angle (makes θ a smooth function
+            of the responses away from bin switches).
+
+    Example:
+        >>> filt = GaborOrientationFilter()
+        >>> field = filt(torch.rand(2, 1, 64, 48))
+        >>> field.theta.shape, field.double_angle().shape
+        (torch.Size([2, 1, 64, 48]), torch.Size([2, 2, 64, 48]))
+    """
+
+    bank: torch.Tensor
+
+    def __init__(
+        self,
+        num_orientations: int = 32,
+        sigma_u: float = 1.8,
+        sigma_v: float = 3.6,
+        wavelength: float = 4.0,
+        size: int | None = None,
+        refine_passes: int = 3,
+        invert: bool = True,
+        interpolate: bool = True,
+    ) -> None:
+        super().__init__()
+        if refine_passes < 0:
+            raise ConfigError(f"gabor: refine_passes must be >= 0, got {refine_passes}")
+        self.num_orientations = int(num_orientations)
+        self.refine_passes = int(refine_passes)
+        self.invert = bool(invert)
+        self.interpolate = bool(interpolate)
+        bank = gabor_bank(num_orientations, sigma_u, sigma_v, wavelength, size)
+        self.register_buffer("bank", bank, persistent=False)
+
+    @property
+    def kernel_size(self) -> int:
+        return int(self.bank.shape[-1])
+
+    def responses(self, image: torch.Tensor) -> torch.Tensor:
+        """Correlate ``image (B, 1, H, W)`` with the whole bank; returns ``(B, N, H, W)``."""
+        bank = self.bank.to(dtype=image.dtype, device=image.device)
+        half = self.kernel_size // 2
+        if min(image.shape[-2:]) <= half:
+            raise ValueError(
+                f"gabor: image {tuple(image.shape[-2:])} is too small for a {self.kernel_size}px kernel"
+            )
+        padded = F.pad(image, (half, half, half, half), mode="reflect")
+        return F.conv2d(padded, bank)
+
+    def single_pass(self, image: torch.Tensor) -> OrientationField:
+        """One filtering pass on ``image (B, 1, H, W)`` (no inversion) -> :class:`OrientationField`."""
+        theta, confidence = _peak_orientation_torch(self.responses(image), self.interpolate)
+        return OrientationField(theta, confidence)
+
+    def forward(self, gray: torch.Tensor) -> OrientationField:
+        """Estimate the orientation field of grey images.
+
+        Args:
+            gray: ``(B, 1, H, W)`` float intensities in [0, 1].
+
+        Returns:
+            :class:`OrientationField` with ``theta`` and ``confidence`` of shape ``(B, 1, H, W)``
+            from the last pass.
+        """
+        if gray.ndim != 4 or gray.shape[1] != 1:
+            raise ValueError(f"gabor: expected gray of shape (B, 1, H, W), got {tuple(gray.shape)}")
+        if not gray.is_floating_point():
+            raise ValueError(f"gabor: expected a floating-point image, got {gray.dtype}")
+        field = self.single_pass(1.0 - gray if self.invert else gray)
+        for _ in range(self.refine_passes):
+            field = self.single_pass(field.confidence)
+        return field
+
+    def extra_repr(self) -> str:
+        return (
+            f"num_orientations={self.num_orientations}, kernel_size={self.kernel_size}, "
+            f"refine_passes={self.refine_passes}, invert={self.invert}, interpolate={self.interpolate}"
+        )
+
+
+def opencv_gabor_orientation(
+    gray: np.ndarray,
+    bank: np.ndarray,
+    refine_passes: int = 3,
+    invert: bool = True,
+    interpolate: bool = True,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Reference implementation of :class:`GaborOrientationFilter` with ``cv2.filter2D``.
+
+    Args:
+        gray: ``(H, W)`` float32 intensities in [0, 1].
+        bank: ``(N, k, k)`` kernels, e.g. ``gabor_bank(...)[:, 0].numpy()``.
+        refine_passes: passes run on the previous confidence map.
+        invert: filter ``1 − gray`` in the first pass.
+        interpolate: parabolic sub-bin refinement of the peak angle.
+
+    Returns:
+        ``(theta, confidence)``, each ``(H, W)`` float32; θ in [0, π).
+    """
+    import cv2
+
+    if gray.ndim != 2:
+        raise ValueError(f"opencv_gabor_orientation: expected gray of shape (H, W), got {gray.shape}")
+    kernels = [np.ascontiguousarray(k, dtype=np.float32) for k in np.asarray(bank)]
+    image = np.ascontiguousarray(gray, dtype=np.float32)
+    if invert:
+        image = np.float32(1.0) - image
+    theta = confidence = None
+    for _ in range(refine_passes + 1):
+        response = np.stack(
+            [cv2.filter2D(image, cv2.CV_32F, k, borderType=cv2.BORDER_REFLECT_101) for k in kernels]
+        )
+        theta, confidence = _peak_orientation_numpy(response, interpolate)
+        image = confidence
+    return theta, confidence

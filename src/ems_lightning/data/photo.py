@@ -1,0 +1,73 @@
+"""Synthetic grey-level portraits of the eyebrow region (the real-image path's training input).
+
+Skin with a varied tone, low- and high-frequency texture and Lambert shading from
+the head's normals; fibers composited darker with sub-pixel coverage (bilinear
+splatting of the rasteriser's samples); then optical blur and sensor noise.
+"""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+
+from ..geometry.camera import Camera, project
+from .render import FiberRaster
+
+
+def _splat(uv: np.ndarray, values: np.ndarray, height: int, width: int) -> np.ndarray:
+    """Bilinear splat of ``values (S,)`` at ``uv (S, 2)`` into an (H, W) image."""
+    u0 = np.floor(uv[:, 0]).astype(np.int64)
+    v0 = np.floor(uv[:, 1]).astype(np.int64)
+    fu, fv = uv[:, 0] - u0, uv[:, 1] - v0
+    out = np.zeros(height * width)
+    for du, dv, wgt in ((0, 0, (1 - fu) * (1 - fv)), (1, 0, fu * (1 - fv)), (0, 1, (1 - fu) * fv), (1, 1, fu * fv)):
+        cu, cv = u0 + du, v0 + dv
+        ok = (cu >= 0) & (cu < width) & (cv >= 0) & (cv < height)
+        out += np.bincount((cv * width + cu)[ok], weights=(values * wgt)[ok], minlength=height * width)
+    return out.reshape(height, width)
+
+
+def render_photo(
+    rng: np.random.Generator,
+    camera: Camera,
+    raster: FiberRaster,
+    skin_points: np.ndarray,
+    skin_normals: np.ndarray,
+    fiber_darkness: float,
+    fiber_width_px: float,
+) -> np.ndarray:
+    """A grey photo (H, W) uint8 of the view.
+
+    Args:
+        rng: the view's generator (tone, texture, light, blur and noise).
+        raster: the fibers' raster of this view (its samples are splatted).
+        skin_points, skin_normals: (M, 3) head vertices and unit normals for the shading.
+        fiber_darkness: fiber tone as a fraction of the local skin tone (lower = darker).
+        fiber_width_px: fiber width in pixels (sets the coverage of each sample).
+    """
+    h, w = camera.height, camera.width
+    tone = rng.uniform(0.45, 0.85)
+    # shading from the skin's normals, filled across the image by normalised convolution
+    facing = ((camera.center[None] - skin_points) * skin_normals).sum(1) > 0
+    uv, _ = project(skin_points[facing], camera.P)
+    light = rng.normal([0.0, 0.5, 1.0], [0.3, 0.2, 0.1])
+    light /= np.linalg.norm(light)
+    lambert = np.clip(skin_normals[facing] @ light, 0.0, 1.0)
+    num = _splat(uv, lambert, h, w)
+    den = _splat(uv, np.ones(len(lambert)), h, w)
+    sigma = max(3.0, w / 64.0)
+    num, den = cv2.GaussianBlur(num, (0, 0), sigma), cv2.GaussianBlur(den, (0, 0), sigma)
+    shade = np.where(den > 1e-3, num / np.maximum(den, 1e-3), np.nan)
+    shade = np.where(np.isnan(shade), np.nanmean(shade) if np.isfinite(shade).any() else 0.8, shade)
+    skin_img = tone * (0.7 + 0.3 * shade)
+    # texture: blotches and pores
+    low = cv2.GaussianBlur(rng.standard_normal((h, w)), (0, 0), max(2.0, w / 48.0))
+    high = cv2.GaussianBlur(rng.standard_normal((h, w)), (0, 0), 0.7)
+    skin_img *= 1.0 + 0.05 * low / max(low.std(), 1e-6) + 0.025 * high / max(high.std(), 1e-6)
+    # fibers: coverage from the samples (width × length of each), composited darker
+    cover = _splat(raster.samples_uv, raster.samples_step * fiber_width_px, h, w)
+    alpha = 1.0 - np.exp(-1.6 * cover)
+    photo = skin_img * (1.0 - alpha * (1.0 - fiber_darkness))
+    photo = cv2.GaussianBlur(photo, (0, 0), rng.uniform(0.35, 0.8))
+    photo += rng.normal(0.0, rng.uniform(0.004, 0.018), photo.shape)
+    return np.clip(np.rint(photo * 255.0), 0, 255).astype(np.uint8)

@@ -1,0 +1,260 @@
+"""The head surface and its brow-bone region.
+
+:class:`Head` wraps any closed triangle mesh (OBJ/PLY through trimesh) plus a
+per-vertex boolean mask of the brow-bone region (both brows and the glabella
+between them). It draws dense, seeded surface samples with normals from that
+region and answers nearest-surface queries through a KD-tree over those samples,
+refined by the local tangent plane (exact to O(spacing²·curvature), ~1e-5 here).
+
+:func:`procedural_head` builds the embedded default: a smooth closed head in the
+paper's normalisation (face width x ∈ [-1, 1], +y up, +z out of the face) with a
+brow ridge above eye sockets, varied per identity by a few shape parameters.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from functools import cached_property
+from pathlib import Path
+
+import numpy as np
+import trimesh
+from scipy.spatial import cKDTree
+
+from ..errors import DataError
+
+# Anatomical anchors of the procedural head (world units, the right brow has x > 0).
+EYE_INNER_X = 0.20
+"""|x| of the inner eye corner."""
+EYE_WIDTH = 0.44
+"""Inner-to-outer eye-corner distance."""
+EYE_Y = 0.12
+"""Height of the eye corners."""
+
+
+@dataclass
+class HeadShape:
+    """Shape parameters of :func:`procedural_head` (defaults: the template head)."""
+
+    radius_x: float = 1.0
+    radius_y: float = 1.35
+    radius_z: float = 1.12
+    ridge_height: float = 0.055
+    ridge_y: float = 0.34
+    ridge_width: float = 0.11
+    socket_depth: float = 0.07
+    subdivisions: int = 5
+
+    def to_json(self) -> dict:
+        return dict(self.__dict__)
+
+
+@dataclass
+class SurfaceSamples:
+    """Dense surface samples: ``points (M, 3)``, unit outward ``normals (M, 3)``."""
+
+    points: np.ndarray
+    normals: np.ndarray
+    tree: cKDTree = field(init=False, repr=False)
+
+    def __post_init__(self) -> None:
+        self.tree = cKDTree(self.points)
+
+    def closest(self, query: np.ndarray, k: int = 3) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Approximate nearest surface point of each query point.
+
+        Args:
+            query: (N, 3) points.
+            k: number of nearest samples whose tangent planes are averaged.
+
+        Returns:
+            ``(foot (N, 3), normal (N, 3), height (N,))`` where ``height`` is the signed
+            distance along the outward normal (negative = inside the head).
+        """
+        query = np.asarray(query, dtype=np.float64)
+        dist, idx = self.tree.query(query, k=k)
+        if k == 1:
+            dist, idx = dist[:, None], idx[:, None]
+        weights = 1.0 / np.maximum(dist, 1e-9)
+        weights /= weights.sum(1, keepdims=True)
+        normal = (self.normals[idx] * weights[..., None]).sum(1)
+        normal /= np.linalg.norm(normal, axis=1, keepdims=True)
+        height = (((query[:, None] - self.points[idx]) * normal[:, None]).sum(-1) * weights).sum(1)
+        return query - height[:, None] * normal, normal, height
+
+
+class Head:
+    """A closed head mesh with a brow-bone vertex mask.
+
+    Args:
+        mesh: a watertight ``trimesh.Trimesh`` in the paper's normalisation.
+        brow_mask: (V,) bool, True on brow-bone region vertices.
+        name: a label for error messages (usually the file path).
+    """
+
+    def __init__(self, mesh: trimesh.Trimesh, brow_mask: np.ndarray, name: str = "head") -> None:
+        brow_mask = np.asarray(brow_mask, dtype=bool)
+        if brow_mask.shape != (len(mesh.vertices),):
+            raise DataError(
+                f"{name}: brow mask has {brow_mask.shape} entries for {len(mesh.vertices)} vertices"
+            )
+        if not brow_mask.any():
+            raise DataError(f"{name}: the brow-region vertex mask is empty")
+        self.mesh = mesh
+        self.brow_mask = brow_mask
+        self.name = name
+        self._samples: dict[tuple[int, int], SurfaceSamples] = {}
+
+    # ------------------------------------------------------------------ io
+    @classmethod
+    def load(cls, path: str | Path, brow_mask: np.ndarray | str | Path | None = None) -> Head:
+        """Load an OBJ/PLY head; the mask defaults to ``<path without suffix>.brow.npy``."""
+        path = Path(path)
+        if not path.is_file():
+            raise DataError(f"{path}: head mesh not found")
+        try:
+            mesh = trimesh.load(path, force="mesh", process=False)
+        except Exception as err:  # trimesh raises many types on corrupt files
+            raise DataError(f"{path}: cannot read head mesh ({err})") from None
+        if not isinstance(mesh, trimesh.Trimesh) or len(mesh.faces) == 0:
+            raise DataError(f"{path}: not a triangle mesh")
+        if brow_mask is None:
+            brow_mask = path.with_suffix(".brow.npy")
+        if isinstance(brow_mask, str | Path):
+            mask_path = Path(brow_mask)
+            if not mask_path.is_file():
+                raise DataError(f"{mask_path}: brow-region vertex mask not found (needed for {path})")
+            try:
+                brow_mask = np.load(mask_path, allow_pickle=False)
+            except Exception as err:
+                raise DataError(f"{mask_path}: cannot read brow mask ({err})") from None
+        return cls(mesh, brow_mask, name=str(path))
+
+    def save(self, path: str | Path) -> None:
+        """Write ``path`` (PLY/OBJ) and the mask beside it as ``<stem>.brow.npy``."""
+        path = Path(path)
+        self.mesh.export(path)
+        np.save(path.with_suffix(".brow.npy"), self.brow_mask)
+
+    # ------------------------------------------------------------ sampling
+    @cached_property
+    def brow_faces(self) -> np.ndarray:
+        """Indices of faces whose three vertices are all in the brow region."""
+        return np.nonzero(self.brow_mask[self.mesh.faces].all(1))[0]
+
+    def sample_brow_region(self, count: int, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
+        """Area-uniform samples of the brow-bone region.
+
+        Returns:
+            ``points (count, 3)`` on the surface and ``normals (count, 3)``
+            (barycentric interpolation of vertex normals, unit, outward).
+        """
+        rng = np.random.default_rng(seed)
+        faces = self.mesh.faces[self.brow_faces]
+        if len(faces) == 0:
+            raise DataError(f"{self.name}: no face lies entirely in the brow region")
+        area = self.mesh.area_faces[self.brow_faces]
+        chosen = rng.choice(len(faces), size=count, p=area / area.sum())
+        r1, r2 = rng.random(count), rng.random(count)
+        s = np.sqrt(r1)
+        bary = np.stack([1 - s, s * (1 - r2), s * r2], axis=1)
+        tri = faces[chosen]
+        verts, vnormals = self.mesh.vertices, self.mesh.vertex_normals
+        points = (verts[tri] * bary[..., None]).sum(1)
+        normals = (vnormals[tri] * bary[..., None]).sum(1)
+        normals /= np.linalg.norm(normals, axis=1, keepdims=True)
+        return points, normals
+
+    def brow_samples(self, count: int = 50_000, seed: int = 0) -> SurfaceSamples:
+        """Cached dense brow-region samples with a KD-tree (see :class:`SurfaceSamples`)."""
+        key = (count, seed)
+        if key not in self._samples:
+            self._samples[key] = SurfaceSamples(*self.sample_brow_region(count, seed))
+        return self._samples[key]
+
+    @cached_property
+    def _front_lookup(self) -> tuple[np.ndarray, cKDTree]:
+        """Front-facing brow faces and a 2D KD-tree over their (x, y) centroids."""
+        faces = self.brow_faces[self.mesh.face_normals[self.brow_faces, 2] > 0.05]
+        tri = self.mesh.vertices[self.mesh.faces[faces]]
+        return faces, cKDTree(tri[:, :, :2].mean(1))
+
+    def front_points(self, xy: np.ndarray, candidates: int = 12) -> tuple[np.ndarray, np.ndarray]:
+        """Points of the brow region seen from the front (+z) at world (x, y), exactly on the mesh.
+
+        Finds the front-facing brow face whose (x, y) projection contains each query
+        (among the ``candidates`` nearest by centroid) and interpolates it
+        barycentrically.
+
+        Args:
+            xy: (N, 2) world x, y.
+
+        Returns:
+            ``points (N, 3)`` on the mesh and ``normals (N, 3)`` (interpolated vertex normals).
+
+        Raises:
+            DataError: if a query lies outside the front of the brow region.
+        """
+        xy = np.asarray(xy, dtype=np.float64)
+        faces, tree = self._front_lookup
+        k = min(candidates, len(faces))
+        _, cand = tree.query(xy, k=k)
+        cand = cand.reshape(len(xy), k)
+        tri_idx = self.mesh.faces[faces[cand]]  # (N, k, 3)
+        tri = self.mesh.vertices[tri_idx]  # (N, k, 3, 3)
+        a, b, c = tri[..., 0, :2], tri[..., 1, :2], tri[..., 2, :2]
+        v0, v1, v2 = b - a, c - a, xy[:, None] - a
+        den = v0[..., 0] * v1[..., 1] - v1[..., 0] * v0[..., 1]
+        den = np.where(np.abs(den) < 1e-15, 1e-15, den)
+        l1 = (v2[..., 0] * v1[..., 1] - v1[..., 0] * v2[..., 1]) / den
+        l2 = (v0[..., 0] * v2[..., 1] - v2[..., 0] * v0[..., 1]) / den
+        bary = np.stack([1 - l1 - l2, l1, l2], -1)  # (N, k, 3)
+        inside = bary.min(-1)
+        best = inside.argmax(1)
+        rows = np.arange(len(xy))
+        if (inside[rows, best] < -1e-6).any():
+            bad = xy[inside[rows, best] < -1e-6][0]
+            raise DataError(f"{self.name}: point (x={bad[0]:.3f}, y={bad[1]:.3f}) is outside the brow region")
+        w = bary[rows, best]
+        verts = tri[rows, best]
+        points = (verts * w[..., None]).sum(1)
+        normals = (self.mesh.vertex_normals[tri_idx[rows, best]] * w[..., None]).sum(1)
+        normals /= np.linalg.norm(normals, axis=1, keepdims=True)
+        return points, normals
+
+
+def _smoothstep(x: np.ndarray) -> np.ndarray:
+    x = np.clip(x, 0.0, 1.0)
+    return x * x * (3 - 2 * x)
+
+
+def procedural_head(shape: HeadShape | None = None) -> Head:
+    """A smooth, closed procedural head with a marked brow-bone region.
+
+    An ellipsoid (radii ``radius_x/y/z``) whose front is pushed along +z by a brow
+    ridge (a Gaussian band at height ``ridge_y``) and pulled in by two eye sockets
+    below it. The displacement is a smooth height field on the front, so the
+    surface stays closed, smooth and a graph over (x, y) there. Deterministic.
+    """
+    shape = shape or HeadShape()
+    sphere = trimesh.creation.icosphere(subdivisions=shape.subdivisions)
+    d = sphere.vertices
+    v = d * np.array([shape.radius_x, shape.radius_y, shape.radius_z])
+    x, y = v[:, 0], v[:, 1]
+    front = _smoothstep(d[:, 2] / 0.6)
+    ridge = shape.ridge_height * np.exp(-(((y - shape.ridge_y) / shape.ridge_width) ** 2))
+    ridge *= 1.0 - _smoothstep((np.abs(x) - 0.75) / 0.3)
+    eye_x = EYE_INNER_X + EYE_WIDTH / 2
+    socket = shape.socket_depth * np.exp(
+        -(((np.abs(x) - eye_x) / 0.22) ** 2) - ((y - EYE_Y) / 0.12) ** 2
+    )
+    v = v.copy()
+    v[:, 2] += front * (ridge - socket)
+    mesh = trimesh.Trimesh(v, sphere.faces, process=False)
+    brow = (
+        (d[:, 2] > 0.3)
+        & (y > shape.ridge_y - 0.30)
+        & (y < shape.ridge_y + 0.34)
+        & (np.abs(x) < 0.97)
+    )
+    return Head(mesh, brow, name="procedural_head")

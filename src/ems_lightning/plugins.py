@@ -1,0 +1,70 @@
+"""Loading third-party registry entries.
+
+Two routes, both tag their entries with an origin shown by ``plugins``:
+
+* the ``ems_lightning.plugins`` entry-point group: each entry point names a module
+  (``my_pkg.brows``) or a callable (``my_pkg.brows:register``) that registers entries
+  when imported / called;
+* the config list ``plugins: [my_pkg.brows, ...]`` of modules imported at task start.
+"""
+
+from __future__ import annotations
+
+import importlib
+from collections.abc import Iterable
+from importlib.metadata import entry_points
+
+from .errors import ConfigError
+from .registry import registration_origin
+
+ENTRY_POINT_GROUP = "ems_lightning.plugins"
+_loaded_entry_points: set[str] = set()
+_builtins_loaded = False
+
+
+def load_builtins() -> None:
+    """Import the modules whose import registers the built-in entries."""
+    global _builtins_loaded
+    if _builtins_loaded:
+        return
+    _builtins_loaded = True
+    from . import builtins  # noqa: F401  (import registers)
+
+
+def load_entry_point_plugins() -> list[str]:
+    """Import every not-yet-loaded entry point of the ``ems_lightning.plugins`` group.
+
+    Returns:
+        The names of the entry points loaded by this call.
+    """
+    load_builtins()
+    loaded = []
+    for ep in entry_points(group=ENTRY_POINT_GROUP):
+        key = f"{ep.name}={ep.value}"
+        if key in _loaded_entry_points:
+            continue
+        _loaded_entry_points.add(key)
+        dist = getattr(ep.dist, "name", None) or ep.value
+        with registration_origin(f"entry-point {ep.name} ({dist})"):
+            obj = ep.load()
+            if callable(obj) and ":" in ep.value:
+                obj()
+        loaded.append(ep.name)
+    return loaded
+
+
+def load_config_plugins(modules: Iterable[str] | None) -> None:
+    """Import the modules listed in the config key ``plugins``.
+
+    Raises:
+        ConfigError: naming ``plugins`` and the module that cannot be imported.
+    """
+    load_entry_point_plugins()
+    for name in modules or []:
+        if not isinstance(name, str) or not name:
+            raise ConfigError(f"plugins: entries must be module names, got {name!r}")
+        try:
+            with registration_origin(f"config plugins: {name}"):
+                importlib.import_module(name)
+        except ImportError as err:
+            raise ConfigError(f"plugins: cannot import '{name}': {err}") from None

@@ -1,0 +1,62 @@
+"""Task table of the command line: ``python -m ems_lightning <task> [hydra overrides]``.
+
+Each task names its config (``conf/<config>.yaml``), its implementation as a lazy
+``"module:function"`` reference (so ``--help`` imports nothing heavy) and an
+optional validator run on the composed config before Hydra creates any output.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+
+@dataclass(frozen=True)
+class TaskSpec:
+    name: str
+    summary: str
+    target: str | None
+    """``"package.module:function(cfg)"``, or None for a task that has not landed yet."""
+    config: str | None = None
+    validator: str | None = None
+    """``"package.module:function(cfg)"`` raising ConfigError on invalid values."""
+    pending: str = ""
+    """Why the task is not available yet (shown when ``target`` is None)."""
+
+
+TASKS: dict[str, TaskSpec] = {
+    spec.name: spec
+    for spec in (
+        TaskSpec(
+            "train",
+            "train a network (module=<name>) on a dataset (data=<preset>)",
+            "ems_lightning.tasks.train:run_train",
+            "train",
+            "ems_lightning.tasks.train:validate_train",
+        ),
+        TaskSpec(
+            "synth",
+            "generate the procedural EBStore-like dataset (out=DIR data.num_identities=K seed=S)",
+            "ems_lightning.tasks.synth:run_synth",
+            "synth",
+            "ems_lightning.tasks.synth:validate_synth",
+        ),
+        TaskSpec(
+            "plugins",
+            "list every registry entry and where it came from (format=text|json)",
+            "ems_lightning.tasks.plugins:run_plugins",
+            "plugins",
+        ),
+        TaskSpec(
+            "evaluate",
+            "evaluate a pipeline on the test split and write metrics.json",
+            None,
+            pending="it arrives with the full-pipeline issue (RootFinder, OriPredictor, FiberEnder first)",
+        ),
+        TaskSpec(
+            "reconstruct",
+            "reconstruct a 3D eyebrow from a portrait (input=photo.jpg out=DIR)",
+            None,
+            pending="it arrives with the real-portrait issue (it needs the trained pipeline)",
+        ),
+    )
+}

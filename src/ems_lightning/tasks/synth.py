@@ -1,0 +1,65 @@
+"""``synth`` task: generate the procedural dataset (``out=DIR data.num_identities=K seed=S``)."""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+import numpy as np
+
+from ..data.generate import generate_dataset, synth_dataset_path
+from ..data.synth_config import SynthConfig
+from ..errors import ConfigError
+from ..plugins import load_config_plugins
+
+
+def validate_synth(cfg) -> None:
+    SynthConfig.from_cfg(cfg.data, prefix="data")
+    if int(cfg.data.get("generation_workers", 1)) < 1:
+        raise ConfigError(f"data.generation_workers must be >= 1, got {cfg.data.generation_workers!r}")
+
+
+def run_synth(cfg) -> dict:
+    from tqdm.auto import tqdm
+
+    load_config_plugins(cfg.get("plugins"))
+    synth = SynthConfig.from_cfg(cfg.data, prefix="data")
+    out = Path(cfg.out) if cfg.get("out") else synth_dataset_path(synth, cfg.data.cache_dir)
+    workers = int(cfg.data.get("generation_workers", 1))
+    start = time.perf_counter()
+    with tqdm(total=synth.num_identities, desc="synth", unit="identity") as bar:
+        index = generate_dataset(
+            synth, out, overwrite=bool(cfg.get("overwrite", False)), workers=workers,
+            progress=lambda done, total: bar.update(done - bar.n),
+        )
+    seconds = time.perf_counter() - start
+    stats = dataset_statistics(out, index)
+    if cfg.get("preview", True):
+        from ..data.preview import write_preview
+
+        write_preview(out, out / "preview.png")
+    print(f"wrote {out} in {seconds:.1f} s: {stats['num_models']} models, {stats['num_views']} views, "
+          f"{stats['fibers_per_model']:.1f} fibers/model, mean length {stats['mean_length']:.4f}, "
+          f"length-level TV distance to the paper {stats['length_tv']:.4f}")
+    return stats
+
+
+def dataset_statistics(root: Path, index: dict) -> dict:
+    """Fiber counts and the length-level distance to the paper's table over all models."""
+    from ..data.lengths import level_histogram, total_variation
+    from ..geometry.fibers import fiber_lengths, length_levels
+
+    lengths, counts = [], []
+    models = [m for split in index["splits"].values() for m in split]
+    for model in models:
+        f = np.load(Path(root) / "models" / model / "fibers.npy")
+        lengths.append(fiber_lengths(f))
+        counts.append(len(f))
+    lengths = np.concatenate(lengths)
+    return {
+        "num_models": len(models),
+        "num_views": len(models) * index["views_per_model"],
+        "fibers_per_model": float(np.mean(counts)),
+        "mean_length": float(lengths.mean()),
+        "length_tv": total_variation(level_histogram(length_levels(lengths))),
+    }

@@ -1,0 +1,71 @@
+"""``train`` task: fit one registered LightningModule on the configured data.
+
+Builds the DataModule (``data``), the module (``module.name`` from the ``modules``
+registry with ``module.params``), the loggers (``logger``), the callbacks
+(``callbacks``) and the Trainer (``trainer``), seeds everything, fits, optionally
+tests, and writes ``metrics.json`` (the final ``callback_metrics``) atomically in
+the run directory.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from ..errors import ConfigError
+from ..plugins import load_config_plugins
+from ..registry import MODULES
+from ..utils.atomic import write_json_atomic
+
+
+def validate_train(cfg) -> None:
+    from ..data.synth_config import SynthConfig
+
+    SynthConfig.from_cfg(cfg.data, prefix="data")
+    if not isinstance(cfg.seed, int) or cfg.seed < 0:
+        raise ConfigError(f"seed must be a non-negative integer, got {cfg.seed!r}")
+    for key in ("max_epochs",):
+        value = cfg.trainer.get(key)
+        if value is not None and (not isinstance(value, int) or value < -1 or value == 0):
+            raise ConfigError(f"trainer.{key} must be a positive integer or -1, got {value!r}")
+
+
+def build_module(cfg):
+    from omegaconf import OmegaConf
+
+    cls = MODULES.get(cfg.module.name)
+    params = OmegaConf.to_container(cfg.module.get("params") or {}, resolve=True)
+    try:
+        return cls(**params)
+    except TypeError as err:
+        raise ConfigError(f"module.params: {err}") from None
+
+
+def run_train(cfg) -> dict:
+    import lightning.pytorch as pl
+    from hydra.core.hydra_config import HydraConfig
+    from hydra.utils import instantiate
+
+    from ..data.datamodule import EyebrowDataModule
+
+    load_config_plugins(cfg.get("plugins"))
+    pl.seed_everything(cfg.seed, workers=True)
+    datamodule = EyebrowDataModule.from_config(cfg.data)
+    module = build_module(cfg)
+    loggers = [instantiate(c) for c in (cfg.get("logger") or {}).values() if c]
+    callbacks = []
+    for name, c in (cfg.get("callbacks") or {}).items():
+        if not c or (name == "lr_monitor" and not loggers):
+            continue
+        callbacks.append(instantiate(c))
+    trainer = instantiate(cfg.trainer, logger=loggers or False, callbacks=callbacks)
+    trainer.fit(module, datamodule=datamodule, ckpt_path=cfg.get("ckpt_path"))
+    metrics = {k: float(v) for k, v in trainer.callback_metrics.items() if v.numel() == 1}
+    if cfg.get("test_after_fit"):
+        ckpt = "best" if trainer.checkpoint_callback and trainer.checkpoint_callback.best_model_path else None
+        for row in trainer.test(module, datamodule=datamodule, ckpt_path=ckpt):
+            metrics.update({k: float(v) for k, v in row.items()})
+    if trainer.is_global_zero:
+        out = Path(HydraConfig.get().runtime.output_dir)
+        write_json_atomic(out / "metrics.json", metrics)
+        print(f"metrics: {out / 'metrics.json'}")
+    return metrics
