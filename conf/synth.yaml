@@ -1,10 +1,10 @@
 # Generate the procedural EBStore-like dataset. Example:
 #   python -m ems_lightning synth out=data/brows data.num_identities=10 seed=1
 defaults:
-  - _self_
   - paths: default
   - hydra: quiet
   - data: synth
+  - _self_            # last, so that data.seed below follows the top-level seed
 
 task_name: synth
 seed: 0

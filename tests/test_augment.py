@@ -40,8 +40,7 @@ def separated_points(rng: np.random.Generator, cam: Camera, k: int, min_px: floa
 def gaussians(uv: np.ndarray, sigma: float, normalise: bool) -> np.ndarray:
     """(K, 2) pixel centres → (H, W) image: max of unit-peak blobs, or a sum of unit-mass ones."""
     vv, uu = np.mgrid[0:H, 0:W].astype(np.float64)
-    g = np.exp(-((uu[None] - uv[:, 0, None, None]) ** 2 + (vv[None] - uv[:, 1, None, None]) ** 2)
-               / (2 * sigma**2))  # fmt: skip
+    g = np.exp(-((uu[None] - uv[:, 0, None, None]) ** 2 + (vv[None] - uv[:, 1, None, None]) ** 2) / (2 * sigma**2))
     if normalise:
         return (g / g.sum(axis=(1, 2), keepdims=True)).sum(0)
     return g.max(0)
@@ -81,13 +80,15 @@ def test_affine_about_centre_convention():
     """Rotation turns +u toward +v about ((W-1)/2, (H-1)/2); a flip maps u → W-1-u."""
     one = torch.ones(1, dtype=torch.float64)
     zero = torch.zeros(1, dtype=torch.float64)
-    rot = affine_about_centre(one * np.pi / 2, one, torch.zeros(1, 2, dtype=torch.float64),
-                              torch.zeros(1, dtype=torch.bool), H, W)[0].numpy()  # fmt: skip
+    rot = affine_about_centre(
+        one * np.pi / 2, one, torch.zeros(1, 2, dtype=torch.float64), torch.zeros(1, dtype=torch.bool), H, W
+    )[0].numpy()
     c = np.array([(W - 1) / 2, (H - 1) / 2, 1.0])
     np.testing.assert_allclose(rot @ c, c, atol=1e-12)
     np.testing.assert_allclose(rot @ (c + [1, 0, 0]), c + [0, 1, 0], atol=1e-12)  # +u → +v
-    flip = affine_about_centre(zero, one, torch.zeros(1, 2, dtype=torch.float64),
-                               torch.ones(1, dtype=torch.bool), H, W)[0].numpy()  # fmt: skip
+    flip = affine_about_centre(
+        zero, one, torch.zeros(1, 2, dtype=torch.float64), torch.ones(1, dtype=torch.bool), H, W
+    )[0].numpy()
     np.testing.assert_allclose(flip, [[-1, 0, W - 1], [0, 1, 0], [0, 0, 1]], atol=1e-12)
 
 
@@ -151,7 +152,7 @@ def test_projection_consistency():
     assert (depth > 0).all()
 
     img = out["photo"][:, 0].numpy()
-    peak_err = subpixel_err = 0.0
+    peak_err, offsets = 0.0, np.zeros((b, k, 2))
     for i in range(b):
         for j in range(k):
             cu, cv = np.round(uv_aug[i, j]).astype(int)
@@ -164,12 +165,17 @@ def test_projection_consistency():
             lg = np.log(np.maximum(win[dv - 1 : dv + 2, du - 1 : du + 2], 1e-12))
             off_u = (lg[1, 0] - lg[1, 2]) / (2 * (lg[1, 0] - 2 * lg[1, 1] + lg[1, 2]))
             off_v = (lg[0, 1] - lg[2, 1]) / (2 * (lg[0, 1] - 2 * lg[1, 1] + lg[2, 1]))
-            fit = peak + np.array([off_u, off_v])
-            subpixel_err = max(subpixel_err, float(np.linalg.norm(fit - uv_aug[i, j])))
+            offsets[i, j] = peak + np.array([off_u, off_v]) - uv_aug[i, j]
     assert peak_err <= 1.0, peak_err
-    assert subpixel_err < 0.1, subpixel_err
-    print(f"projection: max |A@P roots - roots2d| = {root_err:.2e} px, max blob peak error = {peak_err:.3f} px, "
-          f"max sub-pixel blob error = {subpixel_err:.3f} px")
+    # bilinear resampling "pixel-locks" a sub-pixel peak by up to ~0.1 px, with zero mean; a convention slip
+    # (e.g. flipping/rotating about (W/2, H/2)) would shift every blob of a sample the same way by 0.1-1 px
+    subpixel_err = float(np.linalg.norm(offsets, axis=-1).max())
+    bias = float(np.linalg.norm(offsets.mean(1), axis=-1).max())
+    assert subpixel_err < 0.2 and bias < 0.05, (subpixel_err, bias)
+    print(
+        f"projection: max |A@P roots - roots2d| = {root_err:.2e} px, max blob peak error = {peak_err:.3f} px, "
+        f"sub-pixel blob error max {subpixel_err:.3f} px, per-sample bias max {bias:.3f} px"
+    )
 
 
 def render_segments(P: np.ndarray, segs: np.ndarray) -> np.ndarray:
@@ -177,7 +183,7 @@ def render_segments(P: np.ndarray, segs: np.ndarray) -> np.ndarray:
     uv, _ = project(segs.reshape(-1, 3), P)
     uv = uv.reshape(-1, 2, 2)
     ori = np.zeros((3, H, W))
-    for (p0, p1) in uv:
+    for p0, p1 in uv:
         line = np.zeros((H, W), np.uint8)
         shift = 4  # sub-pixel end points
         q0, q1 = (tuple(int(round(c * 2**shift)) for c in p) for p in (p0, p1))
@@ -258,8 +264,9 @@ def test_density_integral_is_kept():
     rng = np.random.default_rng(3)
     b, k = 6, 5
     centre = np.array([(W - 1) / 2, (H - 1) / 2])
-    dens = np.stack([gaussians(centre + rng.uniform(-12, 12, size=(k, 2)), 2.0, normalise=True)
-                     for _ in range(b)])[:, None]  # fmt: skip
+    dens = np.stack([gaussians(centre + rng.uniform(-12, 12, size=(k, 2)), 2.0, normalise=True) for _ in range(b)])[
+        :, None
+    ]
     batch = {"density": torch.as_tensor(dens, dtype=torch.float32), "P": batch_P(cam, b)}
     torch.manual_seed(4)
     out = BatchAugment(rotation_deg=15, scale=(0.8, 1.2), translate_frac=0.0, p_geometric=1.0)(batch)
@@ -274,9 +281,19 @@ def test_density_integral_is_kept():
 
 
 def all_features(**kw) -> BatchAugment:
-    opts = dict(rotation_deg=15, scale=(0.9, 1.1), translate_frac=0.05, hflip=True, p_geometric=0.5,
-                noise_std=0.05, blur_sigma=(0.5, 1.5), p_photometric=0.5, orientation_jitter_deg=5,
-                mask_dropout_p=0.5, mask_dropout_size=(0.02, 0.1))  # fmt: skip
+    opts = dict(
+        rotation_deg=15,
+        scale=(0.9, 1.1),
+        translate_frac=0.05,
+        hflip=True,
+        p_geometric=0.5,
+        noise_std=0.05,
+        blur_sigma=(0.5, 1.5),
+        p_photometric=0.5,
+        orientation_jitter_deg=5,
+        mask_dropout_p=0.5,
+        mask_dropout_size=(0.02, 0.1),
+    )
     opts.update(kw)
     return BatchAugment(**opts)
 

@@ -21,7 +21,7 @@ view_half_width: 1.05
 mean_fibers: 973.6
 between_brows_prob: 0.35
 head_samples: 50000
-min_clearance: 0.0012
+min_clearance: 0.0008
 fiber_width_px: 0.6
 
 # --- loading
@@ -30,6 +30,19 @@ batch_size: 4
 num_workers: 0
 splits: {train: train, val: val, test: test}
 density: {k: 3, beta: 0.3, sigma_min: 0.8, sigma_max: 4.0}
-gabor: {name: gabor, params: {}}
+gabor: {name: gabor, params: {}}   # orientation filter for orientation_source=gabor
+# Kornia batch augmentation on the device, training only (ems_lightning.data.augment.BatchAugment).
+# Geometric transforms keep orientation, mask, density, roots and the camera consistent.
 augment:
-  enabled: false
+  enabled: true
+  rotation_deg: 5.0
+  scale: [0.95, 1.05]
+  translate_frac: 0.03
+  hflip: false               # only for purely 2D modules (the 3D mirror is already in the data)
+  p_geometric: 0.5
+  noise_std: 0.0
+  blur_sigma: null
+  p_photometric: 1.0
+  orientation_jitter_deg: 0.0
+  mask_dropout_p: 0.0
+  mask_dropout_size: [0.02, 0.1]

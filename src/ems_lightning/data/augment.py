@@ -130,9 +130,7 @@ def affine_about_centre(
     batch = angle.shape[0]
     cos, sin = torch.cos(angle) * scale, torch.sin(angle) * scale
     mirror = 1.0 - 2.0 * flip.to(angle.dtype)
-    lin = torch.stack(
-        [torch.stack([cos * mirror, -sin], -1), torch.stack([sin * mirror, cos], -1)], -2
-    )  # (B, 2, 2)
+    lin = torch.stack([torch.stack([cos * mirror, -sin], -1), torch.stack([sin * mirror, cos], -1)], -2)  # (B, 2, 2)
     centre = angle.new_tensor([(width - 1) / 2.0, (height - 1) / 2.0])
     shift = centre + translation - lin @ centre
     out = torch.zeros(batch, 3, 3, dtype=angle.dtype, device=angle.device)
@@ -147,14 +145,19 @@ def _warp(images: list[torch.Tensor], A: torch.Tensor, padding: str) -> list[tor
     size = tuple(images[0].shape[-2:])
     if len({x.dtype for x in images}) == 1:
         stacked = torch.cat(images, dim=1) if len(images) > 1 else images[0]
-        warped = warp_affine(
-            stacked, A[:, :2].to(stacked.dtype), size, "bilinear", padding, align_corners=True
-        )
+        warped = warp_affine(stacked, A[:, :2].to(stacked.dtype), size, "bilinear", padding, align_corners=True)
         return list(torch.split(warped, [x.shape[1] for x in images], dim=1))
-    return [
-        warp_affine(x, A[:, :2].to(x.dtype), size, "bilinear", padding, align_corners=True)
-        for x in images
-    ]
+    return [warp_affine(x, A[:, :2].to(x.dtype), size, "bilinear", padding, align_corners=True) for x in images]
+
+
+def _small_matmul(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
+    """``a @ b`` for tiny (…, 3, 3) @ (…, 3, k) matrices as a broadcast sum.
+
+    Elementwise arithmetic keeps full float32 precision even when the caller allowed
+    TF32 matmuls (``torch.set_float32_matmul_precision``), which would cost cameras
+    and pixel coordinates ~1e-3 relative accuracy.
+    """
+    return (a[..., :, :, None] * b[..., None, :, :]).sum(-2)
 
 
 def _reencode_orientation(warped: torch.Tensor, lin: torch.Tensor) -> torch.Tensor:
@@ -199,7 +202,9 @@ class BatchAugment(torch.nn.Module):
       warped pixels.
 
     ``A`` is returned as ``batch["image_transform"]`` (B, 3, 3), the identity for
-    samples that were not transformed (those are returned bit-for-bit unchanged).
+    samples that were not transformed (those are returned bit-for-bit unchanged); an
+    ``"image_transform"`` already in the batch is replaced (``P`` already holds any
+    earlier crop or resize).
     Note that a flip gives ``A`` a negative determinant: ``A @ P`` is then a mirrored
     (left-handed) camera, so ``hflip`` is only meant for purely 2D modules.
 
@@ -310,8 +315,7 @@ class BatchAugment(torch.nn.Module):
         unknown = sorted(set(options) - known)
         if unknown:
             raise ConfigError(
-                f"{_key(key_prefix, str(unknown[0]))} is not an augmentation option "
-                f"(known: {', '.join(sorted(known))})"
+                f"{_key(key_prefix, str(unknown[0]))} is not an augmentation option (known: {', '.join(sorted(known))})"
             )
         return cls(**options, key_prefix=key_prefix)
 
@@ -364,8 +368,11 @@ class BatchAugment(torch.nn.Module):
         if not images:
             raise ValueError(f"BatchAugment: the batch has none of the image keys {IMAGE_KEYS}")
         for key in IMAGE_KEYS:
-            if key in batch and (batch[key].ndim != 4 or batch[key].shape[0] != images[0].shape[0]
-                                 or batch[key].shape[-2:] != images[0].shape[-2:]):  # fmt: skip
+            if key in batch and (
+                batch[key].ndim != 4
+                or batch[key].shape[0] != images[0].shape[0]
+                or batch[key].shape[-2:] != images[0].shape[-2:]
+            ):
                 raise ValueError(
                     f"BatchAugment: batch[{key!r}] must be (B, C, H, W) like the other images, "
                     f"got {tuple(batch[key].shape)}"
@@ -422,26 +429,27 @@ class BatchAugment(torch.nn.Module):
 
         zero_padded = [key for key in ("orientation", "mask", "density") if key in out]
         if zero_padded:
-            warped = dict(zip(zero_padded, _warp([select(out[key]) for key in zero_padded], A_sub, "zeros"),
-                              strict=True))  # fmt: skip
+            warped = dict(
+                zip(zero_padded, _warp([select(out[key]) for key in zero_padded], A_sub, "zeros"), strict=True)
+            )
             if "orientation" in warped:
                 put("orientation", _reencode_orientation(warped["orientation"], lin))
             if "mask" in warped:
                 put("mask", (warped["mask"] >= 0.5).to(warped["mask"].dtype))
             if "density" in warped:
-                det = torch.linalg.det(lin.double()).abs().to(warped["density"].dtype)
-                put("density", warped["density"] / det[:, None, None, None])
+                det = (lin[:, 0, 0] * lin[:, 1, 1] - lin[:, 0, 1] * lin[:, 1, 0]).abs()
+                put("density", warped["density"] / det.to(warped["density"].dtype)[:, None, None, None])
         if "photo" in out:
             put("photo", _warp([select(out["photo"])], A_sub, self.photo_padding)[0])
 
         keep = applied.to(device)
         if "P" in out:
             P = out["P"]
-            out["P"] = torch.where(keep[:, None, None], A.to(P.dtype) @ P, P)
+            out["P"] = torch.where(keep[:, None, None], _small_matmul(A.to(P.dtype), P), P)
         if "roots2d" in out:
             roots = out["roots2d"]
             A_r = A.to(roots.dtype)
-            uv = roots[..., :2] @ A_r[:, :2, :2].transpose(-1, -2) + A_r[:, None, :2, 2]
+            uv = (roots[..., None, :2] * A_r[:, None, :2, :2]).sum(-1) + A_r[:, None, :2, 2]
             moved = keep[:, None, None]
             if "root_valid" in out:
                 moved = moved & out["root_valid"].to(device=device, dtype=torch.bool)[..., None]

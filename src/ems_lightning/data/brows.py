@@ -38,6 +38,8 @@ from .lengths import length_quantile
 # Weights of the length quantile's normal score: style, region, noise (squares sum to 1).
 _W_STYLE, _W_REGION = np.sqrt(0.30), np.sqrt(0.20)
 _W_NOISE = np.sqrt(1.0 - _W_STYLE**2 - _W_REGION**2)
+CLEARANCE_RAMP = 0.02
+"""Arc length over which the minimum height above the skin ramps from 0 to ``min_clearance``."""
 
 
 @dataclass
@@ -123,9 +125,9 @@ def sample_identity_style(rng: np.random.Generator, mean_fibers: float, between_
         y_head=EYE_Y + rng.uniform(0.17, 0.22),
         lift=rng.uniform(0.02, 0.07),
         tail_drop=rng.uniform(0.02, 0.08),
-        h_head=rng.uniform(0.08, 0.12) * ts,
-        h_body=rng.uniform(0.065, 0.095) * ts,
-        h_tail=rng.uniform(0.015, 0.03) * ts,
+        h_head=rng.uniform(0.11, 0.16) * ts,
+        h_body=rng.uniform(0.09, 0.13) * ts,
+        h_tail=rng.uniform(0.02, 0.04) * ts,
     )
     e_lo = rng.uniform(5.0, 9.0)
     between = int(rng.integers(8, 40)) if rng.random() < between_brows_prob else 0
@@ -135,7 +137,7 @@ def sample_identity_style(rng: np.random.Generator, mean_fibers: float, between_
         thickness_scale=ts,
         elevation_range=(e_lo, min(20.0, e_lo + rng.uniform(6.0, 11.0))),
         between_brows=between,
-        fiber_darkness=float(rng.uniform(0.15, 0.55)),
+        fiber_darkness=float(rng.uniform(0.25, 0.6)),
         shape=shape,
     )
 
@@ -232,8 +234,11 @@ def _grow_curves(
         prev = points[:, j]
         cand = prev + step * direction[:, j]
         _, nrm, height = samples.closest(cand)
-        low = height < clearance
-        cand[low] += (clearance - height[low])[:, None] * nrm[low]
+        # the required height ramps up over the first CLEARANCE_RAMP of arc length, so a
+        # fiber leaves its root at its own elevation instead of being kicked upward
+        need = clearance * np.minimum(1.0, (j + 1) * step[:, 0] / CLEARANCE_RAMP)
+        low = height < need
+        cand[low] += (need[low] - height[low])[:, None] * nrm[low]
         delta = cand - prev
         points[:, j + 1] = prev + step * delta / np.linalg.norm(delta, axis=1, keepdims=True)
     return points
@@ -309,7 +314,7 @@ def generate_eyebrow(
     curves = _grow_curves(
         rng, roots, normals, lateral_sign, angles, lengths, style.elevation_range, samples, min_clearance
     )
-    curves = keep_above_skin(curves, samples, 0.5 * min_clearance)
+    curves = keep_above_skin(curves, samples, 0.1 * min_clearance)
     fibers = resample_arclength(curves).astype(np.float32)
     return fibers, {"side": side, "t": t.astype(np.float32), "w": w.astype(np.float32)}
 

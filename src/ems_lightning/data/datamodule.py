@@ -93,6 +93,7 @@ class EyebrowDataModule(pl.LightningDataModule):
         self.gabor_cfg = {"name": "gabor", "params": {}, **(gabor or {})}
         self.generation_workers = int(generation_workers)
         self._augment: torch.nn.Module | None = None
+        _ = self.augment  # validate data.augment now, not at the first batch
         self._orientation_filter: torch.nn.Module | None = None
         self.datasets: dict[str, EyebrowViews] = {}
 
@@ -177,10 +178,7 @@ class EyebrowDataModule(pl.LightningDataModule):
         if self._augment is None:
             from .augment import BatchAugment
 
-            try:
-                self._augment = BatchAugment(**self.augment_kwargs, key_prefix="data.augment")
-            except TypeError as err:
-                raise ConfigError(f"data.augment: {err}") from None
+            self._augment = BatchAugment.from_config(self.augment_kwargs, key_prefix="data.augment")
         return self._augment
 
     def orientation_from_photo(self, batch: dict) -> dict:

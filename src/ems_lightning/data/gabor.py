@@ -22,18 +22,27 @@ pass's confidence for the refinement passes):
    bright ridge of direction θ_i (dark fibres become bright ridges through ``invert``).
 2. θ = θ_{i*} with ``i* = argmax_i F_i``, optionally refined to sub-bin precision by fitting a
    parabola through the three responses around the peak (circularly in i).
-3. Confidence (Paris et al. 2004, also used by Luo et al. 2012): the root-mean-square of the
-   response drop from the peak, weighted by the angular distance from the peak::
+3. Confidence, the Paris et al. (2004) measure also used by Luo et al. (2012): the root-mean-square
+   deviation of the responses from the peak, weighted by how far each kernel's angle is from θ::
 
-       w = sqrt( (1/N) Σ_i d(θ_i, θ)² · (F_i − F_{i*})² )
+       w = sqrt( (1/N) Σ_i sin²(θ_i − θ) · (F⁺_i − F⁺_max)² ),    F⁺ = max(F, 0)
 
-   with ``d`` the undirected angular distance in radians (in [0, π/2]). It is large when the
-   response is sharply peaked *and* strong, zero on flat regions, and homogeneous of degree one in
-   the image contrast (so repeated passes neither blow up nor vanish).
+   Paris et al. weight by the squared angular distance d(θ_i, θ)²; sin² is the same to second
+   order, is π-periodic and smooth, and lets the sum be accumulated from three channel moments
+   (weights 1, cos 2θ_i, sin 2θ_i) instead of an N-channel distance tensor. The responses are
+   half-wave rectified first: the kernels detect bright ridges, and a negative response means
+   "no ridge here". Without rectification the flanks of a fibre (where the aligned kernel's
+   negative side lobes respond) get as much confidence as its centre, and the refinement passes
+   below turn every fibre into a triple ridge. ``w`` is zero where no kernel responds positively,
+   large where the response is strong *and* sharply peaked in angle, and scales linearly with
+   the image contrast (so the orientation of later passes does not depend on the absolute scale).
 
 Refinement pass k (Chai et al. 2012) runs the same bank on the confidence map of pass k−1 (no
 inversion: confidence ridges are already bright) and yields a new orientation and confidence; the
-result of the last pass is returned.
+result of the last pass is returned. Each pass narrows the confidence ridges, which sharpens and
+connects fibres of the design width (about 1-2 px for the defaults) and suppresses noise between
+them; on fibres much wider than λ/2 the narrowed ridge leaves the fibre's edge pixels with oblique
+orientations, so use a larger ``wavelength`` (or fewer passes) for images with thick strands.
 """
 
 from __future__ import annotations
@@ -57,6 +66,18 @@ __all__ = [
     "gabor_bank",
     "opencv_gabor_orientation",
 ]
+
+# Defaults, chosen by the median angular error against the rendered orientation on fiber pixels
+# of the synthetic photos at the default 384x160 resolution (tools/bench_gabor.py --accuracy):
+# sub-pixel fibres crossing in a herringbone need a short, narrow kernel (σ_u = 1, σ_v = 2.5,
+# λ = 3 px), phase-invariant quadrature energy instead of the even response alone, and
+# coherence refinement (confidence-weighted double-angle smoothing, σ = 0.6 px per pass); the
+# literal Chai et al. refinement (re-filtering the confidence map) stays available as
+# ``refine="confidence"`` and, like the even-only bank, is measurably worse on these images.
+DEFAULT_NUM_ORIENTATIONS = 32
+DEFAULT_SIGMA_U = 1.0
+DEFAULT_SIGMA_V = 2.5
+DEFAULT_WAVELENGTH = 3.0
 
 # Smallest value under the square root of the confidence (keeps sqrt's gradient finite).
 _CONF_FLOOR = 1e-20
@@ -85,15 +106,16 @@ def bank_angles(num_orientations: int) -> np.ndarray:
 
 
 def gabor_bank(
-    num_orientations: int = 32,
-    sigma_u: float = 1.8,
-    sigma_v: float = 3.6,
-    wavelength: float = 4.0,
+    num_orientations: int = DEFAULT_NUM_ORIENTATIONS,
+    sigma_u: float = DEFAULT_SIGMA_U,
+    sigma_v: float = DEFAULT_SIGMA_V,
+    wavelength: float = DEFAULT_WAVELENGTH,
     size: int | None = None,
     dtype: torch.dtype = torch.float32,
     device: torch.device | str | None = None,
+    phase: str = "even",
 ) -> torch.Tensor:
-    """Build a bank of real (even, cosine-phase) Gabor kernels tuned to thin bright lines.
+    """Build a bank of real Gabor kernels tuned to thin bright lines (even = cosine phase, odd = sine).
 
     In the kernel's own frame, ``b`` runs *across* the line and ``a`` *along* it; for kernel ``i``
     with line direction ``θ_i = i·π/N`` (from +u toward +v, v down) a pixel offset (u, v) maps to
@@ -102,8 +124,10 @@ def gabor_bank(
         K_i(u, v) = exp(−b²/(2σ_u²) − a²/(2σ_v²)) · cos(2π b / λ)
 
     then made zero-mean by subtracting a multiple of its envelope (so the DC removal stays
-    inside the window) and scaled so that its positive coefficients sum to 1 (the negative ones
-    then sum to −1; a response to an image in [0, 1] lies in [−1, 1]).
+    inside the window) and scaled to unit L2 norm. Unit energy matters: with λ near the 2-px
+    Nyquist limit, point-sampled kernels at 0°/90° have visibly different coefficient sums than
+    oblique ones, and normalising the positive sum instead biases the argmax toward the axes by
+    up to 5°; equal-energy kernels respond equally to white noise and to lines of their own angle.
 
     Args:
         num_orientations: N, the number of directions sampled uniformly in [0, π).
@@ -114,6 +138,8 @@ def gabor_bank(
         size: odd kernel side; ``None`` picks :func:`default_kernel_size`.
         dtype: dtype of the result.
         device: device of the result.
+        phase: ``"even"`` (cos carrier, line detector) or ``"odd"`` (sin carrier, its quadrature
+            partner, for phase-invariant energy).
 
     Returns:
         Tensor ``(N, 1, k, k)``; ``[i, 0, r, c]`` is the weight at offset (u, v) = (c − k//2, r − k//2).
@@ -124,9 +150,7 @@ def gabor_bank(
     if num_orientations < 1:
         raise ConfigError(f"gabor: num_orientations must be >= 1, got {num_orientations}")
     if min(sigma_u, sigma_v, wavelength) <= 0:
-        raise ConfigError(
-            f"gabor: sigma_u, sigma_v and wavelength must be > 0, got {sigma_u}, {sigma_v}, {wavelength}"
-        )
+        raise ConfigError(f"gabor: sigma_u, sigma_v and wavelength must be > 0, got {sigma_u}, {sigma_v}, {wavelength}")
     if size is None:
         size = default_kernel_size(sigma_u, sigma_v)
     if size < 3 or size % 2 != 1:
@@ -139,7 +163,10 @@ def gabor_bank(
     along = u * cos_t + v * sin_t
     across = -u * sin_t + v * cos_t
     envelope = torch.exp(-0.5 * (across / sigma_u) ** 2 - 0.5 * (along / sigma_v) ** 2)
-    kernel = envelope * torch.cos((2.0 * math.pi / wavelength) * across)
+    if phase not in ("even", "odd"):
+        raise ConfigError(f"gabor: phase must be 'even' or 'odd', got {phase!r}")
+    carrier = torch.cos if phase == "even" else torch.sin
+    kernel = envelope * carrier((2.0 * math.pi / wavelength) * across)
     dc = kernel.sum(dim=(1, 2), keepdim=True) / envelope.sum(dim=(1, 2), keepdim=True)
     kernel = kernel - dc * envelope
     kernel = kernel / kernel.square().sum(dim=(1, 2), keepdim=True).sqrt()
@@ -194,6 +221,11 @@ def angular_error_deg(theta_a, theta_b):
     return np.degrees(_undirected_distance(a, b, np))
 
 
+REFINE_MODES = ("confidence", "coherence")
+"""Refinement passes: re-filter the confidence map (Chai et al. 2012, literal) or smooth the
+double-angle field weighted by confidence (coherence smoothing)."""
+
+
 def _moment_weights(n: int) -> np.ndarray:
     """``(3, N)`` float64 rows ``1, cos 2θ_i, sin 2θ_i`` used to accumulate the confidence."""
     two = 2.0 * bank_angles(n)
@@ -225,11 +257,12 @@ def _peak_orientation_torch(
         delta = torch.where(ok, 0.5 * (prev - nxt) / torch.where(ok, curv, -torch.ones_like(curv)), 0.0)
         pos = pos + delta.clamp(-0.5, 0.5)
     theta = torch.remainder(pos * step, math.pi)
+    theta = torch.where(theta >= math.pi, theta - math.pi, theta)  # float rounding can give exactly π
     if rectify:
         response, peak = torch.relu(response), torch.relu(peak)
-    drop_sq = (response - peak).square()
+    drop = response - peak
     weights = torch.as_tensor(_moment_weights(n), dtype=response.dtype, device=response.device)
-    moments = F.conv2d(drop_sq, weights.view(3, n, 1, 1))  # (B, 3, H, W)
+    moments = torch.einsum("kn,bnhw->bkhw", weights, drop * drop)  # (B, 3, H, W)
     two = 2.0 * theta
     var = moments[:, :1] - torch.cos(two) * moments[:, 1:2] - torch.sin(two) * moments[:, 2:3]
     confidence = (var * (0.5 / n)).clamp_min(_CONF_FLOOR).sqrt()
@@ -254,6 +287,7 @@ def _peak_orientation_numpy(
         delta = np.where(ok, dtype(0.5) * (prev - nxt) / np.where(ok, curv, dtype(-1.0)), dtype(0.0))
         pos = pos + np.clip(delta, -0.5, 0.5).astype(response.dtype)
     theta = np.remainder(pos * step, dtype(math.pi))
+    theta = np.where(theta >= dtype(math.pi), theta - dtype(math.pi), theta)
     if rectify:
         response, peak = np.maximum(response, 0), np.maximum(peak, 0)
     drop_sq = np.square(response - peak)
@@ -279,6 +313,9 @@ class GaborOrientationFilter(torch.nn.Module):
         interpolate: parabolic sub-bin refinement of the argmax angle (makes θ a smooth function
             of the responses away from bin switches).
 
+    The module has no learnable parameters; the bank is a non-persistent buffer, so ``.to()``
+    moves it and ``state_dict()`` stays empty.
+
     Example:
         >>> filt = GaborOrientationFilter()
         >>> field = filt(torch.rand(2, 1, 64, 48))
@@ -290,16 +327,26 @@ class GaborOrientationFilter(torch.nn.Module):
 
     def __init__(
         self,
-        num_orientations: int = 32,
-        sigma_u: float = 1.8,
-        sigma_v: float = 3.6,
-        wavelength: float = 4.0,
+        num_orientations: int = DEFAULT_NUM_ORIENTATIONS,
+        sigma_u: float = DEFAULT_SIGMA_U,
+        sigma_v: float = DEFAULT_SIGMA_V,
+        wavelength: float = DEFAULT_WAVELENGTH,
         size: int | None = None,
         refine_passes: int = 3,
         invert: bool = True,
         interpolate: bool = True,
+        quadrature: bool = True,
+        refine: str = "coherence",
+        refine_sigma: float = 0.7,
     ) -> None:
         super().__init__()
+        if refine not in REFINE_MODES:
+            raise ConfigError(f"gabor: refine must be one of {list(REFINE_MODES)}, got {refine!r}")
+        if refine_sigma <= 0:
+            raise ConfigError(f"gabor: refine_sigma must be > 0, got {refine_sigma}")
+        self.quadrature = bool(quadrature)
+        self.refine = refine
+        self.refine_sigma = float(refine_sigma)
         if refine_passes < 0:
             raise ConfigError(f"gabor: refine_passes must be >= 0, got {refine_passes}")
         self.num_orientations = int(num_orientations)
@@ -308,6 +355,8 @@ class GaborOrientationFilter(torch.nn.Module):
         self.interpolate = bool(interpolate)
         bank = gabor_bank(num_orientations, sigma_u, sigma_v, wavelength, size)
         self.register_buffer("bank", bank, persistent=False)
+        odd = gabor_bank(num_orientations, sigma_u, sigma_v, wavelength, size, phase="odd") if quadrature else None
+        self.register_buffer("bank_odd", odd, persistent=False)
 
     @property
     def kernel_size(self) -> int:
@@ -318,11 +367,13 @@ class GaborOrientationFilter(torch.nn.Module):
         bank = self.bank.to(dtype=image.dtype, device=image.device)
         half = self.kernel_size // 2
         if min(image.shape[-2:]) <= half:
-            raise ValueError(
-                f"gabor: image {tuple(image.shape[-2:])} is too small for a {self.kernel_size}px kernel"
-            )
+            raise ValueError(f"gabor: image {tuple(image.shape[-2:])} is too small for a {self.kernel_size}px kernel")
         padded = F.pad(image, (half, half, half, half), mode="reflect")
-        return F.conv2d(padded, bank)
+        if self.bank_odd is None:
+            return F.conv2d(padded, bank)
+        both = F.conv2d(padded, torch.cat([bank, self.bank_odd.to(bank)], 0))
+        even, odd = both.split(bank.shape[0], dim=1)
+        return (even.square() + odd.square() + _CONF_FLOOR).sqrt()  # phase-invariant local energy
 
     def single_pass(self, image: torch.Tensor) -> OrientationField:
         """One filtering pass on ``image (B, 1, H, W)`` (no inversion) -> :class:`OrientationField`."""
@@ -345,14 +396,33 @@ class GaborOrientationFilter(torch.nn.Module):
             raise ValueError(f"gabor: expected a floating-point image, got {gray.dtype}")
         field = self.single_pass(1.0 - gray if self.invert else gray)
         for _ in range(self.refine_passes):
-            field = self.single_pass(field.confidence)
+            if self.refine == "confidence":
+                field = self.single_pass(field.confidence)
+            else:
+                field = smooth_orientation(field, self.refine_sigma)
         return field
 
     def extra_repr(self) -> str:
         return (
             f"num_orientations={self.num_orientations}, kernel_size={self.kernel_size}, "
-            f"refine_passes={self.refine_passes}, invert={self.invert}, interpolate={self.interpolate}"
+            f"refine_passes={self.refine_passes}, invert={self.invert}, interpolate={self.interpolate}, "
+            f"quadrature={self.quadrature}, refine={self.refine!r}, refine_sigma={self.refine_sigma}"
         )
+
+
+def smooth_orientation(field: OrientationField, sigma: float) -> OrientationField:
+    """Confidence-weighted Gaussian smoothing of the double-angle field (``sigma`` in pixels).
+
+    θ' = ½·atan2(G∗(w·sin 2θ), G∗(w·cos 2θ)) with w the confidence; the new confidence is the
+    length of the smoothed vector (coherent neighbourhoods keep it, conflicting ones lose it).
+    """
+    import kornia
+
+    k = 2 * int(math.ceil(3 * sigma)) + 1
+    vec = field.double_angle() * field.confidence
+    vec = kornia.filters.gaussian_blur2d(vec, (k, k), (sigma, sigma), border_type="reflect")
+    theta = torch.remainder(0.5 * torch.atan2(vec[:, 1:2], vec[:, 0:1]), math.pi)
+    return OrientationField(theta, vec.norm(dim=1, keepdim=True))
 
 
 def opencv_gabor_orientation(
@@ -361,6 +431,9 @@ def opencv_gabor_orientation(
     refine_passes: int = 3,
     invert: bool = True,
     interpolate: bool = True,
+    bank_odd: np.ndarray | None = None,
+    refine: str = "confidence",
+    refine_sigma: float = 0.7,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Reference implementation of :class:`GaborOrientationFilter` with ``cv2.filter2D``.
 
@@ -370,12 +443,18 @@ def opencv_gabor_orientation(
         refine_passes: passes run on the previous confidence map.
         invert: filter ``1 − gray`` in the first pass.
         interpolate: parabolic sub-bin refinement of the peak angle.
+        bank_odd: ``(N, k, k)`` odd partners for quadrature energy (``quadrature=True``), or None.
+        refine: ``"confidence"`` (re-filter the confidence map) or ``"coherence"`` (confidence-weighted
+            smoothing of the double angle, see :func:`smooth_orientation`), as in the torch module.
+        refine_sigma: the coherence smoothing's σ in pixels.
 
     Returns:
         ``(theta, confidence)``, each ``(H, W)`` float32; θ in [0, π).
     """
     import cv2
 
+    if refine_passes < 0:
+        raise ValueError(f"opencv_gabor_orientation: refine_passes must be >= 0, got {refine_passes}")
     if gray.ndim != 2:
         raise ValueError(f"opencv_gabor_orientation: expected gray of shape (H, W), got {gray.shape}")
     kernels = [np.ascontiguousarray(k, dtype=np.float32) for k in np.asarray(bank)]
@@ -383,10 +462,25 @@ def opencv_gabor_orientation(
     if invert:
         image = np.float32(1.0) - image
     theta = confidence = None
-    for _ in range(refine_passes + 1):
-        response = np.stack(
-            [cv2.filter2D(image, cv2.CV_32F, k, borderType=cv2.BORDER_REFLECT_101) for k in kernels]
-        )
-        theta, confidence = _peak_orientation_numpy(response, interpolate)
-        image = confidence
+    odd = None if bank_odd is None else [np.ascontiguousarray(k, dtype=np.float32) for k in np.asarray(bank_odd)]
+
+    def filt(img, ks):
+        return np.stack([cv2.filter2D(img, cv2.CV_32F, k, borderType=cv2.BORDER_REFLECT_101) for k in ks])
+
+    def one_pass(img):
+        response = filt(img, kernels)
+        if odd is not None:
+            response = np.sqrt(np.square(response) + np.square(filt(img, odd)) + np.float32(_CONF_FLOOR))
+        return _peak_orientation_numpy(response, interpolate)
+
+    theta, confidence = one_pass(image)
+    for _ in range(refine_passes):
+        if refine == "confidence":
+            theta, confidence = one_pass(confidence)
+            continue
+        k = 2 * int(math.ceil(3 * refine_sigma)) + 1
+        c = cv2.GaussianBlur(np.cos(2 * theta) * confidence, (k, k), refine_sigma, borderType=cv2.BORDER_REFLECT_101)
+        s = cv2.GaussianBlur(np.sin(2 * theta) * confidence, (k, k), refine_sigma, borderType=cv2.BORDER_REFLECT_101)
+        theta = np.remainder(0.5 * np.arctan2(s, c), np.pi).astype(np.float32)
+        confidence = np.sqrt(c * c + s * s).astype(np.float32)
     return theta, confidence

@@ -113,6 +113,8 @@ def generate_identity(cfg: SynthConfig, identity: int, split: str) -> list[Gener
         roots = model_fibers[:, 0].astype(np.float64)
         _, root_normals, _ = samples.closest(roots)
         center = roots.mean(0)
+        seg = np.diff(model_fibers.astype(np.float64), axis=1)
+        tangents = seg / np.maximum(np.linalg.norm(seg, axis=-1, keepdims=True), 1e-12)
         for k, cam in enumerate(_view_cameras(rng, cfg, center)):
             raster = rasterize_fibers(model_fibers.astype(np.float64), cam)
             if not raster.mask.any():
@@ -126,7 +128,7 @@ def generate_identity(cfg: SynthConfig, identity: int, split: str) -> list[Gener
                 GeneratedFile(f"{vdir}/mask.png", png_bytes(raster.mask.astype(np.uint8) * 255)),
                 GeneratedFile(
                     f"{vdir}/photo.png",
-                    png_bytes(render_photo(rng, cam, raster, *skin, style.fiber_darkness, width_px)),
+                    png_bytes(render_photo(rng, cam, raster, *skin, style.fiber_darkness, width_px, tangents)),
                 ),
                 GeneratedFile(f"{vdir}/roots2d.npy", npy_bytes(project_roots(roots, root_normals, cam, raster))),
             ]

@@ -35,6 +35,7 @@ def render_photo(
     skin_normals: np.ndarray,
     fiber_darkness: float,
     fiber_width_px: float,
+    fiber_tangents: np.ndarray,
 ) -> np.ndarray:
     """A grey photo (H, W) uint8 of the view.
 
@@ -44,6 +45,7 @@ def render_photo(
         skin_points, skin_normals: (M, 3) head vertices and unit normals for the shading.
         fiber_darkness: fiber tone as a fraction of the local skin tone (lower = darker).
         fiber_width_px: fiber width in pixels (sets the coverage of each sample).
+        fiber_tangents: (n, T-1, 3) unit 3D direction of every fiber segment (for the shading).
     """
     h, w = camera.height, camera.width
     tone = rng.uniform(0.45, 0.85)
@@ -64,10 +66,23 @@ def render_photo(
     low = cv2.GaussianBlur(rng.standard_normal((h, w)), (0, 0), max(2.0, w / 48.0))
     high = cv2.GaussianBlur(rng.standard_normal((h, w)), (0, 0), 0.7)
     skin_img *= 1.0 + 0.05 * low / max(low.std(), 1e-6) + 0.025 * high / max(high.std(), 1e-6)
-    # fibers: coverage from the samples (width × length of each), composited darker
+    # fibers: each has its own tone (lighter toward the tip, Kajiya-Kay-like brightness from
+    # its 3D direction against the light); a pixel shows the tone of the fiber nearest the
+    # camera, with sub-pixel coverage from the samples (width x length of each)
+    n_fibers = int(raster.samples_fiber.max()) + 1 if len(raster.samples_fiber) else 0
+    base = fiber_darkness * rng.uniform(0.4, 1.6, n_fibers)
+    sin_tl = np.sqrt(np.clip(1.0 - (fiber_tangents @ light) ** 2, 0.0, 1.0))  # (n, T-1)
+    seg = raster.samples_segment
+    tone = base[raster.samples_fiber] * (0.25 + 1.1 * sin_tl[raster.samples_fiber, seg])
+    tone = tone * (1.0 + 0.5 * seg / max(int(seg.max()), 1))
+    tone = np.clip(tone, 0.0, 1.0)
     cover = _splat(raster.samples_uv, raster.samples_step * fiber_width_px, h, w)
-    alpha = 1.0 - np.exp(-1.6 * cover)
-    photo = skin_img * (1.0 - alpha * (1.0 - fiber_darkness))
-    photo = cv2.GaussianBlur(photo, (0, 0), rng.uniform(0.35, 0.8))
-    photo += rng.normal(0.0, rng.uniform(0.004, 0.018), photo.shape)
+    alpha = 1.0 - np.exp(-2.0 * cover)
+    weight = _splat(raster.samples_uv, raster.samples_step, h, w)
+    tone_mean = _splat(raster.samples_uv, raster.samples_step * tone, h, w) / np.maximum(weight, 1e-9)
+    nearest = raster.nearest_sample.reshape(h, w)
+    tone_px = np.where(nearest >= 0, tone[np.maximum(nearest, 0)], tone_mean)
+    photo = skin_img * (1.0 - alpha) + skin_img * tone_px * alpha
+    photo = cv2.GaussianBlur(photo, (0, 0), rng.uniform(0.25, 0.5))
+    photo += rng.normal(0.0, rng.uniform(0.003, 0.012), photo.shape)
     return np.clip(np.rint(photo * 255.0), 0, 255).astype(np.uint8)

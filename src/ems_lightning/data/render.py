@@ -26,9 +26,11 @@ class FiberRaster:
         nearest_depth: (H·W,) depth of the nearest sample (inf where empty).
         nearest_fiber: (H·W,) fiber index of that sample (−1 where empty).
         other_depth: (H·W,) depth of the nearest sample of any *other* fiber (inf where none).
+        nearest_sample: (H·W,) index (into ``samples_*``) of the nearest sample (−1 where empty).
         samples_uv: (S, 2) all samples' pixel positions, for the photo's splatting.
         samples_step: (S,) pixel length each sample stands for.
         samples_fiber: (S,) fiber index of each sample.
+        samples_segment: (S,) segment index (0 = at the root) of each sample.
     """
 
     mask: np.ndarray
@@ -36,9 +38,11 @@ class FiberRaster:
     nearest_depth: np.ndarray
     nearest_fiber: np.ndarray
     other_depth: np.ndarray
+    nearest_sample: np.ndarray
     samples_uv: np.ndarray
     samples_step: np.ndarray
     samples_fiber: np.ndarray
+    samples_segment: np.ndarray
 
 
 def _first_per_pixel(pix: np.ndarray, depth: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -66,6 +70,7 @@ def rasterize_fibers(fibers: np.ndarray, camera: Camera, spacing_px: float = 0.4
     theta_seg = np.mod(np.arctan2(d[..., 1], d[..., 0]), np.pi)  # (n, T-1)
     theta = np.broadcast_to(theta_seg[:, :, None], dep.shape).reshape(-1)
     fiber = np.broadcast_to(np.arange(n)[:, None, None], dep.shape).reshape(-1)
+    segment = np.broadcast_to(np.arange(t - 1)[None, :, None], dep.shape).reshape(-1)
     step = np.broadcast_to((seg_len / k)[:, :, None], dep.shape).reshape(-1)
     pts = pts.reshape(-1, 2)
     dep = dep.reshape(-1)
@@ -74,6 +79,7 @@ def rasterize_fibers(fibers: np.ndarray, camera: Camera, spacing_px: float = 0.4
     inside = (col >= 0) & (col < w) & (row >= 0) & (row < h) & (dep > 0)
     pix = row[inside] * w + col[inside]
     dep_in, theta_in, fiber_in = dep[inside], theta[inside], fiber[inside]
+    sample_in = np.nonzero(inside)[0]
 
     nearest_depth = np.full(h * w, np.inf)
     nearest_fiber = np.full(h * w, -1, dtype=np.int64)
@@ -82,6 +88,8 @@ def rasterize_fibers(fibers: np.ndarray, camera: Camera, spacing_px: float = 0.4
     nearest_depth[pixels] = dep_in[sel]
     nearest_fiber[pixels] = fiber_in[sel]
     theta_img[pixels] = theta_in[sel]
+    nearest_sample = np.full(h * w, -1, dtype=np.int64)
+    nearest_sample[pixels] = sample_in[sel]
 
     other_depth = np.full(h * w, np.inf)
     others = fiber_in != nearest_fiber[pix]
@@ -96,9 +104,11 @@ def rasterize_fibers(fibers: np.ndarray, camera: Camera, spacing_px: float = 0.4
         nearest_depth=nearest_depth,
         nearest_fiber=nearest_fiber,
         other_depth=other_depth,
+        nearest_sample=nearest_sample,
         samples_uv=pts,
         samples_step=step,
         samples_fiber=fiber,
+        samples_segment=segment,
     )
 
 

@@ -41,7 +41,7 @@ class SynthConfig:
     """Mean fibers per model (the paper: 389,447 over 400 models)."""
     between_brows_prob: float = 0.35
     head_samples: int = 50_000
-    min_clearance: float = 0.0012
+    min_clearance: float = 0.0008
     """Lowest height of a non-root fiber point above the skin."""
     fiber_width_px: float = 0.6
     """Fiber width in the photo at 384 px image width (scaled with the width)."""

@@ -116,13 +116,16 @@ def resample_arclength(points, counts=None, num: int = NUM_FIBER_POINTS):
     seg = (work[:, 1:] - work[:, :-1]).norm(dim=-1)  # (n, T-1)
     if counts is not None:
         cnt, _ = _as_tensor(counts)
-        seg = seg * _valid_mask(t, cnt.to(work.device))[:, 1:]
+        cnt = cnt.to(work.device).long()
+        seg = seg * _valid_mask(t, cnt)[:, 1:]
+    else:
+        cnt = torch.full((n,), t, dtype=torch.long, device=work.device)
     cum = torch.cat([seg.new_zeros(n, 1), seg.cumsum(-1)], dim=1)  # (n, T)
     total = cum[:, -1:]
     targets = torch.linspace(0.0, 1.0, num, dtype=work.dtype, device=work.device)[None] * total
     # index of the segment that contains each target arc length
     idx = torch.searchsorted(cum.contiguous(), targets.contiguous(), right=True) - 1
-    idx = idx.clamp(0, max(t - 2, 0))
+    idx = torch.minimum(idx.clamp(min=0), (cnt - 2).clamp(min=0)[:, None])  # stay on valid segments
     if t == 1:
         out = work.expand(n, num, 3).clone()
     else:

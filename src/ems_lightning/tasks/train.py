@@ -18,9 +18,11 @@ from ..utils.atomic import write_json_atomic
 
 
 def validate_train(cfg) -> None:
-    from ..data.synth_config import SynthConfig
+    from ..data.datamodule import EyebrowDataModule
 
-    SynthConfig.from_cfg(cfg.data, prefix="data")
+    EyebrowDataModule.from_config(cfg.data)  # checks every data.* value, augmentation included
+    load_config_plugins(cfg.get("plugins"))
+    MODULES.get(cfg.module.name)
     if not isinstance(cfg.seed, int) or cfg.seed < 0:
         raise ConfigError(f"seed must be a non-negative integer, got {cfg.seed!r}")
     for key in ("max_epochs",):
@@ -33,7 +35,8 @@ def build_module(cfg):
     from omegaconf import OmegaConf
 
     cls = MODULES.get(cfg.module.name)
-    params = OmegaConf.to_container(cfg.module.get("params") or {}, resolve=True)
+    params = cfg.module.get("params")
+    params = OmegaConf.to_container(params, resolve=True) if params is not None else {}
     try:
         return cls(**params)
     except TypeError as err:

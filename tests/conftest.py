@@ -1,0 +1,46 @@
+"""Shared fixtures: a tiny generated dataset (once per session) and an isolated cache."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from ems_lightning.data.generate import generate_dataset
+from ems_lightning.data.synth_config import SynthConfig
+
+REPO = Path(__file__).resolve().parents[1]
+TINY = SynthConfig(seed=7, num_identities=3, val_identities=1, test_identities=1, head_samples=20_000)
+
+
+@pytest.fixture(scope="session")
+def tiny_config() -> SynthConfig:
+    return TINY
+
+
+@pytest.fixture(scope="session")
+def tiny_dataset(tmp_path_factory) -> Path:
+    """A 3-identity dataset (6 models, 18 views) at the default resolution."""
+    root = tmp_path_factory.mktemp("data") / "tiny"
+    generate_dataset(TINY, root)
+    return root
+
+
+@pytest.fixture()
+def isolated_env(tmp_path, monkeypatch) -> dict:
+    """Environment for CLI subprocesses: a private cache and working directory."""
+    env = dict(os.environ)
+    env["EMS_LIGHTNING_CACHE"] = str(tmp_path / "cache")
+    env["PYTHONPATH"] = os.pathsep.join(filter(None, [str(REPO / "src"), env.get("PYTHONPATH", "")]))
+    return env
+
+
+def run_cli(args: list[str], env: dict | None = None, cwd: Path | None = None, timeout: int = 300):
+    """Run ``python -m ems_lightning`` and return the completed process (text output)."""
+    return subprocess.run(
+        [sys.executable, "-m", "ems_lightning", *args],
+        capture_output=True, text=True, env=env, cwd=cwd, timeout=timeout,
+    )

@@ -1,0 +1,97 @@
+"""Third-party plugins: the README example, entry points, config lists, training through the CLI."""
+
+import json
+import re
+import textwrap
+from pathlib import Path
+
+from conftest import REPO, run_cli
+
+
+def _readme_block(kind: str) -> str:
+    text = (REPO / "README.md").read_text()
+    match = re.search(rf"<!-- plugin-example:{kind} -->\s*```\w+\n(.*?)```", text, re.S)
+    assert match, f"README has no plugin-example:{kind} block"
+    return match.group(1)
+
+
+def _install_plugin(tmp_path: Path, with_entry_point: bool) -> Path:
+    """Write the README's plugin package (+ installed-distribution metadata) under tmp_path/site."""
+    site = tmp_path / "site"
+    pkg = site / "my_brows"
+    pkg.mkdir(parents=True)
+    (pkg / "__init__.py").write_text(_readme_block("python"))
+    if with_entry_point:
+        dist = site / "my_brows-0.1.dist-info"
+        dist.mkdir()
+        (dist / "METADATA").write_text("Metadata-Version: 2.1\nName: my-brows\nVersion: 0.1\n")
+        (dist / "entry_points.txt").write_text("[ems_lightning.plugins]\nmy_brows = my_brows\n")
+    return site
+
+
+def _env(env: dict, site: Path) -> dict:
+    return {**env, "PYTHONPATH": f"{site}:{env['PYTHONPATH']}"}
+
+
+def test_entry_point_plugin_shows_up_with_its_origin(tmp_path, isolated_env):
+    site = _install_plugin(tmp_path, with_entry_point=True)
+    env = _env(isolated_env, site)
+    res = run_cli(["plugins", "format=json"], env=env)
+    assert res.returncode == 0, res.stderr
+    assert "tiny_density" in json.loads(res.stdout)["modules"]
+    text = run_cli(["plugins"], env=env).stdout
+    line = next(ln for ln in text.splitlines() if "tiny_density" in ln)
+    assert "my_brows" in line and "entry-point my_brows (my-brows)" in line
+
+
+def test_config_list_plugin_is_loaded(tmp_path, isolated_env):
+    site = _install_plugin(tmp_path, with_entry_point=False)
+    env = _env(isolated_env, site)
+    assert "tiny_density" not in json.loads(run_cli(["plugins", "format=json"], env=env).stdout)["modules"]
+    res = run_cli(["plugins", "format=json", "plugins=[my_brows]"], env=env)
+    assert "tiny_density" in json.loads(res.stdout)["modules"]
+
+
+def test_readme_command_trains_the_plugin_module(tmp_path, isolated_env, tiny_dataset):
+    site = _install_plugin(tmp_path, with_entry_point=False)
+    command = " ".join(_readme_block("shell").replace("\\\n", " ").split())
+    args = command.split()[3:]  # drop "python -m ems_lightning"
+    assert args[0] == "train"
+    res = run_cli([*args, f"data.root={tiny_dataset}"], env=_env(isolated_env, site), cwd=tmp_path)
+    assert res.returncode == 0, res.stderr[-3000:]
+    metrics_files = list((tmp_path / "outputs" / "train" / "runs").glob("*/metrics.json"))
+    assert len(metrics_files) == 1
+    metrics = json.loads(metrics_files[0].read_text())
+    assert "train/loss" in metrics and "val/loss" in metrics
+
+
+def test_train_writes_checkpoints_tensorboard_and_is_deterministic(tmp_path, isolated_env, tiny_dataset):
+    site = _install_plugin(tmp_path, with_entry_point=True)
+    env = _env(isolated_env, site)
+    args = ["train", "module=custom", "module.name=tiny_density", f"data.root={tiny_dataset}",
+            "trainer.max_epochs=2", "trainer.limit_train_batches=2", "trainer.limit_val_batches=1", "seed=3"]
+    runs = []
+    for _ in range(2):
+        res = run_cli(args, env=env, cwd=tmp_path)
+        assert res.returncode == 0, res.stderr[-3000:]
+    for run in sorted((tmp_path / "outputs" / "train" / "runs").iterdir()):
+        runs.append(json.loads((run / "metrics.json").read_text()))
+        assert (run / "checkpoints" / "last.ckpt").is_file()
+        assert list((run / "checkpoints").glob("best-*.ckpt"))
+        assert list((run / "tensorboard").glob("events.out.tfevents.*"))
+    assert len(runs) == 2 and runs[0] == runs[1]  # same seed and config, same metrics
+
+
+def test_ddp_relaunch_keeps_the_task(tmp_path, isolated_env, tiny_dataset):
+    site = _install_plugin(tmp_path, with_entry_point=True)
+    args = ["train", "module=custom", "module.name=tiny_density", f"data.root={tiny_dataset}", "trainer=ddp",
+            "trainer.accelerator=cpu", "trainer.devices=2", "trainer.max_epochs=1", "trainer.limit_train_batches=2",
+            "trainer.limit_val_batches=1", "logger=csv", "callbacks=none"]
+    res = run_cli(args, env=_env(isolated_env, site), cwd=tmp_path, timeout=600)
+    assert res.returncode == 0, res.stderr[-3000:]
+    assert "Initializing distributed: GLOBAL_RANK: 1, MEMBER: 2/2" in res.stderr + res.stdout
+    assert len(list((tmp_path / "outputs" / "train" / "runs").glob("*/metrics.json"))) == 1
+
+
+def test_plugin_module_variant_textwrap_is_valid_python():
+    compile(textwrap.dedent(_readme_block("python")), "README plugin", "exec")

@@ -1,0 +1,267 @@
+"""The procedural dataset: realism invariants, determinism, atomicity, splits."""
+
+import json
+
+import numpy as np
+import pytest
+import trimesh
+
+from ems_lightning.data.brows import _tangent_frames, generate_eyebrow, sample_identity_style
+from ems_lightning.data.density import density_map
+from ems_lightning.data.format import read_dataset_index, read_fibers, read_view
+from ems_lightning.data.generate import generate_dataset, identity_splits
+from ems_lightning.data.lengths import PAPER_LEVEL_SHARES, length_quantile, level_histogram, total_variation
+from ems_lightning.data.render import decode_orientation, project_roots, rasterize_fibers
+from ems_lightning.data.synth_config import SynthConfig
+from ems_lightning.errors import ConfigError, DataError
+from ems_lightning.geometry import Camera, fiber_lengths, length_levels, procedural_head, project
+from ems_lightning.geometry.head import EYE_INNER_X, EYE_WIDTH, Head
+
+
+@pytest.fixture(scope="module")
+def brow():
+    head = procedural_head()
+    samples = head.brow_samples(20_000, seed=0)
+    rng = np.random.default_rng(11)
+    style = sample_identity_style(rng, 973.6, 1.0)
+    fibers, info = generate_eyebrow(rng, head, samples, style, 0.0008)
+    return head, samples, style, fibers, info
+
+
+def test_length_quantile_reproduces_the_paper_table():
+    u = np.random.default_rng(0).random(400_000)
+    shares = level_histogram(length_levels(length_quantile(u)))
+    assert total_variation(shares) < 0.005
+    assert PAPER_LEVEL_SHARES.sum() == pytest.approx(1.0)
+
+
+def test_total_variation_hand_computed():
+    assert total_variation(np.array([0.5, 0.5]), np.array([1.0, 0.0])) == pytest.approx(0.5)
+
+
+def test_fibers_have_20_points_roots_on_the_brow_bone_and_stay_outside(brow):
+    head, _, _, fibers, _ = brow
+    assert fibers.shape[1:] == (20, 3) and fibers.dtype == np.float32
+    _, dist, _ = trimesh.proximity.closest_point(head.mesh, fibers[:, 0].astype(np.float64))
+    assert dist.max() <= 1e-3
+    body = fibers[:, 1:].reshape(-1, 3)[::3].astype(np.float64)
+    assert trimesh.proximity.signed_distance(head.mesh, body).max() < 0  # trimesh: > 0 is inside
+    seg = np.linalg.norm(np.diff(fibers, axis=1), axis=-1)
+    assert (seg.std(1) / seg.mean(1)).max() < 0.05  # arc-length resampled
+
+
+def _initial_angles(fibers, normals, side):
+    lateral_sign = np.where(side == 0, np.sign(fibers[:, 0, 0]), side).astype(np.float64)
+    lateral, up, normal = _tangent_frames(normals, lateral_sign)
+    d = fibers[:, 1] - fibers[:, 0]
+    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    in_plane = np.degrees(np.arctan2((d * up).sum(1), (d * lateral).sum(1)))
+    elevation = np.degrees(np.arcsin(np.clip((d * normal).sum(1), -1, 1)))
+    return in_plane, elevation
+
+
+def test_growth_directions_by_region(brow):
+    _, samples, style, fibers, info = brow
+    _, normals, _ = samples.closest(fibers[:, 0].astype(np.float64))
+    angle, elevation = _initial_angles(fibers.astype(np.float64), normals, info["side"])
+    t, w, side = info["t"], info["w"], info["side"]
+    brow_fibers = side != 0
+    head_region = brow_fibers & (t < 0.06)
+    lower_body = brow_fibers & (t > 0.3) & (t < 0.6) & (w < -0.2)
+    upper_body = brow_fibers & (t > 0.3) & (t < 0.6) & (w > 0.2)
+    tail = brow_fibers & (t > 0.9)
+    # medians inside the specified ranges (a step's bending and lifting blur single fibers a little)
+    assert 60 <= np.median(angle[head_region]) <= 90
+    assert 15 <= np.median(angle[lower_body]) <= 30
+    assert -25 <= np.median(angle[upper_body]) <= -10
+    assert -30 <= np.median(angle[tail]) <= -10
+    assert np.median(angle[side == 0]) > 70  # glabella fibers point up
+    lo, hi = style.elevation_range
+    assert 5 <= lo and hi <= 20
+    assert np.percentile(elevation, 5) >= 2 and np.percentile(elevation, 95) <= 21
+
+
+def test_brow_shape_arch_and_profiles(brow):
+    _, _, style, fibers, info = brow
+    shape = style.shape
+    arch_fraction = (shape.x_arch - EYE_INNER_X) / EYE_WIDTH
+    assert 0.93 <= arch_fraction <= 0.98
+    t = info["t"][info["side"] != 0]
+    hist, _ = np.histogram(t, bins=10, range=(0, 1))
+    assert hist[3:7].mean() > 1.5 * hist[0] and hist[3:7].mean() > 2 * hist[9]  # dense body, sparse ends
+    right, left = fibers[info["side"] == 1], fibers[info["side"] == -1]
+    assert abs(len(right) - len(left)) < 0.15 * len(fibers)
+    assert right[:, 0, 1].mean() == pytest.approx(left[:, 0, 1].mean(), abs=0.03)  # correlated, mild asymmetry
+
+
+def test_styles_span_short_sparse_to_long_bushy():
+    head = procedural_head()
+    samples = head.brow_samples(20_000, seed=0)
+    stats = []
+    for seed in range(12):
+        rng = np.random.default_rng(seed)
+        style = sample_identity_style(rng, 973.6, 0.35)
+        fibers, _ = generate_eyebrow(rng, head, samples, style, 0.0008)
+        stats.append((style.style, len(fibers), fiber_lengths(fibers).mean()))
+    stats = np.array(sorted(stats))
+    assert stats[-3:, 1].mean() > 1.8 * stats[:3, 1].mean()  # bushy styles have more fibers
+    assert stats[-3:, 2].mean() > stats[:3, 2].mean()  # ... and longer ones
+    assert 400 < stats[:, 1].mean() < 1600
+
+
+def test_dataset_layout_and_views(tiny_dataset, tiny_config):
+    index = read_dataset_index(tiny_dataset)
+    assert index["config_hash"] == tiny_config.config_hash()
+    models = [m for split in index["splits"].values() for m in split]
+    assert len(models) == 2 * tiny_config.num_identities
+    for model in models:
+        mdir = tiny_dataset / "models" / model
+        meta = json.loads((mdir / "meta.json").read_text())
+        assert meta["flip"] == model.endswith("_flip")
+        fibers = read_fibers(mdir / "fibers.npy")
+        head = Head.load(tiny_dataset / meta["head"])
+        centre = fibers[:, 0].mean(0)
+        for k in range(tiny_config.views_per_model):
+            view = read_view(mdir / "views" / str(k), len(fibers))
+            cam = view.camera
+            assert np.linalg.norm(cam.center - centre) == pytest.approx(tiny_config.camera_radius, rel=1e-5)
+            off = cam.center - centre
+            azimuth = np.degrees(np.arctan2(off[0], off[2]))
+            polar = np.degrees(np.arcsin(off[1] / np.linalg.norm(off)))
+            assert abs(azimuth) <= 10 + 1e-6 and abs(polar) <= 15 + 1e-6
+            uv, _ = project(centre[None].astype(np.float64), cam.P)  # the ray passes through the centre
+            assert uv[0] == pytest.approx([(cam.width - 1) / 2, (cam.height - 1) / 2], abs=1e-3)
+            assert view.roots2d[:, :2] == pytest.approx(project(fibers[:, 0], cam.P)[0], abs=1e-3)
+            assert 0.0 < view.roots2d[:, 2].mean() < 0.9  # roots are partly occluded by fibers
+        assert len(head.mesh.vertices) > 1000
+
+
+def test_flipped_model_mirrors_the_original(tiny_dataset):
+    index = read_dataset_index(tiny_dataset)
+    orig = next(m for m in index["splits"]["train"] if m.endswith("_orig"))
+    a = read_fibers(tiny_dataset / "models" / orig / "fibers.npy")
+    b = read_fibers(tiny_dataset / "models" / orig.replace("_orig", "_flip") / "fibers.npy")
+    assert b == pytest.approx(a * np.array([-1, 1, 1], np.float32))
+
+
+def test_rasterizer_orientation_and_occlusion():
+    cam = Camera.from_look_at([0, 0, 5], [0, 0, 0], 200.0, 101, 101)
+    t = np.linspace(-0.2, 0.2, 20)[:, None]
+    front = np.hstack([t, 0.5 * t, np.full_like(t, 0.05)])  # nearer the camera
+    back = np.hstack([t, -t, np.zeros_like(t)])
+    raster = rasterize_fibers(np.stack([front, back]), cam)
+    # the crossing pixel (image centre) shows the front fiber; v points down so +y slopes give -θ
+    assert raster.nearest_fiber.reshape(101, 101)[50, 50] == 0
+    theta_front = np.mod(np.arctan2(-0.5, 1.0), np.pi)
+    assert raster.theta[50, 50] == pytest.approx(theta_front, abs=0.02)
+    theta_back = np.mod(np.arctan2(1.0, 1.0), np.pi)
+    far_from_crossing = raster.theta[44, 44]  # on the back fiber only: x = -0.15 -> u = v = 44
+    assert raster.mask[44, 44] and far_from_crossing == pytest.approx(theta_back, abs=0.02)
+    # a root under the front fiber is hidden; the front fiber's own root is visible
+    roots = np.array([[0.0, 0.0, -0.01], front[0]])
+    normals = np.array([[0.0, 0.0, 1.0], [0.0, 0.0, 1.0]])
+    vis = project_roots(roots, normals, cam, raster)[:, 2]
+    assert vis.tolist() == [0.0, 1.0]
+
+
+def test_stored_orientation_map_equals_rendering(tiny_dataset):
+    index = read_dataset_index(tiny_dataset)
+    mdir = tiny_dataset / "models" / index["splits"]["train"][0]
+    fibers = read_fibers(mdir / "fibers.npy").astype(np.float64)
+    view = read_view(mdir / "views" / "0", len(fibers))
+    raster = rasterize_fibers(fibers, view.camera)
+    stored = decode_orientation(view.orientation_rgb)
+    assert np.array_equal(stored[0] > 0.5, raster.mask)
+    m = raster.mask
+    err = np.degrees(np.abs(np.angle(np.exp(1j * (np.arctan2(stored[2], stored[1])[m] - 2 * raster.theta[m]))))) / 2
+    assert err.max() < 1.0  # 8-bit quantisation only
+    assert np.array_equal(stored[0] > 0.5, view.mask > 127)
+
+
+def test_density_integral_counts_roots_in_the_image(tiny_dataset):
+    index = read_dataset_index(tiny_dataset)
+    view = read_view(tiny_dataset / "models" / index["splits"]["train"][0] / "views" / "1")
+    roots = view.roots2d[:, :2]
+    h, w = view.camera.height, view.camera.width
+    inside = (roots[:, 0] > -0.5) & (roots[:, 0] < w - 0.5) & (roots[:, 1] > -0.5) & (roots[:, 1] < h - 0.5)
+    dens = density_map(roots, h, w)
+    assert dens.sum() == pytest.approx(inside.sum(), rel=1e-5)
+    # adaptive kernels: a lone root gets a wider kernel than a crowded one
+    crowded = density_map(np.array([[20.0, 20.0], [21.0, 20.0], [20.0, 21.0], [60.0, 20.0]]), 40, 80, sigma_max=6)
+    assert crowded[20, 20] > crowded[20, 60]
+
+
+def test_same_seed_same_bytes_and_different_seed_differs(tmp_path):
+    cfg = SynthConfig(seed=5, num_identities=2, val_identities=0, test_identities=1, views_per_model=1,
+                      image_width=128, image_height=64, head_samples=5000)
+    a = generate_dataset(cfg, tmp_path / "a")
+    b = generate_dataset(cfg, tmp_path / "b", workers=2)
+    assert a["content_hash"] == b["content_hash"]
+    for f in (tmp_path / "a").rglob("*.npy"):
+        assert f.read_bytes() == (tmp_path / "b" / f.relative_to(tmp_path / "a")).read_bytes()
+    c = generate_dataset(SynthConfig(**{**cfg.to_json(), "seed": 6}), tmp_path / "c")
+    assert c["content_hash"] != a["content_hash"] and c["config_hash"] != a["config_hash"]
+
+
+def test_generation_is_atomic(tmp_path, monkeypatch):
+    import ems_lightning.data.generate as gen
+
+    cfg = SynthConfig(num_identities=3, val_identities=0, test_identities=1, views_per_model=1,
+                      image_width=96, image_height=48, head_samples=5000)
+    calls = {"n": 0}
+    real = gen.generate_identity
+
+    def flaky(*args):
+        calls["n"] += 1
+        if calls["n"] == 2:
+            raise KeyboardInterrupt  # interrupted half-way
+        return real(*args)
+
+    monkeypatch.setattr(gen, "generate_identity", flaky)
+    with pytest.raises(KeyboardInterrupt):
+        gen.generate_dataset(cfg, tmp_path / "ds")
+    assert not (tmp_path / "ds").exists()
+    assert list(tmp_path.iterdir()) == []  # no partial folder left behind
+    monkeypatch.setattr(gen, "generate_identity", real)
+    gen.generate_dataset(cfg, tmp_path / "ds")
+    with pytest.raises(DataError, match="already exists"):
+        gen.generate_dataset(cfg, tmp_path / "ds")
+
+
+def test_splits_are_by_identity_with_paper_proportions():
+    cfg = SynthConfig(num_identities=400, val_identities=0, test_identities=33)
+    splits = identity_splits(cfg)
+    assert sum(v == "test" for v in splits.values()) * 2 * 3 == 198
+    assert sum(v == "train" for v in splits.values()) * 2 * 3 == 2202
+
+
+def test_identity_never_straddles_splits(tiny_dataset):
+    index = read_dataset_index(tiny_dataset)
+    owner = {}
+    for split, models in index["splits"].items():
+        for m in models:
+            ident = m.split("_")[0]
+            assert owner.setdefault(ident, split) == split
+
+
+@pytest.mark.parametrize(
+    "key,value,match",
+    [
+        ("num_identities", 0, "data.num_identities must be >= 1"),
+        ("image_width", 0, "data.image_width"),
+        ("views_per_model", -2, "data.views_per_model"),
+        ("test_identities", -1, "data.test_identities"),
+        ("num_identities", "many", "data.num_identities must be of type int"),
+        ("flip", "yes", "data.flip must be of type bool"),
+    ],
+)
+def test_invalid_generator_values_name_the_key(key, value, match):
+    with pytest.raises(ConfigError, match=match):
+        SynthConfig.from_cfg({key: value})
+
+
+def test_camera_json_written_matches_camera(tiny_dataset):
+    index = read_dataset_index(tiny_dataset)
+    data = json.loads((tiny_dataset / "models" / index["splits"]["test"][0] / "views/0/camera.json").read_text())
+    cam = Camera.from_json(data)
+    assert set(data) == {"P", "width", "height"} and cam.P.shape == (3, 4)
