@@ -20,7 +20,7 @@ venv: $(VENV)/.installed
 
 ## demo: generate the embedded dataset (cached) and run the main job on it.
 demo: venv
-	$(PY) -m ems_lightning demo
+	$(PY) -m ems_lightning synth
 
 ## test: the whole (non-slow) test suite; CI runs exactly this.
 test: venv
@@ -35,6 +35,7 @@ lint: venv
 bench: venv
 	$(PY) tools/bench_synth.py
 	$(PY) tools/bench_gabor.py
+	$(PY) tools/measure_dataset.py
 
 clean:
 	rm -rf $(VENV) outputs multirun .pytest_cache

@@ -338,8 +338,12 @@ class GaborOrientationFilter(torch.nn.Module):
         quadrature: bool = True,
         refine: str = "coherence",
         refine_sigma: float = 0.7,
+        highpass_sigma: float = 1.5,
     ) -> None:
         super().__init__()
+        if highpass_sigma < 0:
+            raise ConfigError(f"gabor: highpass_sigma must be >= 0, got {highpass_sigma}")
+        self.highpass_sigma = float(highpass_sigma)
         if refine not in REFINE_MODES:
             raise ConfigError(f"gabor: refine must be one of {list(REFINE_MODES)}, got {refine!r}")
         if refine_sigma <= 0:
@@ -394,7 +398,10 @@ class GaborOrientationFilter(torch.nn.Module):
             raise ValueError(f"gabor: expected gray of shape (B, 1, H, W), got {tuple(gray.shape)}")
         if not gray.is_floating_point():
             raise ValueError(f"gabor: expected a floating-point image, got {gray.dtype}")
-        field = self.single_pass(1.0 - gray if self.invert else gray)
+        image = 1.0 - gray if self.invert else gray
+        if self.highpass_sigma > 0:
+            image = highpass(image, self.highpass_sigma)
+        field = self.single_pass(image)
         for _ in range(self.refine_passes):
             if self.refine == "confidence":
                 field = self.single_pass(field.confidence)
@@ -406,8 +413,18 @@ class GaborOrientationFilter(torch.nn.Module):
         return (
             f"num_orientations={self.num_orientations}, kernel_size={self.kernel_size}, "
             f"refine_passes={self.refine_passes}, invert={self.invert}, interpolate={self.interpolate}, "
-            f"quadrature={self.quadrature}, refine={self.refine!r}, refine_sigma={self.refine_sigma}"
+            f"quadrature={self.quadrature}, refine={self.refine!r}, refine_sigma={self.refine_sigma}, "
+            f"highpass_sigma={self.highpass_sigma}"
         )
+
+
+def highpass(image: torch.Tensor, sigma: float) -> torch.Tensor:
+    """``image − G_σ ∗ image`` (reflect borders): removes the dark band of a brow so that its
+    outline does not pull the bank toward the band's direction, keeping the fiber texture."""
+    import kornia
+
+    k = 2 * int(math.ceil(3 * sigma)) + 1
+    return image - kornia.filters.gaussian_blur2d(image, (k, k), (sigma, sigma), border_type="reflect")
 
 
 def smooth_orientation(field: OrientationField, sigma: float) -> OrientationField:
@@ -447,6 +464,7 @@ def opencv_gabor_orientation(
         refine: ``"confidence"`` (re-filter the confidence map) or ``"coherence"`` (confidence-weighted
             smoothing of the double angle, see :func:`smooth_orientation`), as in the torch module.
         refine_sigma: the coherence smoothing's σ in pixels.
+        highpass_sigma: σ of the high-pass pre-filter (see :func:`highpass`); 0 = off.
 
     Returns:
         ``(theta, confidence)``, each ``(H, W)`` float32; θ in [0, π).
@@ -461,6 +479,9 @@ def opencv_gabor_orientation(
     image = np.ascontiguousarray(gray, dtype=np.float32)
     if invert:
         image = np.float32(1.0) - image
+    if highpass_sigma > 0:
+        k = 2 * int(math.ceil(3 * highpass_sigma)) + 1
+        image = image - cv2.GaussianBlur(image, (k, k), highpass_sigma, borderType=cv2.BORDER_REFLECT)
     theta = confidence = None
     odd = None if bank_odd is None else [np.ascontiguousarray(k, dtype=np.float32) for k in np.asarray(bank_odd)]
 

@@ -1,0 +1,169 @@
+"""EyebrowDataModule: splits, collation, Gabor orientation source, augmentation, bad data files."""
+
+import json
+import shutil
+
+import cv2
+import numpy as np
+import pytest
+import torch
+
+from ems_lightning.data.datamodule import EyebrowDataModule
+from ems_lightning.data.dataset import EyebrowViews, collate_views
+from ems_lightning.data.gabor import GaborOrientationFilter, angular_error_deg
+from ems_lightning.data.generate import synth_dataset_path
+from ems_lightning.data.synth_config import SynthConfig
+from ems_lightning.errors import ConfigError, DataError
+from ems_lightning.geometry import project
+
+
+def test_loaders_serve_each_split_with_padded_fibers(tiny_dataset):
+    dm = EyebrowDataModule(root=str(tiny_dataset), batch_size=3)
+    dm.prepare_data()
+    dm.setup("fit")
+    batch = next(iter(dm.train_dataloader()))
+    b, n = batch["fibers"].shape[:2]
+    h, w = batch["orientation"].shape[-2:]
+    assert (h, w) == (160, 384) and b == 3
+    assert batch["orientation"].shape == (3, 3, h, w) and batch["density"].shape == (3, 1, h, w)
+    assert batch["P"].shape == (3, 3, 4) and batch["roots2d"].shape == (3, n, 3)
+    assert n == int(batch["num_fibers"].max())
+    assert batch["root_valid"].sum(1).tolist() == batch["num_fibers"].tolist()
+    dm.setup("test")
+    assert len(dm.datasets["train"]) == 2 * 1 * 3 and len(dm.datasets["val"]) == 6 and len(dm.datasets["test"]) == 6
+
+
+def test_collate_pads_with_zeros():
+    a = {"roots2d": torch.ones(2, 3), "fibers": torch.ones(2, 20, 3), "num_fibers": torch.tensor(2), "m": "a"}
+    b = {"roots2d": torch.ones(4, 3), "fibers": torch.ones(4, 20, 3), "num_fibers": torch.tensor(4), "m": "b"}
+    out = collate_views([a, b])
+    assert out["fibers"].shape == (2, 4, 20, 3) and out["fibers"][0, 2:].abs().sum() == 0
+    assert out["root_valid"].tolist() == [[True, True, False, False], [True] * 4] and out["m"] == ["a", "b"]
+
+
+def test_gabor_from_photo_is_within_10_degrees_on_fiber_pixels(tiny_dataset):
+    items = [it for split in ("train", "val", "test") for it in EyebrowViews(tiny_dataset, split, load_photo=True)]
+    batch = collate_views(items)
+    field = GaborOrientationFilter()(batch["photo"])
+    fiber = batch["orientation"][:, 0] > 0.5
+    rendered = torch.remainder(torch.atan2(batch["orientation"][:, 2], batch["orientation"][:, 1]) / 2, np.pi)
+    err = angular_error_deg(field.theta[:, 0][fiber], rendered[fiber])
+    assert float(err.median()) <= 10.0
+
+
+def test_orientation_source_gabor_replaces_the_map_on_device(tiny_dataset):
+    dm = EyebrowDataModule(root=str(tiny_dataset), batch_size=2, orientation_source="gabor",
+                           augment={"enabled": False})
+    dm.setup("fit")
+    batch = next(iter(dm.val_dataloader()))
+    rendered = batch["orientation"].clone()
+    out = dm.on_after_batch_transfer(batch, 0)
+    assert torch.equal(out["orientation"][:, 0], rendered[:, 0])  # mask channel kept
+    off = out["orientation"][:, 0] == 0
+    assert out["orientation"][:, 1:][off.unsqueeze(1).expand(-1, 2, -1, -1)].abs().max() == 0
+    assert not torch.allclose(out["orientation"], rendered)
+
+
+def test_training_augmentation_keeps_camera_consistency(tiny_dataset):
+    torch.manual_seed(0)
+    dm = EyebrowDataModule(root=str(tiny_dataset), batch_size=2,
+                           augment={"rotation_deg": 10.0, "p_geometric": 1.0, "translate_frac": 0.05})
+    dm.setup("fit")
+    batch = next(iter(dm.train_dataloader()))
+    dm.augment.train(True)
+    out = dm.augment(batch)
+    assert not torch.allclose(out["P"], batch["P"])
+    for i in range(2):
+        n = int(out["num_fibers"][i])
+        uv, _ = project(out["fibers"][i, :n, 0].double(), out["P"][i].double())
+        assert (uv - out["roots2d"][i, :n, :2].double()).abs().max() < 0.5
+    inside = lambda r, h, w: ((r[..., 0] > 1) & (r[..., 0] < w - 2) & (r[..., 1] > 1) & (r[..., 1] < h - 2))  # noqa: E731
+    h, w = out["density"].shape[-2:]
+    for i in range(2):
+        n = int(out["num_fibers"][i])
+        expected = float(inside(out["roots2d"][i, :n], h, w).sum())
+        assert float(out["density"][i].sum()) == pytest.approx(expected, rel=0.05, abs=2.0)
+
+
+def test_cached_dataset_is_generated_once_and_keyed_by_config(tmp_path):
+    cfg = SynthConfig(num_identities=2, val_identities=0, test_identities=1, views_per_model=1,
+                      image_width=96, image_height=48, head_samples=5000)
+    dm = EyebrowDataModule(synth=cfg, cache_dir=str(tmp_path))
+    dm.prepare_data()
+    path = synth_dataset_path(cfg, tmp_path)
+    stamp = (path / "dataset.json").stat().st_mtime_ns
+    EyebrowDataModule(synth=cfg, cache_dir=str(tmp_path)).prepare_data()
+    assert (path / "dataset.json").stat().st_mtime_ns == stamp  # reused
+    other = SynthConfig(**{**cfg.to_json(), "seed": 1})
+    assert synth_dataset_path(other, tmp_path) != path  # a different config never reuses it
+    index = json.loads((path / "dataset.json").read_text())
+    index["config_hash"] = "0" * 64
+    (path / "dataset.json").write_text(json.dumps(index))
+    with pytest.raises(DataError, match="different config"):
+        EyebrowDataModule(synth=cfg, cache_dir=str(tmp_path)).prepare_data()
+
+
+@pytest.fixture()
+def broken(tiny_dataset, tmp_path):
+    root = tmp_path / "broken"
+    shutil.copytree(tiny_dataset, root)
+    index = json.loads((root / "dataset.json").read_text())
+    model = index["splits"]["train"][0]
+    return root, root / "models" / model
+
+
+def _first_item(root):
+    return EyebrowViews(root, "train")[0]
+
+
+def test_wrong_shaped_fibers_name_the_file(broken):
+    root, mdir = broken
+    np.save(mdir / "fibers.npy", np.zeros((5, 19, 3), np.float32))
+    with pytest.raises(DataError, match=r"fibers\.npy: expected shape \(N, 20, 3\)"):
+        _first_item(root)
+
+
+def test_camera_with_nan_names_the_file(broken):
+    root, mdir = broken
+    cam = json.loads((mdir / "views/0/camera.json").read_text())
+    cam["P"][0][0] = float("nan")
+    (mdir / "views/0/camera.json").write_text(json.dumps(cam))
+    with pytest.raises(DataError, match=r"camera\.json: P contains NaN"):
+        _first_item(root)
+
+
+def test_empty_mask_names_the_file(broken):
+    root, mdir = broken
+    cv2.imwrite(str(mdir / "views/0/mask.png"), np.zeros((160, 384), np.uint8))
+    with pytest.raises(DataError, match=r"mask\.png: the fiber mask is empty"):
+        _first_item(root)
+
+
+def test_corrupt_files_name_the_file(broken):
+    root, mdir = broken
+    (mdir / "views/0/orientation.png").write_bytes(b"not a png")
+    with pytest.raises(DataError, match=r"orientation\.png: cannot decode image"):
+        _first_item(root)
+    (root / "dataset.json").write_text("{ truncated")
+    with pytest.raises(DataError, match=r"dataset\.json: not valid JSON"):
+        EyebrowViews(root, "train")
+
+
+def test_missing_files_name_the_file(broken):
+    root, mdir = broken
+    (mdir / "views/0/roots2d.npy").unlink()
+    with pytest.raises(DataError, match=r"roots2d\.npy: file not found"):
+        _first_item(root)
+    with pytest.raises(DataError, match="dataset folder not found"):
+        EyebrowViews(root / "nowhere", "train")
+
+
+@pytest.mark.parametrize(
+    "kwargs,match",
+    [({"orientation_source": "video"}, "data.orientation_source"), ({"batch_size": 0}, "data.batch_size"),
+     ({"num_workers": -1}, "data.num_workers"), ({"augment": {"rotation_deg": -1}}, "data.augment.rotation_deg"),
+     ({"augment": {"spin": 1}}, "data.augment.spin")],
+)
+def test_invalid_datamodule_values_name_the_key(kwargs, match):
+    with pytest.raises(ConfigError, match=match):
+        EyebrowDataModule(**kwargs)

@@ -1,0 +1,49 @@
+"""Heavy checks (``pytest -m slow``): the default-sized dataset's statistics, the installed wheel."""
+
+import subprocess
+import sys
+import zipfile
+
+import numpy as np
+import pytest
+
+from conftest import REPO
+from ems_lightning.data.generate import generate_dataset
+from ems_lightning.data.lengths import PAPER_FIBERS_PER_MODEL, PAPER_MEAN_LENGTH, level_histogram, total_variation
+from ems_lightning.data.synth_config import SynthConfig
+from ems_lightning.geometry.fibers import fiber_lengths, length_levels
+
+pytestmark = pytest.mark.slow
+
+
+def test_default_dataset_matches_the_paper_length_table(tmp_path):
+    cfg = SynthConfig()  # the default size: 60 identities x 2 flips
+    index = generate_dataset(cfg, tmp_path / "default", workers=2)
+    lengths, counts = [], []
+    for split in index["splits"].values():
+        for model in split:
+            f = np.load(tmp_path / "default" / "models" / model / "fibers.npy")
+            lengths.append(fiber_lengths(f))
+            counts.append(len(f))
+    lengths = np.concatenate(lengths)
+    assert total_variation(level_histogram(length_levels(lengths))) <= 0.05
+    assert lengths.mean() == pytest.approx(PAPER_MEAN_LENGTH, abs=0.004)
+    assert np.mean(counts) == pytest.approx(PAPER_FIBERS_PER_MODEL, rel=0.15)
+
+
+def test_wheel_carries_the_configs(tmp_path):
+    subprocess.run([sys.executable, "-m", "pip", "wheel", "--no-deps", "-q", "-w", str(tmp_path / "dist"), str(REPO)],
+                   check=True, capture_output=True)
+    wheel = next((tmp_path / "dist").glob("ems_lightning-*.whl"))
+    names = zipfile.ZipFile(wheel).namelist()
+    assert "ems_lightning/conf/train.yaml" in names and "ems_lightning/conf/data/synth.yaml" in names
+    target = tmp_path / "site"
+    subprocess.run([sys.executable, "-m", "pip", "install", "--no-deps", "-q", "--target", str(target), str(wheel)],
+                   check=True, capture_output=True)
+    env = {"PYTHONPATH": str(target), "PATH": "/usr/bin:/bin", "HOME": str(tmp_path)}
+    probe = "import ems_lightning.config_paths as c; print(c.config_dir())"
+    out = subprocess.run([sys.executable, "-c", probe], env=env, cwd=tmp_path, capture_output=True, text=True)
+    assert out.stdout.strip() == str(target / "ems_lightning" / "conf"), out.stderr
+    res = subprocess.run([sys.executable, "-m", "ems_lightning", "plugins", "format=json"], env=env, cwd=tmp_path,
+                         capture_output=True, text=True)
+    assert res.returncode == 0 and '"gabor"' in res.stdout, res.stderr

@@ -1,0 +1,77 @@
+"""Dataset statistics against the paper: fibers per model, length levels, Gabor orientation error.
+
+Usage: python tools/measure_dataset.py [--root DIR] [--identities K] [--seed S]
+
+Without --root it generates (or reuses from the cache) the default dataset of ``conf/data/synth.yaml``
+with the given size, then prints: fibers per model, mean length, the total-variation distance of
+the length-level histogram to the paper's supplementary table, the share of visible roots, and the
+median angular error of the default Gabor filter (photo -> orientation) on fiber pixels of every view.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from ems_lightning.data.datamodule import EyebrowDataModule
+from ems_lightning.data.dataset import EyebrowViews, collate_views
+from ems_lightning.data.gabor import GaborOrientationFilter, angular_error_deg
+from ems_lightning.data.lengths import PAPER_LEVEL_SHARES, level_histogram, total_variation
+from ems_lightning.data.synth_config import SynthConfig
+from ems_lightning.geometry.fibers import fiber_lengths, length_levels
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--root", type=Path, default=None)
+    parser.add_argument("--identities", type=int, default=SynthConfig.num_identities)
+    parser.add_argument("--seed", type=int, default=0)
+    args = parser.parse_args()
+    root = args.root
+    if root is None:
+        cache = Path(os.environ.get("EMS_LIGHTNING_CACHE", Path.home() / ".cache" / "ems_lightning")) / "datasets"
+        synth = SynthConfig(seed=args.seed, num_identities=args.identities)
+        dm = EyebrowDataModule(synth=synth, cache_dir=str(cache))
+        dm.prepare_data()
+        root = dm.dataset_dir
+    index = json.loads((root / "dataset.json").read_text())
+    models = [m for split in index["splits"].values() for m in split]
+    lengths, counts = [], []
+    for m in models:
+        f = np.load(root / "models" / m / "fibers.npy")
+        lengths.append(fiber_lengths(f))
+        counts.append(len(f))
+    lengths = np.concatenate(lengths)
+    shares = level_histogram(length_levels(lengths))
+    gabor = GaborOrientationFilter()
+    errors, visible = [], []
+    for split in index["splits"]:
+        ds = EyebrowViews(root, split, load_photo=True)
+        for start in range(0, len(ds), 16):
+            batch = collate_views([ds[i] for i in range(start, min(start + 16, len(ds)))])
+            with torch.no_grad():
+                theta = gabor(batch["photo"]).theta[:, 0]
+            fiber = batch["orientation"][:, 0] > 0.5
+            rendered = torch.remainder(torch.atan2(batch["orientation"][:, 2], batch["orientation"][:, 1]) / 2, np.pi)
+            errors.append(angular_error_deg(theta[fiber], rendered[fiber]).numpy())
+            vis = batch["roots2d"][..., 2][batch["root_valid"]]
+            visible.append(vis.numpy())
+    errors = np.concatenate(errors)
+    print(f"dataset {root}: {len(models)} models, {len(models) * index['views_per_model']} views")
+    print(f"fibers per model: mean {np.mean(counts):.1f} (paper 973.6), min {min(counts)}, max {max(counts)}")
+    print(f"mean fiber length: {lengths.mean():.4f} (paper 0.0714)")
+    print("length-level shares (1..11, >=12):", " ".join(f"{100 * s:.2f}" for s in shares))
+    print("paper                            :", " ".join(f"{100 * s:.2f}" for s in PAPER_LEVEL_SHARES))
+    print(f"length-level total-variation distance to the paper: {total_variation(shares):.4f}")
+    print(f"visible roots: {100 * np.concatenate(visible).mean():.1f}%")
+    print(f"Gabor (default filter, photo) vs rendered orientation on fiber pixels: median {np.median(errors):.2f} deg, "
+          f"mean {errors.mean():.2f} deg over {len(errors)} pixels")
+
+
+if __name__ == "__main__":
+    main()
