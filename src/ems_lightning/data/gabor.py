@@ -451,6 +451,7 @@ def opencv_gabor_orientation(
     bank_odd: np.ndarray | None = None,
     refine: str = "confidence",
     refine_sigma: float = 0.7,
+    highpass_sigma: float = 0.0,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Reference implementation of :class:`GaborOrientationFilter` with ``cv2.filter2D``.
 
