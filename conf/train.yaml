@@ -13,6 +13,8 @@ defaults:
   - debug: null
 
 task_name: train
+# Free-form labels of the run (experiments set them).
+tags: []
 seed: 42
 # Lightning's deterministic algorithms switch (also seeds every worker).
 deterministic: true

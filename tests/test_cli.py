@@ -73,7 +73,7 @@ def test_configs_compose_for_every_option():
 
     root = config_dir()
     with initialize_config_dir(str(root), version_base="1.3"):
-        for group in ("data", "trainer", "logger", "callbacks"):
+        for group in ("data", "trainer", "logger", "callbacks", "experiment", "debug"):
             for option in sorted(p.stem for p in (root / group).glob("*.yaml")):
                 cfg = compose("train", overrides=[f"{group}={option}", "module=custom", "module.name=x"])
                 assert cfg.task_name == "train"

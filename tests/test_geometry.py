@@ -5,7 +5,7 @@ import pytest
 import torch
 import trimesh
 
-from ems_lightning.errors import DataError
+from ems_lightning.errors import ConfigError, DataError
 from ems_lightning.geometry import (
     Camera,
     compose_image_transform,
@@ -135,6 +135,8 @@ def test_resample_respects_counts_and_degenerate_fibers():
 def test_length_levels_paper_convention():
     assert length_levels(np.array([0.0714]))[0] == 5  # the paper: mean length 0.0714 is level 5
     assert length_levels(torch.tensor([0.014 * 3, 0.001])).tolist() == [3, 1]
+    with pytest.raises(ConfigError, match="step must be > 0"):
+        length_levels(np.array([0.1]), step=0.0)
 
 
 def test_head_is_closed_and_normalised(head):

@@ -1,8 +1,9 @@
 """Benchmark the torch Gabor orientation filter against the OpenCV ``filter2D`` reference.
 
-Both run the same bank with the same number of refinement passes on one synthetic hair-like grey
-image, in the same process, side by side. Torch uses its current ``torch.get_num_threads()``;
-OpenCV its current ``cv2.getNumThreads()``.
+Both run with the settings of the default torch module (even + odd quadrature bank, coherence
+refinement, high-pass pre-filter; only the number of refinement passes can be changed) on one
+synthetic hair-like grey image, in the same process, side by side; the settings are printed.
+Torch uses its current ``torch.get_num_threads()``; OpenCV its current ``cv2.getNumThreads()``.
 
 Usage:
     .venv/bin/python tools/bench_gabor.py [--repeats 3] [--size 1500x600] [--passes 3] [--device cpu]
@@ -75,7 +76,17 @@ def main(argv: list[str] | None = None) -> None:
 
     gray = hair_image(width, height)
     filt = GaborOrientationFilter(refine_passes=args.passes).to(device)
-    bank = filt.bank[:, 0].cpu().numpy()
+    # Every setting of the torch module, so that the OpenCV reference computes the same thing.
+    reference_kwargs = {
+        "bank": filt.bank[:, 0].cpu().numpy(),
+        "bank_odd": None if filt.bank_odd is None else filt.bank_odd[:, 0].cpu().numpy(),
+        "refine_passes": filt.refine_passes,
+        "invert": filt.invert,
+        "interpolate": filt.interpolate,
+        "refine": filt.refine,
+        "refine_sigma": filt.refine_sigma,
+        "highpass_sigma": filt.highpass_sigma,
+    }
     x = torch.from_numpy(gray)[None, None].to(device)
     sync = torch.cuda.synchronize if device.type == "cuda" else None
 
@@ -86,7 +97,7 @@ def main(argv: list[str] | None = None) -> None:
             result["torch"] = filt(x)
 
     def run_cv() -> None:
-        result["cv"] = opencv_gabor_orientation(gray, bank, refine_passes=args.passes)
+        result["cv"] = opencv_gabor_orientation(gray, **reference_kwargs)
 
     t_torch = time_runs(run_torch, args.repeats, sync)
     t_cv = time_runs(run_cv, args.repeats)
@@ -94,12 +105,16 @@ def main(argv: list[str] | None = None) -> None:
 
     theta_t = result["torch"].theta[0, 0].cpu().numpy()
     theta_cv, _ = result["cv"]
-    agree = float(np.median(angular_error_deg(theta_t, theta_cv)))
+    dtheta = angular_error_deg(theta_t, theta_cv)
+    agree = float(np.median(dtheta))
 
     k = filt.kernel_size
+    print(f"gabor bench: {width}x{height} px, repeats={args.repeats} (+1 warm-up)")
     print(
-        f"gabor bench: {width}x{height} px, N={filt.num_orientations} kernels {k}x{k}, "
-        f"refine_passes={args.passes}, repeats={args.repeats} (+1 warm-up)"
+        f"settings (torch and opencv): N={filt.num_orientations} kernels {k}x{k}, "
+        f"quadrature={filt.bank_odd is not None}, refine={filt.refine!r}, refine_passes={filt.refine_passes}, "
+        f"refine_sigma={filt.refine_sigma}, highpass_sigma={filt.highpass_sigma}, invert={filt.invert}, "
+        f"interpolate={filt.interpolate}"
     )
     dev = f"{device.type}, {torch.get_num_threads()} threads" if device.type == "cpu" else str(device)
     print(f"torch  ({dev}): median {med_torch:.3f} s  runs {[round(t, 3) for t in t_torch]}")
@@ -107,7 +122,10 @@ def main(argv: list[str] | None = None) -> None:
         f"opencv (filter2D, {cv2.getNumThreads()} threads): median {med_cv:.3f} s  runs {[round(t, 3) for t in t_cv]}"
     )
     print(f"ratio opencv/torch: {med_cv / med_torch:.2f}x")
-    print(f"agreement: median |dtheta| torch vs opencv = {agree:.4f} deg")
+    print(
+        f"agreement: median |dtheta| torch vs opencv = {agree:.4f} deg, "
+        f"pixels with |dtheta| > 1 deg: {100 * float(np.mean(dtheta > 1.0)):.3f}%"
+    )
 
 
 if __name__ == "__main__":

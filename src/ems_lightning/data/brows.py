@@ -39,7 +39,10 @@ from .lengths import length_quantile
 _W_STYLE, _W_REGION = np.sqrt(0.30), np.sqrt(0.20)
 _W_NOISE = np.sqrt(1.0 - _W_STYLE**2 - _W_REGION**2)
 CLEARANCE_RAMP = 0.02
-"""Arc length over which the minimum height above the skin ramps from 0 to ``min_clearance``."""
+"""Arc length over which the minimum height above the skin ramps up to ``min_clearance``."""
+CLEARANCE_FLOOR = 0.4
+"""The ramp starts at this fraction of ``min_clearance``: well above the error of the sampled
+nearest-surface heights (~1e-4 on the default head), so no point ever ends up inside the mesh."""
 
 
 @dataclass
@@ -236,7 +239,7 @@ def _grow_curves(
         _, nrm, height = samples.closest(cand)
         # the required height ramps up over the first CLEARANCE_RAMP of arc length, so a
         # fiber leaves its root at its own elevation instead of being kicked upward
-        need = clearance * np.minimum(1.0, (j + 1) * step[:, 0] / CLEARANCE_RAMP)
+        need = clearance * np.clip((j + 1) * step[:, 0] / CLEARANCE_RAMP, CLEARANCE_FLOOR, 1.0)
         low = height < need
         cand[low] += (need[low] - height[low])[:, None] * nrm[low]
         delta = cand - prev
@@ -314,7 +317,7 @@ def generate_eyebrow(
     curves = _grow_curves(
         rng, roots, normals, lateral_sign, angles, lengths, style.elevation_range, samples, min_clearance
     )
-    curves = keep_above_skin(curves, samples, 0.1 * min_clearance)
+    curves = keep_above_skin(curves, samples, CLEARANCE_FLOOR * min_clearance)
     fibers = resample_arclength(curves).astype(np.float32)
     return fibers, {"side": side, "t": t.astype(np.float32), "w": w.astype(np.float32)}
 

@@ -14,35 +14,40 @@ Conventions (see :mod:`ems_lightning.geometry`): pixel centres on integers, u to
 *down*; an orientation θ is the direction of a fibre measured from +u toward +v, undirected
 (θ ≡ θ + π) and reported in [0, π); its double-angle form is (cos 2θ, sin 2θ).
 
-Algorithm of one pass on a map ``I`` (the inverted grey image for the first pass, the previous
-pass's confidence for the refinement passes):
+Default pipeline (every step is a constructor option of :class:`GaborOrientationFilter`):
 
+0. ``invert`` (dark fibres → bright ridges) and a high-pass ``I − G_σ ∗ I`` (``highpass_sigma``)
+   that removes the dark band of a brow, whose outline would otherwise pull the bank toward the
+   band's direction.
 1. ``F_i = K_i ⋆ I`` for the N kernels (correlation, reflect-101 borders). Kernel ``K_i`` is an even
-   Gabor whose *positive* centre lobe lies along the direction θ_i = i·π/N, so ``F_i`` is large on a
-   bright ridge of direction θ_i (dark fibres become bright ridges through ``invert``).
-2. θ = θ_{i*} with ``i* = argmax_i F_i``, optionally refined to sub-bin precision by fitting a
-   parabola through the three responses around the peak (circularly in i).
+   Gabor whose *positive* centre lobe lies along θ_i = i·π/N. With ``quadrature=True`` (default)
+   its odd partner is applied too and ``F_i = sqrt(even² + odd²)``, the phase-invariant local
+   energy (then dark and bright fibres respond alike, so ``invert`` no longer matters).
+2. θ = θ_{i*} with ``i* = argmax_i F_i``, refined to sub-bin precision by a parabola through the
+   three responses around the peak (circularly in i).
 3. Confidence, the Paris et al. (2004) measure also used by Luo et al. (2012): the root-mean-square
-   deviation of the responses from the peak, weighted by how far each kernel's angle is from θ::
+   deviation of the (half-wave rectified) responses from the peak, weighted by the angular distance::
 
        w = sqrt( (1/N) Σ_i sin²(θ_i − θ) · (F⁺_i − F⁺_max)² ),    F⁺ = max(F, 0)
 
-   Paris et al. weight by the squared angular distance d(θ_i, θ)²; sin² is the same to second
-   order, is π-periodic and smooth, and lets the sum be accumulated from three channel moments
-   (weights 1, cos 2θ_i, sin 2θ_i) instead of an N-channel distance tensor. The responses are
-   half-wave rectified first: the kernels detect bright ridges, and a negative response means
-   "no ridge here". Without rectification the flanks of a fibre (where the aligned kernel's
-   negative side lobes respond) get as much confidence as its centre, and the refinement passes
-   below turn every fibre into a triple ridge. ``w`` is zero where no kernel responds positively,
-   large where the response is strong *and* sharply peaked in angle, and scales linearly with
-   the image contrast (so the orientation of later passes does not depend on the absolute scale).
+   sin² equals the squared angular distance to second order, is π-periodic, and lets the sum be
+   accumulated from three channel moments (weights 1, cos 2θ_i, sin 2θ_i).
+4. ``refine_passes`` (paper: 3) passes of refinement, either
 
-Refinement pass k (Chai et al. 2012) runs the same bank on the confidence map of pass k−1 (no
-inversion: confidence ridges are already bright) and yields a new orientation and confidence; the
-result of the last pass is returned. Each pass narrows the confidence ridges, which sharpens and
-connects fibres of the design width (about 1-2 px for the defaults) and suppresses noise between
-them; on fibres much wider than λ/2 the narrowed ridge leaves the fibre's edge pixels with oblique
-orientations, so use a larger ``wavelength`` (or fewer passes) for images with thick strands.
+   * ``refine="coherence"`` (default): confidence-weighted Gaussian smoothing of the double-angle
+     field (σ = ``refine_sigma``), see :func:`smooth_orientation`; or
+   * ``refine="confidence"``: Chai et al. (2012) literally — run the bank again on the previous
+     pass's confidence map.
+
+   On the project's synthetic photos (sub-pixel fibres crossing in a herringbone) the coherence
+   passes, quadrature energy and the high-pass each lower the median error against the rendered
+   orientation; ``tools/measure_dataset.py`` reports the figure. ``quadrature=False,
+   refine="confidence", highpass_sigma=0`` (with ``sigma_u=2, sigma_v=3.6, wavelength=4.5``) is the
+   plain even-filter bank with the literal refinement.
+
+Within about ``1 + refine_passes·⌈3σ⌉`` pixels of the image border, reflect padding can make the
+kernels θ and π−θ tie exactly; rounding then decides between them, so θ there may differ between
+a batched and a single-image call (or between torch and OpenCV).
 """
 
 from __future__ import annotations
@@ -68,10 +73,11 @@ __all__ = [
 ]
 
 # Defaults, chosen by the median angular error against the rendered orientation on fiber pixels
-# of the synthetic photos at the default 384x160 resolution (tools/bench_gabor.py --accuracy):
+# of the synthetic photos at the default 384x160 resolution (tools/measure_dataset.py):
 # sub-pixel fibres crossing in a herringbone need a short, narrow kernel (σ_u = 1, σ_v = 2.5,
 # λ = 3 px), phase-invariant quadrature energy instead of the even response alone, and
-# coherence refinement (confidence-weighted double-angle smoothing, σ = 0.6 px per pass); the
+# coherence refinement (confidence-weighted double-angle smoothing, σ = 0.7 px per pass) after a
+# high-pass pre-filter (σ = 1.5 px) that removes the dark band of the brow; the
 # literal Chai et al. refinement (re-filtering the confidence map) stays available as
 # ``refine="confidence"`` and, like the even-only bank, is measurably worse on these images.
 DEFAULT_NUM_ORIENTATIONS = 32
@@ -308,10 +314,17 @@ class GaborOrientationFilter(torch.nn.Module):
         sigma_v: envelope std along the line, pixels.
         wavelength: carrier period across the line, pixels.
         size: odd kernel side, ``None`` for :func:`default_kernel_size`.
-        refine_passes: extra passes run on the previous confidence map (paper: 3).
-        invert: filter ``1 − gray`` in the first pass (dark fibres on lighter skin).
+        refine_passes: refinement passes after the first (paper: 3).
+        invert: filter ``1 − gray`` in the first pass (dark fibres on lighter skin); no effect
+            with ``quadrature=True``.
         interpolate: parabolic sub-bin refinement of the argmax angle (makes θ a smooth function
             of the responses away from bin switches).
+        quadrature: use the phase-invariant energy of even + odd kernels instead of the even
+            response alone.
+        refine: ``"coherence"`` (confidence-weighted double-angle smoothing) or ``"confidence"``
+            (re-filter the confidence map, Chai et al. 2012).
+        refine_sigma: σ (pixels) of each coherence pass.
+        highpass_sigma: σ (pixels) of the high-pass pre-filter; 0 disables it.
 
     The module has no learnable parameters; the bank is a non-persistent buffer, so ``.to()``
     moves it and ``state_dict()`` stays empty.
@@ -439,6 +452,7 @@ def smooth_orientation(field: OrientationField, sigma: float) -> OrientationFiel
     vec = field.double_angle() * field.confidence
     vec = kornia.filters.gaussian_blur2d(vec, (k, k), (sigma, sigma), border_type="reflect")
     theta = torch.remainder(0.5 * torch.atan2(vec[:, 1:2], vec[:, 0:1]), math.pi)
+    theta = torch.where(theta >= math.pi, theta - math.pi, theta)  # float32 rounding can give exactly π
     return OrientationField(theta, vec.norm(dim=1, keepdim=True))
 
 
@@ -482,7 +496,7 @@ def opencv_gabor_orientation(
         image = np.float32(1.0) - image
     if highpass_sigma > 0:
         k = 2 * int(math.ceil(3 * highpass_sigma)) + 1
-        image = image - cv2.GaussianBlur(image, (k, k), highpass_sigma, borderType=cv2.BORDER_REFLECT)
+        image = image - cv2.GaussianBlur(image, (k, k), highpass_sigma, borderType=cv2.BORDER_REFLECT_101)
     theta = confidence = None
     odd = None if bank_odd is None else [np.ascontiguousarray(k, dtype=np.float32) for k in np.asarray(bank_odd)]
 
@@ -504,5 +518,6 @@ def opencv_gabor_orientation(
         c = cv2.GaussianBlur(np.cos(2 * theta) * confidence, (k, k), refine_sigma, borderType=cv2.BORDER_REFLECT_101)
         s = cv2.GaussianBlur(np.sin(2 * theta) * confidence, (k, k), refine_sigma, borderType=cv2.BORDER_REFLECT_101)
         theta = np.remainder(0.5 * np.arctan2(s, c), np.pi).astype(np.float32)
+        theta = np.where(theta >= np.float32(np.pi), theta - np.float32(np.pi), theta)
         confidence = np.sqrt(c * c + s * s).astype(np.float32)
     return theta, confidence

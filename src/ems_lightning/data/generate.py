@@ -13,6 +13,7 @@ when complete (:func:`~ems_lightning.utils.atomic.atomic_directory`).
 from __future__ import annotations
 
 import math
+import multiprocessing
 from collections.abc import Callable
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
@@ -162,18 +163,24 @@ def generate_dataset(
     models: dict[str, list[str]] = {"train": [], "val": [], "test": []}
     with atomic_directory(out, overwrite=True) as tmp:
         writer = ContentWriter(tmp)
-        results = (
-            map(_generate_one, jobs)
-            if workers <= 1
-            else ProcessPoolExecutor(max_workers=workers).map(_generate_one, jobs, chunksize=1)
+        # spawn, not fork: forking a process whose torch/OpenMP threads hold locks can deadlock
+        pool = (
+            ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context("spawn"))
+            if workers > 1
+            else None
         )
-        for done, (identity, files) in enumerate(results, start=1):
-            for f in files:
-                writer.write(f.rel, f.data)
-            name = identity_name(identity)
-            models[splits[identity]] += [f"{name}_orig"] + ([f"{name}_flip"] if cfg.flip else [])
-            if progress:
-                progress(done, len(jobs))
+        try:
+            results = pool.map(_generate_one, jobs, chunksize=1) if pool else map(_generate_one, jobs)
+            for done, (identity, files) in enumerate(results, start=1):
+                for f in files:
+                    writer.write(f.rel, f.data)
+                name = identity_name(identity)
+                models[splits[identity]] += [f"{name}_orig"] + ([f"{name}_flip"] if cfg.flip else [])
+                if progress:
+                    progress(done, len(jobs))
+        finally:
+            if pool:
+                pool.shutdown(cancel_futures=True)
         index = {
             "format": FORMAT_NAME,
             "format_version": FORMAT_VERSION,

@@ -12,6 +12,8 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
+from ..errors import ConfigError
+
 STEP_LENGTH = 0.014
 """s̄, the paper's fixed growing step and the width of one length level (face width = 2)."""
 
@@ -93,6 +95,8 @@ def length_levels(lengths, step: float = STEP_LENGTH):
         >>> length_levels(np.array([0.0, 0.014, 0.0714, 0.2])).tolist()
         [1, 1, 5, 14]
     """
+    if not step > 0:
+        raise ConfigError(f"step must be > 0, got {step!r}")
     if isinstance(lengths, torch.Tensor):
         return torch.clamp(torch.round(lengths / step), min=1).long()
     return np.maximum(np.rint(np.asarray(lengths) / step), 1).astype(np.int64)

@@ -51,36 +51,65 @@ class HeadShape:
 
 @dataclass
 class SurfaceSamples:
-    """Dense surface samples: ``points (M, 3)``, unit outward ``normals (M, 3)``."""
+    """Dense surface samples: ``points (M, 3)``, unit outward ``normals (M, 3)``.
+
+    With ``mesh`` and ``faces`` (the face each sample lies on) :meth:`closest` is exact near the
+    skin; without them it uses the samples' tangent planes only.
+    """
 
     points: np.ndarray
     normals: np.ndarray
+    faces: np.ndarray | None = None
+    mesh: trimesh.Trimesh | None = field(default=None, repr=False)
     tree: cKDTree = field(init=False, repr=False)
 
     def __post_init__(self) -> None:
         self.tree = cKDTree(self.points)
 
-    def closest(self, query: np.ndarray, k: int = 3) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Approximate nearest surface point of each query point.
+    def closest(
+        self, query: np.ndarray, k: int = 3, exact_below: float = 0.01, candidates: int = 8
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Nearest surface point of each query point.
+
+        First the tangent planes of the ``k`` nearest samples (error ~ spacing²·curvature);
+        then, for queries closer than ``exact_below`` to the skin and when the mesh is known,
+        the exact closest point over the faces of the ``candidates`` nearest samples (vectorised
+        point-triangle distance; the sign comes from the closest face's normal).
 
         Args:
             query: (N, 3) points.
-            k: number of nearest samples whose tangent planes are averaged.
 
         Returns:
             ``(foot (N, 3), normal (N, 3), height (N,))`` where ``height`` is the signed
             distance along the outward normal (negative = inside the head).
         """
         query = np.asarray(query, dtype=np.float64)
-        dist, idx = self.tree.query(query, k=k)
-        if k == 1:
-            dist, idx = dist[:, None], idx[:, None]
-        weights = 1.0 / np.maximum(dist, 1e-9)
+        dist, idx = self.tree.query(query, k=max(k, candidates))
+        dist, idx = dist.reshape(len(query), -1), idx.reshape(len(query), -1)
+        weights = 1.0 / np.maximum(dist[:, :k], 1e-9)
         weights /= weights.sum(1, keepdims=True)
-        normal = (self.normals[idx] * weights[..., None]).sum(1)
+        normal = (self.normals[idx[:, :k]] * weights[..., None]).sum(1)
         normal /= np.linalg.norm(normal, axis=1, keepdims=True)
-        height = (((query[:, None] - self.points[idx]) * normal[:, None]).sum(-1) * weights).sum(1)
-        return query - height[:, None] * normal, normal, height
+        height = (((query[:, None] - self.points[idx[:, :k]]) * normal[:, None]).sum(-1) * weights).sum(1)
+        foot = query - height[:, None] * normal
+        if self.mesh is None or self.faces is None:
+            return foot, normal, height
+        near = np.nonzero(np.abs(height) < exact_below)[0]
+        if len(near):
+            cand = self.faces[idx[near, :candidates]]  # (n, c) candidate faces
+            tri = self.mesh.triangles[cand.reshape(-1)]
+            pts = np.repeat(query[near], cand.shape[1], axis=0)
+            on_tri = trimesh.triangles.closest_point(tri, pts).reshape(len(near), -1, 3)
+            d2 = ((query[near, None] - on_tri) ** 2).sum(-1)
+            best = d2.argmin(1)
+            rows = np.arange(len(near))
+            c = on_tri[rows, best]
+            n_face = self.mesh.face_normals[cand[rows, best]]
+            offset = query[near] - c
+            sign = np.where((offset * n_face).sum(1) >= 0, 1.0, -1.0)
+            height[near] = sign * np.sqrt(d2[rows, best])
+            foot[near] = c
+        return foot, normal, height
 
 
 class Head:
@@ -142,12 +171,15 @@ class Head:
         """Indices of faces whose three vertices are all in the brow region."""
         return np.nonzero(self.brow_mask[self.mesh.faces].all(1))[0]
 
-    def sample_brow_region(self, count: int, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
+    def sample_brow_region(
+        self, count: int, seed: int = 0, return_faces: bool = False
+    ) -> tuple[np.ndarray, np.ndarray] | tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Area-uniform samples of the brow-bone region.
 
         Returns:
             ``points (count, 3)`` on the surface and ``normals (count, 3)``
-            (barycentric interpolation of vertex normals, unit, outward).
+            (barycentric interpolation of vertex normals, unit, outward), and with
+            ``return_faces`` the mesh face index of each sample ``(count,)``.
         """
         rng = np.random.default_rng(seed)
         faces = self.mesh.faces[self.brow_faces]
@@ -163,13 +195,16 @@ class Head:
         points = (verts[tri] * bary[..., None]).sum(1)
         normals = (vnormals[tri] * bary[..., None]).sum(1)
         normals /= np.linalg.norm(normals, axis=1, keepdims=True)
+        if return_faces:
+            return points, normals, self.brow_faces[chosen]
         return points, normals
 
     def brow_samples(self, count: int = 50_000, seed: int = 0) -> SurfaceSamples:
         """Cached dense brow-region samples with a KD-tree (see :class:`SurfaceSamples`)."""
         key = (count, seed)
         if key not in self._samples:
-            self._samples[key] = SurfaceSamples(*self.sample_brow_region(count, seed))
+            points, normals, faces = self.sample_brow_region(count, seed, return_faces=True)
+            self._samples[key] = SurfaceSamples(points, normals, faces, self.mesh)
         return self._samples[key]
 
     @cached_property
