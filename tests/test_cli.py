@@ -30,6 +30,7 @@ def test_help_lists_every_task(isolated_env):
         (["train", "module=custom", "module.name=nope"], "unknown modules 'nope'"),
         (["train", "module=custom", "module.name=x", "data.orientation_source=video"], "data.orientation_source"),
         (["train", "module=custom", "module.name=x", "data.augment.rotation_deg=-2"], "data.augment.rotation_deg"),
+        (["train", "module=custom", "module.name=x", "data.name=nope"], "unknown datasets 'nope'"),
         (["plugins", "format=xml"], "format must be one of"),
         (["plugins", "plugins=[no_such_pkg_xyz]"], "plugins: cannot import 'no_such_pkg_xyz'"),
     ],

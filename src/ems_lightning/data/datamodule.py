@@ -18,10 +18,9 @@ import torch
 from torch.utils.data import DataLoader
 
 from ..errors import ConfigError, DataError
-from ..registry import ORIENTATION_FILTERS
+from ..registry import DATASETS, ORIENTATION_FILTERS
 from .dataset import DensityParams, EyebrowViews, collate_views
 from .format import read_dataset_index
-from .generate import generate_dataset, synth_dataset_path
 from .synth_config import SynthConfig
 
 ORIENTATION_SOURCES = ("rendered", "gabor")
@@ -42,6 +41,7 @@ class EyebrowDataModule(pl.LightningDataModule):
     """Train/val/test loaders over a dataset folder (see :class:`~.dataset.EyebrowViews` for items).
 
     Args:
+        name: the ``datasets`` registry entry that names and generates the cached dataset.
         synth: generator settings of the default (cached) dataset.
         root: an explicit dataset folder; when set, nothing is generated.
         cache_dir: where generated datasets are cached.
@@ -57,6 +57,7 @@ class EyebrowDataModule(pl.LightningDataModule):
 
     def __init__(
         self,
+        name: str = "synth",
         synth: SynthConfig | None = None,
         root: str | None = None,
         cache_dir: str = ".cache/ems_lightning/datasets",
@@ -78,6 +79,8 @@ class EyebrowDataModule(pl.LightningDataModule):
             raise ConfigError(f"data.batch_size must be >= 1, got {batch_size!r}")
         if int(num_workers) < 0:
             raise ConfigError(f"data.num_workers must be >= 0, got {num_workers!r}")
+        self.name = name
+        self.source = DATASETS.get(name)
         self.synth = synth or SynthConfig()
         self.root = Path(root) if root else None
         self.cache_dir = Path(cache_dir)
@@ -102,6 +105,7 @@ class EyebrowDataModule(pl.LightningDataModule):
         """Build from the ``data`` config node (``conf/data/*.yaml``)."""
         cfg = _plain(cfg)
         return cls(
+            name=cfg.get("name", "synth"),
             synth=SynthConfig.from_cfg(cfg, prefix="data"),
             root=cfg.get("root"),
             cache_dir=cfg.get("cache_dir", ".cache/ems_lightning/datasets"),
@@ -118,24 +122,23 @@ class EyebrowDataModule(pl.LightningDataModule):
     # ------------------------------------------------------------------ data
     @property
     def dataset_dir(self) -> Path:
-        return self.root if self.root is not None else synth_dataset_path(self.synth, self.cache_dir)
+        if self.root is not None:
+            return self.root
+        return self.source(self.synth, self.cache_dir, generate=False)
 
     def prepare_data(self) -> None:
         """Generate the cached default dataset if it is missing (rank 0 only, atomic)."""
         if self.root is not None:
             read_dataset_index(self.root)
             return
-        path = self.dataset_dir
-        if (path / "dataset.json").is_file():
-            index = read_dataset_index(path)
-            if index.get("config_hash") != self.synth.config_hash():
-                raise DataError(f"{path / 'dataset.json'}: made with a different config (hash mismatch)")
+        if (self.dataset_dir / "dataset.json").is_file():  # cached: only check its config hash
+            self.source(self.synth, self.cache_dir, generate=True)
             return
         from tqdm.auto import tqdm
 
-        with tqdm(total=self.synth.num_identities, desc=f"generating {path.name}", unit="identity") as bar:
-            generate_dataset(
-                self.synth, path, workers=self.generation_workers,
+        with tqdm(total=self.synth.num_identities, desc=f"generating {self.dataset_dir.name}", unit="identity") as bar:
+            self.source(
+                self.synth, self.cache_dir, generate=True, workers=self.generation_workers,
                 progress=lambda done, total: bar.update(done - bar.n),
             )
 

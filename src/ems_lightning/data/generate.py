@@ -28,7 +28,15 @@ from ..geometry.head import HeadShape, procedural_head
 from ..registry import DATASETS
 from ..utils.atomic import atomic_directory
 from .brows import generate_eyebrow, sample_identity_style
-from .format import FORMAT_NAME, FORMAT_VERSION, ContentWriter, json_bytes, npy_bytes, png_bytes
+from .format import (
+    FORMAT_NAME,
+    FORMAT_VERSION,
+    ContentWriter,
+    json_bytes,
+    npy_bytes,
+    png_bytes,
+    read_dataset_index,
+)
 from .photo import render_photo
 from .render import encode_orientation, project_roots, rasterize_fibers
 from .synth_config import GENERATOR_VERSION, SynthConfig
@@ -199,7 +207,34 @@ def generate_dataset(
     return index
 
 
-@DATASETS.register("synth")
 def synth_dataset_path(cfg: SynthConfig, cache_dir: str | Path) -> Path:
     """Cache folder of the dataset that ``cfg`` generates: ``<cache_dir>/synth-<hash[:16]>``."""
     return Path(cache_dir) / f"synth-{cfg.config_hash()[:16]}"
+
+
+@DATASETS.register("synth")
+def synth_dataset(
+    cfg: SynthConfig,
+    cache_dir: str | Path,
+    generate: bool = True,
+    workers: int = 1,
+    progress: Callable[[int, int], None] | None = None,
+) -> Path:
+    """The ``datasets`` entry of the procedural dataset: its cache folder, generated on demand.
+
+    Calling contract of a ``datasets`` entry: ``(synth_config, cache_dir, generate, workers,
+    progress) -> folder in the on-disk format``; with ``generate=False`` it only names the folder.
+
+    Raises:
+        DataError: if the cached folder was made with a different config (hash mismatch).
+    """
+    path = synth_dataset_path(cfg, cache_dir)
+    if not generate:
+        return path
+    if (path / "dataset.json").is_file():
+        index = read_dataset_index(path)
+        if index.get("config_hash") != cfg.config_hash():
+            raise DataError(f"{path / 'dataset.json'}: made with a different config (hash mismatch)")
+        return path
+    generate_dataset(cfg, path, workers=workers, progress=progress)
+    return path
