@@ -95,3 +95,33 @@ def test_ddp_relaunch_keeps_the_task(tmp_path, isolated_env, tiny_dataset):
 
 def test_plugin_module_variant_textwrap_is_valid_python():
     compile(textwrap.dedent(_readme_block("python")), "README plugin", "exec")
+
+
+def test_missing_data_root_is_caught_before_the_run(tmp_path, isolated_env):
+    site = _install_plugin(tmp_path, with_entry_point=True)
+    args = ["train", "module=custom", "module.name=tiny_density", f"data.root={tmp_path / 'nowhere'}"]
+    res = run_cli(args, env=_env(isolated_env, site), cwd=tmp_path)
+    assert res.returncode == 2
+    lines = [ln for ln in res.stderr.splitlines() if ln.strip()]
+    assert len(lines) == 1 and "nowhere: dataset folder not found" in lines[0], res.stderr
+    assert not (tmp_path / "outputs").exists()
+
+
+def test_data_error_during_a_run_leaves_no_run_folder(tmp_path, isolated_env, tiny_dataset):
+    import shutil
+
+    import numpy as np
+
+    site = _install_plugin(tmp_path, with_entry_point=True)
+    root = tmp_path / "broken"
+    shutil.copytree(tiny_dataset, root)
+    for fibers in (root / "models").glob("*/fibers.npy"):
+        np.save(fibers, np.zeros((3, 7, 3), np.float32))
+    args = ["train", "module=custom", "module.name=tiny_density", f"data.root={root}"]
+    res = run_cli(args, env=_env(isolated_env, site), cwd=tmp_path)
+    assert res.returncode == 2
+    errors = [ln for ln in res.stderr.splitlines() if "error" in ln.lower()]
+    assert len(errors) == 1 and "fibers.npy: expected shape (N, 20, 3)" in errors[0], res.stderr
+    assert "Traceback" not in res.stderr
+    runs = tmp_path / "outputs" / "train" / "runs"
+    assert not runs.exists() or not any(runs.iterdir())

@@ -154,17 +154,18 @@ def _run_with_hydra(spec: TaskSpec, args: list[str], original_argv: list[str]) -
 
     def entry(cfg):
         sys.argv = original_argv  # keep the task name for Lightning's DDP relaunch
-        out_dir = None
-        try:
-            out_dir = Path(HydraConfig.get().runtime.output_dir)
-            existed = out_dir.exists() and any(p.name != ".hydra" and not p.name.endswith(".log")
-                                               for p in out_dir.iterdir())
-        except Exception:
-            existed = True
+        out_dir = Path(HydraConfig.get().runtime.output_dir).resolve()
+        # a run folder that Hydra just made holds only its .hydra/ and log: remove it on a user
+        # error (not in a DDP child, whose folder belongs to rank 0)
+        fresh = (
+            out_dir != Path.cwd().resolve()
+            and "LOCAL_RANK" not in os.environ
+            and all(p.name == ".hydra" or p.suffix == ".log" for p in out_dir.iterdir())
+        )
         try:
             return task_fn(cfg)
         except EMSUserError as err:
-            if out_dir is not None and not existed and out_dir.resolve() != Path.cwd().resolve():
+            if fresh:
                 shutil.rmtree(out_dir, ignore_errors=True)
             fail(str(err))
 

@@ -19,8 +19,11 @@ from ..utils.atomic import write_json_atomic
 
 def validate_train(cfg) -> None:
     from ..data.datamodule import EyebrowDataModule
+    from ..data.format import read_dataset_index
 
-    EyebrowDataModule.from_config(cfg.data)  # checks every data.* value, augmentation included
+    datamodule = EyebrowDataModule.from_config(cfg.data)  # checks every data.* value, augmentation included
+    if datamodule.root is not None:
+        read_dataset_index(datamodule.root)
     load_config_plugins(cfg.get("plugins"))
     MODULES.get(cfg.module.name)
     if not isinstance(cfg.seed, int) or cfg.seed < 0:
