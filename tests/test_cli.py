@@ -82,3 +82,14 @@ def test_configs_compose_for_every_option():
         assert cfg.trainer.fast_dev_run is True
         paper = compose("train", overrides=["data=synth_paper", "module=custom", "module.name=x"])
         assert (paper.data.num_identities, paper.data.image_width, paper.data.image_height) == (400, 1500, 600)
+
+
+def test_synth_into_the_cache_is_reused(isolated_env, tmp_path):
+    args = ["synth", "data.num_identities=2", "data.val_identities=0", "data.test_identities=1",
+            "data.views_per_model=1", "data.image_width=96", "data.image_height=48", "preview=false"]
+    first = run_cli(args, env=isolated_env, cwd=tmp_path)
+    assert first.returncode == 0, first.stderr
+    second = run_cli(args, env=isolated_env, cwd=tmp_path)
+    assert second.returncode == 0 and "reusing the cached dataset" in second.stdout
+    cached = list((tmp_path / "cache" / "datasets").glob("synth-*/dataset.json"))
+    assert len(cached) == 1

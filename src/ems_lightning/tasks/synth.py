@@ -7,7 +7,8 @@ from pathlib import Path
 
 import numpy as np
 
-from ..data.generate import generate_dataset, synth_dataset_path
+from ..data.format import read_dataset_index
+from ..data.generate import generate_dataset, synth_dataset, synth_dataset_path
 from ..data.synth_config import SynthConfig
 from ..errors import ConfigError
 from ..plugins import load_config_plugins
@@ -24,21 +25,27 @@ def run_synth(cfg) -> dict:
 
     load_config_plugins(cfg.get("plugins"))
     synth = SynthConfig.from_cfg(cfg.data, prefix="data")
-    out = Path(cfg.out) if cfg.get("out") else synth_dataset_path(synth, cfg.data.cache_dir)
+    to_cache = not cfg.get("out")
+    out = synth_dataset_path(synth, cfg.data.cache_dir) if to_cache else Path(cfg.out)
     workers = int(cfg.data.get("generation_workers", 1))
     start = time.perf_counter()
-    with tqdm(total=synth.num_identities, desc="synth", unit="identity") as bar:
-        index = generate_dataset(
-            synth, out, overwrite=bool(cfg.get("overwrite", False)), workers=workers,
-            progress=lambda done, total: bar.update(done - bar.n),
-        )
+    if to_cache and (out / "dataset.json").is_file() and not cfg.get("overwrite", False):
+        synth_dataset(synth, cfg.data.cache_dir)  # already cached: only check its config hash
+        index = read_dataset_index(out)
+        print(f"reusing the cached dataset {out}")
+    else:
+        with tqdm(total=synth.num_identities, desc="synth", unit="identity") as bar:
+            index = generate_dataset(
+                synth, out, overwrite=bool(cfg.get("overwrite", False)), workers=workers,
+                progress=lambda done, total: bar.update(done - bar.n),
+            )
     seconds = time.perf_counter() - start
     stats = dataset_statistics(out, index)
     if cfg.get("preview", True):
         from ..data.preview import write_preview
 
         write_preview(out, out / "preview.png")
-    print(f"wrote {out} in {seconds:.1f} s: {stats['num_models']} models, {stats['num_views']} views, "
+    print(f"{out} ({seconds:.1f} s): {stats['num_models']} models, {stats['num_views']} views, "
           f"{stats['fibers_per_model']:.1f} fibers/model, mean length {stats['mean_length']:.4f}, "
           f"length-level TV distance to the paper {stats['length_tv']:.4f}")
     return stats
