@@ -1,0 +1,1 @@
+"""LightningModules, one per network (RootFinder, OriPredictor, FiberEnder and their variants)."""

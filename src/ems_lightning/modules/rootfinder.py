@@ -1,0 +1,106 @@
+"""RootFinder (paper §5.2): a U-Net from the orientation map to the root density map.
+
+Input ``orientation (B, 3, H, W)`` = [mask, cos 2θ, sin 2θ] (the mask is channel 0, so the
+network sees "the orientation map plus mask"); output ``(B, 1, H, W)`` density. The loss is the
+paper's pixel-wise MSE against the ground-truth density ``P*`` (adaptive Gaussian kernels whose
+integral is the number of roots in view). Raw ``P*`` values are small (a kernel of σ = 2 px
+peaks at 0.04), so the target is multiplied by ``density_scale`` (default 100) for training and
+:meth:`predict_density` divides it back: predictions are count-preserving densities again.
+
+Optimiser: Adam(lr, weight_decay); the learning rate decays exponentially to
+``lr · lr_decay`` over ``max_epochs`` (the paper: lr 1e-5 "decayed by the factor of 0.01" over
+300 epochs; the per-epoch schedule is our reading of that sentence).
+"""
+
+from __future__ import annotations
+
+import lightning.pytorch as pl
+import torch
+import torch.nn.functional as F
+
+from ..nets.unet import UNet
+from ..registry import MODULES
+from .checkpoints import MODULE_TYPE_KEY
+
+
+@MODULES.register("rootfinder")
+class RootFinderModule(pl.LightningModule):
+    """LightningModule wrapping :class:`~ems_lightning.nets.unet.UNet` for root density maps.
+
+    Args:
+        base_channels, depth, norm: U-Net size (the ``paper`` preset: 64, 4, batch).
+        lr, weight_decay: Adam settings.
+        lr_decay: total factor of the exponential learning-rate decay over ``max_epochs``.
+        max_epochs: epochs over which ``lr_decay`` is reached.
+        density_scale: target multiplier (see the module docstring).
+        image_log_every: log a TensorBoard image grid every this many epochs (0 = never).
+    """
+
+    def __init__(
+        self,
+        base_channels: int = 16,
+        depth: int = 4,
+        norm: str = "batch",
+        lr: float = 1e-3,
+        weight_decay: float = 0.0,
+        lr_decay: float = 0.01,
+        max_epochs: int = 30,
+        density_scale: float = 100.0,
+        image_log_every: int = 1,
+    ) -> None:
+        super().__init__()
+        self.save_hyperparameters()
+        self.net = UNet(in_channels=3, out_channels=1, base_channels=base_channels, depth=depth, norm=norm)
+
+    def forward(self, orientation: torch.Tensor) -> torch.Tensor:
+        """Scaled density ``(B, 1, H, W)`` (divide by ``density_scale`` for counts)."""
+        return self.net(orientation)
+
+    @torch.no_grad()
+    def predict_density(self, orientation: torch.Tensor) -> torch.Tensor:
+        """Count-preserving density ``(B, 1, H, W)``, clamped at 0."""
+        return (self(orientation) / self.hparams.density_scale).clamp_min(0.0)
+
+    def _step(self, batch: dict, stage: str) -> tuple[torch.Tensor, torch.Tensor]:
+        pred = self(batch["orientation"])
+        target = batch["density"] * self.hparams.density_scale
+        loss = F.mse_loss(pred, target)
+        bs = batch["orientation"].shape[0]
+        self.log(f"{stage}/loss", loss, prog_bar=True, batch_size=bs)
+        count_err = (pred.sum((1, 2, 3)) - target.sum((1, 2, 3))).abs() / self.hparams.density_scale
+        self.log(f"{stage}/count_abs_error", count_err.mean(), batch_size=bs)
+        return loss, pred
+
+    def training_step(self, batch: dict, batch_idx: int) -> torch.Tensor:
+        return self._step(batch, "train")[0]
+
+    def validation_step(self, batch: dict, batch_idx: int) -> None:
+        _, pred = self._step(batch, "val")
+        every = self.hparams.image_log_every
+        if batch_idx == 0 and every and self.current_epoch % every == 0:
+            self._log_images(batch, pred)
+
+    def test_step(self, batch: dict, batch_idx: int) -> None:
+        self._step(batch, "test")
+
+    def _log_images(self, batch: dict, pred: torch.Tensor) -> None:
+        """TensorBoard grid per sample: input orientation | predicted | ground-truth density."""
+        experiment = getattr(self.logger, "experiment", None)
+        if experiment is None or not hasattr(experiment, "add_images"):
+            return
+        o = batch["orientation"][:4]
+        orient = torch.stack([o[:, 0], (o[:, 1] + 1) / 2, (o[:, 2] + 1) / 2], 1)
+        target = batch["density"][:4] * self.hparams.density_scale
+        peak = target.amax((1, 2, 3), keepdim=True).clamp_min(1e-6)
+        dens = [(x / peak).clamp(0, 1).expand(-1, 3, -1, -1) for x in (pred[:4].clamp_min(0), target)]
+        grid = torch.cat([orient, *dens], dim=2)  # stacked vertically per sample
+        experiment.add_images("val/orientation_pred_gt", grid, self.global_step)
+
+    def on_save_checkpoint(self, checkpoint: dict) -> None:
+        checkpoint[MODULE_TYPE_KEY] = "rootfinder"
+
+    def configure_optimizers(self):
+        opt = torch.optim.Adam(self.parameters(), lr=self.hparams.lr, weight_decay=self.hparams.weight_decay)
+        gamma = self.hparams.lr_decay ** (1.0 / max(1, self.hparams.max_epochs))
+        sched = torch.optim.lr_scheduler.ExponentialLR(opt, gamma=gamma)
+        return {"optimizer": opt, "lr_scheduler": {"scheduler": sched, "interval": "epoch"}}

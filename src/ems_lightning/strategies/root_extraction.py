@@ -1,0 +1,83 @@
+"""From a predicted density map to 2D roots (paper §5.2): DBSCAN counts, K-Means places.
+
+``density`` is count-preserving (its integral ≈ the number of roots in view). The *responding
+pixels* are those with density ≥ ``threshold``. The paper's rule: DBSCAN on the responding
+pixels gives the number of root clusters ``k``; K-Means (weighted by density) then places ``k``
+centres on the same pixels — the 2D roots. The variant :func:`count_from_integral` takes
+``k = round(Σ density)`` instead of DBSCAN's count.
+
+An all-zero map (or one with no responding pixel) gives zero roots and a warning, never an error.
+"""
+
+from __future__ import annotations
+
+import warnings
+
+import numpy as np
+from sklearn.cluster import DBSCAN, KMeans
+
+
+def responding_pixels(density: np.ndarray, threshold: float) -> tuple[np.ndarray, np.ndarray]:
+    """Pixel centres (M, 2) as (u, v) with density ≥ ``threshold``, and their densities (M,)."""
+    density = np.asarray(density, dtype=np.float64)
+    rows, cols = np.nonzero(density >= threshold)
+    return np.stack([cols, rows], 1).astype(np.float64), density[rows, cols]
+
+
+def dbscan_count(pixels: np.ndarray, eps: float = 1.5, min_samples: int = 2) -> int:
+    """Number of DBSCAN clusters (noise excluded) among responding pixels (M, 2)."""
+    if len(pixels) == 0:
+        return 0
+    labels = DBSCAN(eps=eps, min_samples=min_samples).fit(pixels).labels_
+    return int(len(set(labels.tolist()) - {-1}))
+
+
+def count_from_integral(density: np.ndarray) -> int:
+    """``round(Σ density)``: the count a count-preserving density map implies."""
+    return int(round(float(np.asarray(density, dtype=np.float64).clip(min=0).sum())))
+
+
+def kmeans_centres(pixels: np.ndarray, weights: np.ndarray, k: int, seed: int = 0) -> np.ndarray:
+    """``k`` density-weighted K-Means centres (k, 2) of the responding pixels."""
+    k = int(min(k, len(pixels)))
+    if k <= 0:
+        return np.zeros((0, 2))
+    km = KMeans(n_clusters=k, n_init=1, max_iter=100, random_state=seed)
+    km.fit(pixels, sample_weight=weights)
+    return km.cluster_centers_
+
+
+def extract_roots_2d(
+    density: np.ndarray,
+    threshold: float = 0.01,
+    count: str = "dbscan",
+    eps: float = 1.5,
+    min_samples: int = 2,
+    seed: int = 0,
+) -> tuple[np.ndarray, dict]:
+    """2D roots (n, 2) in pixels (u, v) from a density map (H, W).
+
+    Args:
+        density: count-preserving density map.
+        threshold: responding-pixel threshold (density per pixel).
+        count: ``"dbscan"`` (the paper) or ``"integral"`` (``round(Σ density)``).
+        eps, min_samples: DBSCAN settings (pixels).
+        seed: K-Means seed.
+
+    Returns:
+        ``(roots_uv, info)`` with ``info = {"count_source": ..., "count": n, "responding": M}``.
+    """
+    pixels, weights = responding_pixels(density, threshold)
+    if count == "dbscan":
+        k = dbscan_count(pixels, eps, min_samples)
+    elif count == "integral":
+        k = count_from_integral(density)
+    else:
+        raise ValueError(f"count must be 'dbscan' or 'integral', got {count!r}")
+    info = {"count_source": count, "count": 0, "responding": int(len(pixels))}
+    if k == 0 or len(pixels) == 0:
+        warnings.warn("density map has no responding pixels: zero roots", RuntimeWarning, stacklevel=2)
+        return np.zeros((0, 2)), info
+    roots = kmeans_centres(pixels, weights, k, seed)
+    info["count"] = int(len(roots))
+    return roots, info

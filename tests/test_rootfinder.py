@@ -1,0 +1,93 @@
+"""RootFinder: the module trains through the CLI, checkpoints load safely, density → 2D roots."""
+
+import json
+import pickle
+
+import lightning.pytorch as pl
+import numpy as np
+import pytest
+import torch
+
+from conftest import run_cli
+from ems_lightning.data.datamodule import EyebrowDataModule
+from ems_lightning.data.density import density_map
+from ems_lightning.errors import DataError
+from ems_lightning.modules.checkpoints import load_module_checkpoint
+from ems_lightning.modules.rootfinder import RootFinderModule
+from ems_lightning.strategies.root_extraction import count_from_integral, dbscan_count, extract_roots_2d
+
+
+def test_train_rootfinder_fast_dev_run(tiny_dataset, isolated_env, tmp_path):
+    res = run_cli(["train", "module=rootfinder", f"data.root={tiny_dataset}", "trainer.fast_dev_run=true"],
+                  env=isolated_env, cwd=tmp_path)
+    assert res.returncode == 0, res.stderr[-3000:]
+    metrics = json.loads(next((tmp_path / "outputs/train/runs").glob("*/metrics.json")).read_text())
+    assert np.isfinite(metrics["train/loss"]) and np.isfinite(metrics["val/loss"])
+
+
+@pytest.fixture(scope="module")
+def trained_checkpoint(tiny_dataset, tmp_path_factory):
+    pl.seed_everything(0)
+    module = RootFinderModule(base_channels=4, depth=2, max_epochs=1)
+    dm = EyebrowDataModule(root=str(tiny_dataset), batch_size=2, augment={"enabled": False})
+    trainer = pl.Trainer(max_epochs=1, limit_train_batches=2, limit_val_batches=1, logger=False,
+                         enable_checkpointing=False, enable_progress_bar=False, accelerator="cpu")
+    trainer.fit(module, datamodule=dm)
+    path = tmp_path_factory.mktemp("ckpt") / "rootfinder.ckpt"
+    trainer.save_checkpoint(path)
+    return path, module
+
+
+def test_checkpoint_round_trip_with_weights_only(trained_checkpoint):
+    path, module = trained_checkpoint
+    loaded = load_module_checkpoint(path, "rootfinder")
+    x = torch.randn(1, 3, 32, 48)
+    module.eval()
+    assert torch.allclose(loaded(x), module(x), atol=1e-6)
+    assert loaded.hparams.base_channels == 4
+
+
+def test_checkpoint_of_another_type_is_refused(trained_checkpoint, tmp_path):
+    path, _ = trained_checkpoint
+    ckpt = torch.load(path, weights_only=True)
+    ckpt["ems_module_type"] = "fiberender"
+    other = tmp_path / "other.ckpt"
+    torch.save(ckpt, other)
+    with pytest.raises(DataError, match="is a fiberender checkpoint, expected a rootfinder checkpoint"):
+        load_module_checkpoint(other, "rootfinder")
+
+
+class _Payload:
+    def __reduce__(self):
+        return (print, ("code from the checkpoint ran",))
+
+
+def test_loading_never_executes_code_from_the_file(tmp_path, capsys):
+    evil = tmp_path / "evil.ckpt"
+    with open(evil, "wb") as fh:
+        pickle.dump({"state_dict": {}, "ems_module_type": "rootfinder", "x": _Payload()}, fh)
+    with pytest.raises(DataError, match="cannot load checkpoint safely"):
+        load_module_checkpoint(evil, "rootfinder")
+    assert "code from the checkpoint ran" not in capsys.readouterr().out
+    with pytest.raises(DataError, match="checkpoint not found"):
+        load_module_checkpoint(tmp_path / "missing.ckpt", "rootfinder")
+
+
+def test_density_to_roots_on_separated_roots():
+    rng = np.random.default_rng(0)
+    grid = np.stack(np.meshgrid(np.arange(10, 120, 12.0), np.arange(10, 60, 12.0)), -1).reshape(-1, 2)
+    roots = grid + rng.uniform(-1, 1, grid.shape)
+    dens = density_map(roots, 70, 130, sigma_min=1.0, sigma_max=2.0)
+    assert count_from_integral(dens) == len(roots)
+    for mode in ("dbscan", "integral"):
+        found, info = extract_roots_2d(dens, threshold=0.01, count=mode)
+        assert info["count"] == len(roots) and info["count_source"] == mode
+        d = np.linalg.norm(found[:, None] - roots[None], axis=-1).min(1)
+        assert d.max() < 0.5
+    assert dbscan_count(np.zeros((0, 2))) == 0
+
+
+def test_all_zero_density_gives_zero_roots_and_a_warning():
+    with pytest.warns(RuntimeWarning, match="zero roots"):
+        roots, info = extract_roots_2d(np.zeros((40, 60)))
+    assert roots.shape == (0, 2) and info["count"] == 0
