@@ -1,4 +1,4 @@
-"""Tests of the EMS root-localisation metrics NDE and DCD (:mod:`ems_lightning.metrics.root_metrics`)."""
+"""Tests of the EMS root-localisation metrics NDE and DCD (:mod:`ems_lightning.metrics.nde_dcd`)."""
 
 from __future__ import annotations
 
@@ -11,7 +11,7 @@ import torch
 from ems_lightning.metrics import DEFAULT_RADII, directed_nde_dcd, nde_dcd, neighbour_density, root_metrics
 
 # The package attribute ``root_metrics`` is the function, so fetch the submodule explicitly.
-rm_module = importlib.import_module("ems_lightning.metrics.root_metrics")
+rm_module = importlib.import_module("ems_lightning.metrics.nde_dcd")
 
 RADII = (0.04, 0.02, 0.01)
 

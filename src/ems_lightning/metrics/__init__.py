@@ -1,9 +1,10 @@
-"""Evaluation metrics. Root localisation: :mod:`ems_lightning.metrics.root_metrics` (NDE, DCD).
+"""Evaluation metrics.
 
-Note: the function :func:`root_metrics` shadows the submodule of the same name as an attribute of this
-package; reach the module itself with ``importlib.import_module("ems_lightning.metrics.root_metrics")``.
+Root localisation (paper §6.2): NDE and DCD in :mod:`ems_lightning.metrics.nde_dcd`. The package
+re-exports its functions, so ``ems_lightning.metrics.nde_dcd`` is the *function*; the module is
+``importlib.import_module("ems_lightning.metrics.nde_dcd")``.
 """
 
-from .root_metrics import DEFAULT_RADII, directed_nde_dcd, nde_dcd, neighbour_density, root_metrics
+from .nde_dcd import DEFAULT_RADII, directed_nde_dcd, nde_dcd, neighbour_density, root_metrics
 
 __all__ = ["DEFAULT_RADII", "directed_nde_dcd", "nde_dcd", "neighbour_density", "root_metrics"]

@@ -48,9 +48,10 @@ TASKS: dict[str, TaskSpec] = {
         ),
         TaskSpec(
             "evaluate",
-            "evaluate a pipeline on the test split and write metrics.json",
-            None,
-            pending="it arrives with the full-pipeline issue (RootFinder, OriPredictor, FiberEnder first)",
+            "evaluate a strategy on a split and write metrics.json (stage=roots pipeline/roots=<name>)",
+            "ems_lightning.tasks.evaluate:run_evaluate",
+            "evaluate",
+            "ems_lightning.tasks.evaluate:validate_evaluate",
         ),
         TaskSpec(
             "reconstruct",

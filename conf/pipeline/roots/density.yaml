@@ -1,0 +1,9 @@
+# The paper's RootFinder roots: density -> DBSCAN count -> K-Means centres -> lift.
+name: density
+params:
+  checkpoint: ${ckpt.rootfinder}
+  threshold: 0.01
+  eps: 1.5
+  min_samples: 2
+  lift_samples: 50000
+  seed: ${seed}

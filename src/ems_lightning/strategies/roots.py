@@ -1,0 +1,165 @@
+"""Root strategies (registry ``roots``): one view → 3D roots.
+
+Calling contract: ``strategy = ROOTS.get(name)(**params)``; ``strategy(view) -> RootResult``
+with ``view`` a :class:`RootView`. Every 2D strategy lifts its pixels onto the brow bone with
+:class:`~ems_lightning.strategies.lifting.RootLifter` (the paper's nearest projected sample).
+
+============== ======================================================================
+name           roots
+============== ======================================================================
+density        the paper: RootFinder density → DBSCAN count → K-Means centres → lift
+density_count  beyond the paper: the count is ``round(Σ density)`` instead of DBSCAN's
+random         the paper's baseline: uniform pixels of the fiber mask → lift; the count
+               comes from ``count_source`` = ``gt`` (oracle), ``density`` (RootFinder's
+               integral) or ``fixed`` (``fixed_count``), recorded in ``info``
+dense_uniform  the scalp-hair convention: ``num_roots`` area-uniform samples of the whole
+               brow-bone region, no image evidence
+============== ======================================================================
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+import torch
+
+from ..errors import ConfigError
+from ..geometry.camera import Camera
+from ..geometry.head import Head
+from ..modules.checkpoints import load_module_checkpoint
+from ..registry import ROOTS
+from .lifting import RootLifter
+from .root_extraction import count_from_integral, extract_roots_2d
+
+
+@dataclass
+class RootView:
+    """One view for a root strategy.
+
+    Attributes:
+        orientation: (3, H, W) [mask, cos 2θ, sin 2θ] orientation map.
+        camera: the view's camera (its size matches the map).
+        head: the head the eyebrow grows on.
+        gt_count: number of ground-truth roots (only the oracle ``random`` setting reads it).
+    """
+
+    orientation: torch.Tensor
+    camera: Camera
+    head: Head
+    gt_count: int | None = None
+
+
+@dataclass
+class RootResult:
+    """``points (n, 3)`` roots on the head, ``uv (n, 2)`` their 2D origin (or projection), ``info``."""
+
+    points: np.ndarray
+    uv: np.ndarray
+    info: dict = field(default_factory=dict)
+
+
+class _Lifting:
+    """Shared lifter cache (one dense sample set per head)."""
+
+    def __init__(self, lift_samples: int = 50_000, seed: int = 0) -> None:
+        self.lift_samples = int(lift_samples)
+        self.seed = int(seed)
+        self._lifters: dict[int, RootLifter] = {}
+
+    def lift(self, head: Head, uv: np.ndarray, camera: Camera) -> np.ndarray:
+        lifter = self._lifters.get(id(head))
+        if lifter is None:
+            lifter = self._lifters[id(head)] = RootLifter(head, num_samples=self.lift_samples, seed=self.seed)
+        points, _ = lifter.lift(uv, camera)
+        return points
+
+
+class _DensityModel:
+    """A RootFinder checkpoint, loaded once (weights only)."""
+
+    def __init__(self, checkpoint: str | None) -> None:
+        if not checkpoint:
+            raise ConfigError("pipeline.roots.checkpoint (ckpt.rootfinder) is required for this root strategy")
+        self.module = load_module_checkpoint(checkpoint, "rootfinder")
+
+    def density(self, orientation: torch.Tensor) -> np.ndarray:
+        dens = self.module.predict_density(orientation[None].to(next(self.module.parameters())))
+        return dens[0, 0].cpu().numpy()
+
+
+@ROOTS.register("density")
+class DensityRoots(_Lifting):
+    """The paper's RootFinder roots (see the module docstring)."""
+
+    count = "dbscan"
+
+    def __init__(self, checkpoint: str | None = None, threshold: float = 0.01, eps: float = 1.5,
+                 min_samples: int = 2, lift_samples: int = 50_000, seed: int = 0) -> None:
+        super().__init__(lift_samples, seed)
+        self.model = _DensityModel(checkpoint)
+        self.threshold, self.eps, self.min_samples = float(threshold), float(eps), int(min_samples)
+
+    def __call__(self, view: RootView) -> RootResult:
+        density = self.model.density(view.orientation)
+        uv, info = extract_roots_2d(density, self.threshold, self.count, self.eps, self.min_samples, self.seed)
+        return RootResult(self.lift(view.head, uv, view.camera), uv, info)
+
+
+@ROOTS.register("density_count")
+class DensityCountRoots(DensityRoots):
+    """RootFinder roots whose count is the density integral (beyond the paper)."""
+
+    count = "integral"
+
+
+@ROOTS.register("random")
+class RandomRoots(_Lifting):
+    """Uniform random pixels of the fiber mask, lifted (the paper's baseline)."""
+
+    def __init__(self, count_source: str = "gt", fixed_count: int = 1000, checkpoint: str | None = None,
+                 lift_samples: int = 50_000, seed: int = 0) -> None:
+        super().__init__(lift_samples, seed)
+        if count_source not in ("gt", "density", "fixed"):
+            raise ConfigError(f"pipeline.roots.count_source must be gt, density or fixed, got {count_source!r}")
+        self.count_source = count_source
+        self.fixed_count = int(fixed_count)
+        self.model = _DensityModel(checkpoint) if count_source == "density" else None
+        self.rng = np.random.default_rng(seed)
+
+    def _count(self, view: RootView) -> int:
+        if self.count_source == "gt":
+            if view.gt_count is None:
+                raise ConfigError("pipeline.roots.count_source=gt needs the ground-truth count of the view")
+            return int(view.gt_count)
+        if self.count_source == "density":
+            return count_from_integral(self.model.density(view.orientation))
+        return self.fixed_count
+
+    def __call__(self, view: RootView) -> RootResult:
+        mask = view.orientation[0].cpu().numpy() > 0.5
+        rows, cols = np.nonzero(mask)
+        n = self._count(view) if len(rows) else 0
+        info = {"count_source": self.count_source, "count": int(n)}
+        if n == 0:
+            return RootResult(np.zeros((0, 3)), np.zeros((0, 2)), info)
+        pick = self.rng.integers(0, len(rows), n)
+        uv = np.stack([cols[pick], rows[pick]], 1) + self.rng.uniform(-0.5, 0.5, (n, 2))
+        return RootResult(self.lift(view.head, uv, view.camera), uv, info)
+
+
+@ROOTS.register("dense_uniform")
+class DenseUniformRoots:
+    """``num_roots`` area-uniform samples of the whole brow-bone region (scalp-hair convention)."""
+
+    def __init__(self, num_roots: int = 4000, seed: int = 0) -> None:
+        if int(num_roots) < 1:
+            raise ConfigError(f"pipeline.roots.num_roots must be >= 1, got {num_roots!r}")
+        self.num_roots, self.seed = int(num_roots), int(seed)
+
+    def __call__(self, view: RootView) -> RootResult:
+        from ..geometry.camera import project
+
+        points, _ = view.head.sample_brow_region(self.num_roots, seed=self.seed)
+        uv, _ = project(points, view.camera.P)
+        return RootResult(points, uv, {"count_source": "fixed", "count": self.num_roots})
