@@ -91,8 +91,14 @@ def test_depth_zero_is_a_plain_block():
 
 @pytest.mark.parametrize(
     "kwargs",
-    [{"norm": "layer"}, {"final_activation": "sigmoid"}, {"upsample": "nearest"}, {"depth": -1},
-     {"base_channels": 0}, {"padding_mode": "zeros"}],
+    [
+        {"norm": "layer"},
+        {"final_activation": "sigmoid"},
+        {"upsample": "nearest"},
+        {"depth": -1},
+        {"base_channels": 0},
+        {"padding_mode": "zeros"},
+    ],
 )
 def test_bad_options_raise(kwargs):
     with pytest.raises(ConfigError, match=next(iter(kwargs))):
