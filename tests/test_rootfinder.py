@@ -91,3 +91,21 @@ def test_all_zero_density_gives_zero_roots_and_a_warning():
     with pytest.warns(RuntimeWarning, match="zero roots"):
         roots, info = extract_roots_2d(np.zeros((40, 60)))
     assert roots.shape == (0, 2) and info["count"] == 0
+
+
+def test_evaluate_roots_writes_metrics_and_csv(tiny_dataset, isolated_env, tmp_path):
+    res = run_cli(["evaluate", "stage=roots", "pipeline/roots=random", f"data.root={tiny_dataset}", "max_views=2"],
+                  env=isolated_env, cwd=tmp_path)
+    assert res.returncode == 0, res.stderr[-3000:]
+    run = next((tmp_path / "outputs/evaluate/runs").iterdir())
+    metrics = json.loads((run / "metrics.json").read_text())
+    for r in ("0.04", "0.02", "0.01"):
+        assert metrics[f"dcd@{r}"] > 0 and metrics[f"nde@{r}"] >= 0
+    assert metrics["count_source"] == "gt" and metrics["num_roots"] == metrics["num_gt_roots"]
+    assert len((run / "per_view.csv").read_text().strip().splitlines()) == 3  # header + 2 views
+
+
+def test_density_roots_need_a_checkpoint(tiny_dataset, isolated_env, tmp_path):
+    res = run_cli(["evaluate", "stage=roots", "pipeline/roots=density", f"data.root={tiny_dataset}"],
+                  env=isolated_env, cwd=tmp_path)
+    assert res.returncode == 2 and "ckpt.rootfinder" in res.stderr.strip().splitlines()[-1]
