@@ -189,3 +189,19 @@ def test_user_head_errors_name_the_file(tmp_path):
     np.save(tmp_path / "h.brow.npy", np.zeros(3, bool))
     with pytest.raises(DataError, match="brow mask has"):
         Head.load(mesh_path)
+
+
+def test_padded_fibers_masks_tips_and_lengths():
+    from ems_lightning.geometry import PaddedFibers
+
+    pts = torch.zeros(2, 4, 3)
+    pts[0, :, 0] = torch.tensor([0.0, 1.0, 2.0, 3.0])
+    pts[1, :2, 1] = torch.tensor([0.0, 0.5])
+    pts[1, 2:] = 7.0  # padding
+    fibers = PaddedFibers(pts, torch.tensor([4, 2]))
+    assert fibers.valid.tolist() == [[True] * 4, [True, True, False, False]]
+    assert fibers.tips().tolist() == [[3.0, 0.0, 0.0], [0.0, 0.5, 0.0]]
+    assert fibers.lengths().tolist() == pytest.approx([3.0, 0.5])
+    assert len(PaddedFibers.full(np.zeros((5, 20, 3)))) == 5
+    with pytest.raises(ValueError, match=r"\(n, T, 3\)"):
+        PaddedFibers(torch.zeros(2, 3), torch.tensor([1, 1]))

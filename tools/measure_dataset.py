@@ -21,9 +21,9 @@ import torch
 from ems_lightning.data.datamodule import EyebrowDataModule
 from ems_lightning.data.dataset import EyebrowViews, collate_views
 from ems_lightning.data.gabor import GaborOrientationFilter, angular_error_deg
-from ems_lightning.data.lengths import PAPER_LEVEL_SHARES, level_histogram, total_variation
+from ems_lightning.data.lengths import PAPER_LEVEL_SHARES
 from ems_lightning.data.synth_config import SynthConfig
-from ems_lightning.geometry.fibers import fiber_lengths, length_levels
+from ems_lightning.tasks.synth import dataset_statistics
 
 
 def main() -> None:
@@ -40,14 +40,7 @@ def main() -> None:
         dm.prepare_data()
         root = dm.dataset_dir
     index = json.loads((root / "dataset.json").read_text())
-    models = [m for split in index["splits"].values() for m in split]
-    lengths, counts = [], []
-    for m in models:
-        f = np.load(root / "models" / m / "fibers.npy")
-        lengths.append(fiber_lengths(f))
-        counts.append(len(f))
-    lengths = np.concatenate(lengths)
-    shares = level_histogram(length_levels(lengths))
+    stats = dataset_statistics(root, index)
     gabor = GaborOrientationFilter()
     errors, visible = [], []
     for split in index["splits"]:
@@ -62,12 +55,13 @@ def main() -> None:
             vis = batch["roots2d"][..., 2][batch["root_valid"]]
             visible.append(vis.numpy())
     errors = np.concatenate(errors)
-    print(f"dataset {root}: {len(models)} models, {len(models) * index['views_per_model']} views")
-    print(f"fibers per model: mean {np.mean(counts):.1f} (paper 973.6), min {min(counts)}, max {max(counts)}")
-    print(f"mean fiber length: {lengths.mean():.4f} (paper 0.0714)")
-    print("length-level shares (1..11, >=12):", " ".join(f"{100 * s:.2f}" for s in shares))
+    print(f"dataset {root}: {stats['num_models']} models, {stats['num_views']} views")
+    print(f"fibers per model: mean {stats['fibers_per_model']:.1f} (paper 973.6), "
+          f"min {stats['fibers_min']}, max {stats['fibers_max']}")
+    print(f"mean fiber length: {stats['mean_length']:.4f} (paper 0.0714)")
+    print("length-level shares (1..11, >=12):", " ".join(f"{100 * s:.2f}" for s in stats["length_shares"]))
     print("paper                            :", " ".join(f"{100 * s:.2f}" for s in PAPER_LEVEL_SHARES))
-    print(f"length-level total-variation distance to the paper: {total_variation(shares):.4f}")
+    print(f"length-level total-variation distance to the paper: {stats['length_tv']:.4f}")
     print(f"visible roots: {100 * np.concatenate(visible).mean():.1f}%")
     print(f"Gabor (default filter, photo) vs rendered orientation on fiber pixels: median {np.median(errors):.2f} deg, "
           f"mean {errors.mean():.2f} deg over {len(errors)} pixels")

@@ -63,10 +63,14 @@ def dataset_statistics(root: Path, index: dict) -> dict:
         lengths.append(fiber_lengths(f))
         counts.append(len(f))
     lengths = np.concatenate(lengths)
+    shares = level_histogram(length_levels(lengths))
     return {
         "num_models": len(models),
         "num_views": len(models) * index["views_per_model"],
         "fibers_per_model": float(np.mean(counts)),
+        "fibers_min": int(min(counts)),
+        "fibers_max": int(max(counts)),
         "mean_length": float(lengths.mean()),
-        "length_tv": total_variation(level_histogram(length_levels(lengths))),
+        "length_shares": shares.tolist(),
+        "length_tv": total_variation(shares),
     }
