@@ -40,6 +40,9 @@ _W_STYLE, _W_REGION = np.sqrt(0.30), np.sqrt(0.20)
 _W_NOISE = np.sqrt(1.0 - _W_STYLE**2 - _W_REGION**2)
 CLEARANCE_RAMP = 0.02
 """Arc length over which the minimum height above the skin ramps up to ``min_clearance``."""
+EXACT_BAND = 4.0
+"""Heights are computed exactly (closest face) only below this multiple of the clearance: higher
+points are far above any threshold even with the sampled tangent-plane error (~1e-4)."""
 CLEARANCE_FLOOR = 0.4
 """The ramp starts at this fraction of ``min_clearance``: well above the error of the sampled
 nearest-surface heights (~1e-4 on the default head), so no point ever ends up inside the mesh."""
@@ -236,7 +239,7 @@ def _grow_curves(
     for j in range(NUM_FIBER_POINTS - 1):  # 19 vectorised steps over all fibers
         prev = points[:, j]
         cand = prev + step * direction[:, j]
-        _, nrm, height = samples.closest(cand)
+        _, nrm, height = samples.closest(cand, exact_below=EXACT_BAND * clearance)
         # the required height ramps up over the first CLEARANCE_RAMP of arc length, so a
         # fiber leaves its root at its own elevation instead of being kicked upward
         need = clearance * np.clip((j + 1) * step[:, 0] / CLEARANCE_RAMP, CLEARANCE_FLOOR, 1.0)
@@ -251,7 +254,7 @@ def keep_above_skin(fibers: np.ndarray, samples: SurfaceSamples, clearance: floa
     """Lift every non-root point that is lower than ``clearance`` above the skin to that height."""
     n, t, _ = fibers.shape
     pts = fibers[:, 1:].reshape(-1, 3)
-    _, normal, height = samples.closest(pts)
+    _, normal, height = samples.closest(pts, exact_below=EXACT_BAND * max(clearance, 1e-4))
     low = height < clearance
     pts[low] += (clearance - height[low])[:, None] * normal[low]
     out = fibers.copy()

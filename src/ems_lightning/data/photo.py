@@ -15,16 +15,20 @@ from .render import FiberRaster
 
 
 def _splat(uv: np.ndarray, values: np.ndarray, height: int, width: int) -> np.ndarray:
-    """Bilinear splat of ``values (S,)`` at ``uv (S, 2)`` into an (H, W) image."""
+    """Bilinear splat of ``values (S,)`` or ``(S, C)`` at ``uv (S, 2)`` into ``(H, W)`` or ``(C, H, W)``."""
+    vals = values[:, None] if values.ndim == 1 else values
     u0 = np.floor(uv[:, 0]).astype(np.int64)
     v0 = np.floor(uv[:, 1]).astype(np.int64)
     fu, fv = uv[:, 0] - u0, uv[:, 1] - v0
-    out = np.zeros(height * width)
+    out = np.zeros((vals.shape[1], height * width))
     for du, dv, wgt in ((0, 0, (1 - fu) * (1 - fv)), (1, 0, fu * (1 - fv)), (0, 1, (1 - fu) * fv), (1, 1, fu * fv)):
         cu, cv = u0 + du, v0 + dv
         ok = (cu >= 0) & (cu < width) & (cv >= 0) & (cv < height)
-        out += np.bincount((cv * width + cu)[ok], weights=(values * wgt)[ok], minlength=height * width)
-    return out.reshape(height, width)
+        flat, w_ok = (cv * width + cu)[ok], wgt[ok]
+        for c in range(vals.shape[1]):
+            out[c] += np.bincount(flat, weights=vals[ok, c] * w_ok, minlength=height * width)
+    out = out.reshape(-1, height, width)
+    return out[0] if values.ndim == 1 else out
 
 
 def render_photo(
@@ -55,8 +59,7 @@ def render_photo(
     light = rng.normal([0.0, 0.5, 1.0], [0.3, 0.2, 0.1])
     light /= np.linalg.norm(light)
     lambert = np.clip(skin_normals[facing] @ light, 0.0, 1.0)
-    num = _splat(uv, lambert, h, w)
-    den = _splat(uv, np.ones(len(lambert)), h, w)
+    num, den = _splat(uv, np.stack([lambert, np.ones(len(lambert))], 1), h, w)
     sigma = max(3.0, w / 64.0)
     num, den = cv2.GaussianBlur(num, (0, 0), sigma), cv2.GaussianBlur(den, (0, 0), sigma)
     shade = np.where(den > 1e-3, num / np.maximum(den, 1e-3), np.nan)
@@ -76,10 +79,10 @@ def render_photo(
     tone = base[raster.samples_fiber] * (0.25 + 1.1 * sin_tl[raster.samples_fiber, seg])
     tone = tone * (1.0 + 0.5 * seg / max(int(seg.max()), 1))
     tone = np.clip(tone, 0.0, 1.0)
-    cover = _splat(raster.samples_uv, raster.samples_step * fiber_width_px, h, w)
-    alpha = 1.0 - np.exp(-2.0 * cover)
-    weight = _splat(raster.samples_uv, raster.samples_step, h, w)
-    tone_mean = _splat(raster.samples_uv, raster.samples_step * tone, h, w) / np.maximum(weight, 1e-9)
+    step = raster.samples_step
+    weight, weighted_tone = _splat(raster.samples_uv, np.stack([step, step * tone], 1), h, w)
+    alpha = 1.0 - np.exp(-2.0 * fiber_width_px * weight)  # coverage = Σ width x length
+    tone_mean = weighted_tone / np.maximum(weight, 1e-9)
     nearest = raster.nearest_sample.reshape(h, w)
     tone_px = np.where(nearest >= 0, tone[np.maximum(nearest, 0)], tone_mean)
     photo = skin_img * (1.0 - alpha) + skin_img * tone_px * alpha

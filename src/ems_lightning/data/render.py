@@ -1,7 +1,7 @@
 """Rasterising fibers into a view: z-buffered orientation map, fiber mask, root visibility.
 
 Fibers are drawn as densely sampled polylines (spacing ≤ ``spacing_px``) splatted
-to their nearest pixel; a vectorised z-buffer (sort by pixel, then depth) keeps the
+to their nearest pixel; a vectorised z-buffer (per-pixel minimum depth) keeps the
 sample nearest the camera, so fibers occlude what lies beneath them. The
 orientation of a pixel is the undirected 2D angle θ of that nearest fiber segment
 (θ from +u toward +v, see :mod:`ems_lightning.geometry`).
@@ -45,13 +45,19 @@ class FiberRaster:
     samples_segment: np.ndarray
 
 
-def _first_per_pixel(pix: np.ndarray, depth: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Indices (into the inputs) of the nearest sample of each distinct pixel, and those pixels."""
-    order = np.lexsort((depth, pix))
-    pix_sorted = pix[order]
-    first = np.ones(len(order), dtype=bool)
-    first[1:] = pix_sorted[1:] != pix_sorted[:-1]
-    return order[first], pix_sorted[first]
+def _first_per_pixel(pix: np.ndarray, depth: np.ndarray, size: int) -> tuple[np.ndarray, np.ndarray]:
+    """Indices (into the inputs) of the nearest sample of each covered pixel, and those pixels.
+
+    A vectorised z-buffer: ``np.minimum.at`` finds each pixel's nearest depth, then one sample
+    at that depth is kept per pixel (exact depth ties are broken arbitrarily).
+    """
+    zbuf = np.full(size, np.inf)
+    np.minimum.at(zbuf, pix, depth)
+    winners = np.nonzero(depth == zbuf[pix])[0]
+    owner = np.full(size, -1, dtype=np.int64)
+    owner[pix[winners]] = winners
+    pixels = np.nonzero(owner >= 0)[0]
+    return owner[pixels], pixels
 
 
 def rasterize_fibers(fibers: np.ndarray, camera: Camera, spacing_px: float = 0.4) -> FiberRaster:
@@ -84,7 +90,7 @@ def rasterize_fibers(fibers: np.ndarray, camera: Camera, spacing_px: float = 0.4
     nearest_depth = np.full(h * w, np.inf)
     nearest_fiber = np.full(h * w, -1, dtype=np.int64)
     theta_img = np.zeros(h * w)
-    sel, pixels = _first_per_pixel(pix, dep_in)
+    sel, pixels = _first_per_pixel(pix, dep_in, h * w)
     nearest_depth[pixels] = dep_in[sel]
     nearest_fiber[pixels] = fiber_in[sel]
     theta_img[pixels] = theta_in[sel]
@@ -94,7 +100,7 @@ def rasterize_fibers(fibers: np.ndarray, camera: Camera, spacing_px: float = 0.4
     other_depth = np.full(h * w, np.inf)
     others = fiber_in != nearest_fiber[pix]
     if others.any():
-        sel2, pixels2 = _first_per_pixel(pix[others], dep_in[others])
+        sel2, pixels2 = _first_per_pixel(pix[others], dep_in[others], h * w)
         other_depth[pixels2] = dep_in[others][sel2]
 
     mask = nearest_fiber >= 0

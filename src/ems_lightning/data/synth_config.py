@@ -16,7 +16,7 @@ from typing import Any
 
 from ..errors import ConfigError
 
-GENERATOR_VERSION = 2
+GENERATOR_VERSION = 3
 """Bumped whenever the generator's output for a given config changes."""
 
 
