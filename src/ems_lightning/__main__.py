@@ -100,7 +100,6 @@ def _one_line_hydra_error(err: Exception) -> str:
         group = missing.rsplit("/", 1)[0] if "/" in missing else missing
         return f"config option '{missing}' does not exist; available options in '{group}': {err.options}"
     text = str(err).split("\nConfig search path")[0]
-    text = text.split("\n\nAvailable options")[0] if "Available options" not in text else text
     return " ".join(text.replace("\t", " ").split())
 
 

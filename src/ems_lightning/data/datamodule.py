@@ -15,6 +15,7 @@ from typing import Any
 
 import lightning.pytorch as pl
 import torch
+from omegaconf import OmegaConf
 from torch.utils.data import DataLoader
 
 from ..errors import ConfigError, DataError
@@ -27,14 +28,8 @@ ORIENTATION_SOURCES = ("rendered", "gabor")
 
 
 def _plain(node: Any) -> Any:
-    try:
-        from omegaconf import OmegaConf
-
-        if OmegaConf.is_config(node):
-            return OmegaConf.to_container(node, resolve=True)
-    except ImportError:  # pragma: no cover
-        pass
-    return node
+    """A resolved plain container of an OmegaConf node (other values pass through)."""
+    return OmegaConf.to_container(node, resolve=True) if OmegaConf.is_config(node) else node
 
 
 class EyebrowDataModule(pl.LightningDataModule):

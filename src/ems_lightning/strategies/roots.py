@@ -25,7 +25,7 @@ import numpy as np
 import torch
 
 from ..errors import ConfigError
-from ..geometry.camera import Camera
+from ..geometry.camera import Camera, project
 from ..geometry.head import Head
 from ..modules.checkpoints import load_module_checkpoint
 from ..registry import ROOTS
@@ -158,8 +158,6 @@ class DenseUniformRoots:
         self.num_roots, self.seed = int(num_roots), int(seed)
 
     def __call__(self, view: RootView) -> RootResult:
-        from ..geometry.camera import project
-
         points, _ = view.head.sample_brow_region(self.num_roots, seed=self.seed)
         uv, _ = project(points, view.camera.P)
         return RootResult(points, uv, {"count_source": "fixed", "count": self.num_roots})

@@ -62,7 +62,9 @@ def run_evaluate(cfg) -> dict:
     rows = []
     for i in range(n_views):
         item = views[i]
-        head = heads.get(item["head"]) or heads.setdefault(item["head"], Head.load(item["head"]))
+        if item["head"] not in heads:
+            heads[item["head"]] = Head.load(item["head"])
+        head = heads[item["head"]]
         h, w = item["orientation"].shape[-2:]
         camera = Camera(item["P"].double().numpy(), w, h)
         gt = item["fibers"][:, 0].double().numpy()

@@ -30,8 +30,7 @@ def run_synth(cfg) -> dict:
     workers = int(cfg.data.get("generation_workers", 1))
     start = time.perf_counter()
     if to_cache and (out / "dataset.json").is_file() and not cfg.get("overwrite", False):
-        synth_dataset(synth, cfg.data.cache_dir)  # already cached: only check its config hash
-        index = read_dataset_index(out)
+        index = read_dataset_index(synth_dataset(synth, cfg.data.cache_dir))  # cached: checks the hash
         print(f"reusing the cached dataset {out}")
     else:
         with tqdm(total=synth.num_identities, desc="synth", unit="identity") as bar:
