@@ -109,3 +109,72 @@ def test_density_roots_need_a_checkpoint(tiny_dataset, isolated_env, tmp_path):
     res = run_cli(["evaluate", "stage=roots", "pipeline/roots=density", f"data.root={tiny_dataset}"],
                   env=isolated_env, cwd=tmp_path)
     assert res.returncode == 2 and "ckpt.rootfinder" in res.stderr.strip().splitlines()[-1]
+
+
+class _FixedDensity(torch.nn.Module):
+    """Stands in for a RootFinder: ``predict_density`` returns a fixed map (1, 1, H, W)."""
+
+    def __init__(self, density: np.ndarray) -> None:
+        super().__init__()
+        self.anchor = torch.nn.Parameter(torch.zeros(1))
+        self.density = torch.as_tensor(density, dtype=torch.float32)[None, None]
+
+    def predict_density(self, orientation: torch.Tensor) -> torch.Tensor:
+        return self.density
+
+
+@pytest.mark.parametrize("name", ["density", "density_count", "random"])
+def test_empty_mask_gives_zero_roots_and_a_warning(name):
+    from ems_lightning.geometry.camera import Camera
+    from ems_lightning.geometry.head import procedural_head
+    from ems_lightning.registry import ROOTS
+    from ems_lightning.strategies.roots import RootView
+
+    dens = density_map(np.array([[30.0, 20.0], [40.0, 22.0]]), 40, 64)
+    params = {"count_source": "fixed", "fixed_count": 10} if name == "random" else {"module": _FixedDensity(dens)}
+    strategy = ROOTS.get(name)(lift_samples=2000, **params)
+    cam = Camera.from_look_at([0, 0.35, 4.95], [0, 0.35, 0.95], 120.0, 64, 40)
+    view = RootView(torch.zeros(3, 40, 64), cam, procedural_head(), gt_count=5)
+    with pytest.warns(RuntimeWarning, match="mask .* empty: zero roots"):
+        result = strategy(view)
+    assert result.points.shape == (0, 3) and result.uv.shape == (0, 2) and result.info["count"] == 0
+
+
+def test_density_outside_the_dilated_mask_is_dropped():
+    from ems_lightning.strategies.roots import mask_gate
+
+    dens = np.ones((10, 10))
+    mask = np.zeros((10, 10), bool)
+    mask[5, 5] = True
+    assert mask_gate(dens, mask, 0).sum() == 1
+    assert mask_gate(dens, mask, 1).sum() == 9 and mask_gate(dens, mask, 1)[4:7, 4:7].all()
+    assert mask_gate(dens, mask, -1).sum() == 100
+
+
+def test_training_logs_validation_root_metrics(tiny_dataset, isolated_env, tmp_path):
+    """The RootMetricsCallback of module=rootfinder logs NDE/DCD of both density strategies."""
+    res = run_cli(["train", "module=rootfinder", f"data.root={tiny_dataset}", "trainer.fast_dev_run=true",
+                   "module.callbacks.root_metrics.num_views=1", "module.callbacks.root_metrics.lift_samples=5000",
+                   "trainer.enable_progress_bar=false"], env=isolated_env, cwd=tmp_path)
+    assert res.returncode == 0, res.stderr[-3000:]
+    metrics = json.loads(next((tmp_path / "outputs/train/runs").glob("*/metrics.json")).read_text())
+    for name in ("density", "density_count"):
+        assert f"val/{name}/num_roots" in metrics
+
+
+def test_validation_root_metrics_of_a_perfect_density(tiny_dataset):
+    """With the ground-truth density as the prediction, the integral count is the true count in the mask."""
+    from ems_lightning.callbacks.root_metrics import RootMetricsCallback
+    from ems_lightning.strategies.roots import mask_gate
+
+    dm = EyebrowDataModule(root=str(tiny_dataset), batch_size=2, augment={"enabled": False})
+    dm.setup("validate")
+    item = dm.datasets["val"][0]
+    callback = RootMetricsCallback(num_views=1, lift_samples=20_000)
+    values = callback.compute(_FixedDensity(item["density"][0].numpy()), dm)
+    in_mask = mask_gate(item["density"][0].numpy(), item["mask"][0].numpy() > 0.5, 2).sum()
+    assert in_mask > 0.95 * float(item["density"].sum())
+    assert values["density_count/num_roots"] == round(float(in_mask))
+    for r in ("0.04", "0.02", "0.01"):
+        assert values[f"density_count/dcd@{r}"] > 0 and np.isfinite(values[f"density_count/nde@{r}"])
+    assert values["density/num_roots"] >= 1

@@ -13,3 +13,12 @@ params:
   image_log_every: 1
 monitor: val/loss
 monitor_mode: min
+# Extra callbacks of this module (merged with the `callbacks` group by the train task).
+callbacks:
+  root_metrics:   # val/<strategy>/{nde,dcd}@φ after clustering + lifting, on a few val views
+    _target_: ems_lightning.callbacks.root_metrics.RootMetricsCallback
+    num_views: 4
+    every_n_epochs: 1
+    strategies: [density, density_count]
+    radii: [0.04, 0.02, 0.01]
+    lift_samples: 50000

@@ -5,5 +5,6 @@ params:
   threshold: 0.01
   eps: 1.5
   min_samples: 2
+  mask_dilate_px: 2     # density outside the fiber mask dilated by this many px is dropped (-1: off)
   lift_samples: 50000
   seed: ${seed}

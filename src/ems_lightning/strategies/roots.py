@@ -19,6 +19,7 @@ dense_uniform  the scalp-hair convention: ``num_roots`` area-uniform samples of 
 
 from __future__ import annotations
 
+import warnings
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -76,16 +77,44 @@ class _Lifting:
 
 
 class _DensityModel:
-    """A RootFinder checkpoint, loaded once (weights only)."""
+    """A RootFinder: a checkpoint loaded once (weights only), or a module in memory (validation)."""
 
-    def __init__(self, checkpoint: str | None) -> None:
-        if not checkpoint:
+    def __init__(self, checkpoint: str | None, module=None) -> None:
+        if module is not None:
+            self.module = module
+        elif not checkpoint:
             raise ConfigError("pipeline.roots.checkpoint (ckpt.rootfinder) is required for this root strategy")
-        self.module = load_module_checkpoint(checkpoint, "rootfinder")
+        else:
+            self.module = load_module_checkpoint(checkpoint, "rootfinder")
 
     def density(self, orientation: torch.Tensor) -> np.ndarray:
+        """Predicted count-preserving density (H, W) of one ``(3, H, W)`` orientation map."""
         dens = self.module.predict_density(orientation[None].to(next(self.module.parameters())))
         return dens[0, 0].cpu().numpy()
+
+
+def _warn_empty_mask(view: RootView) -> bool:
+    """Warn and return True when the view's fiber mask is empty (no eyebrow: zero roots)."""
+    if bool((view.orientation[0] > 0.5).any()):
+        return False
+    warnings.warn("the eyebrow mask of this view is empty: zero roots", RuntimeWarning, stacklevel=3)
+    return True
+
+
+def mask_gate(density: np.ndarray, mask: np.ndarray, dilate_px: int) -> np.ndarray:
+    """``density`` (H, W) zeroed outside ``mask`` (H, W) dilated by ``dilate_px`` (a square window).
+
+    Roots lie under their fibers, so density outside the (slightly dilated) fiber mask is
+    noise; ``dilate_px < 0`` disables the gate.
+    """
+    if dilate_px < 0:
+        return density
+    import cv2
+
+    keep = mask.astype(np.uint8)
+    if dilate_px > 0:
+        keep = cv2.dilate(keep, np.ones((2 * dilate_px + 1, 2 * dilate_px + 1), np.uint8))
+    return density * keep
 
 
 @ROOTS.register("density")
@@ -95,13 +124,18 @@ class DensityRoots(_Lifting):
     count = "dbscan"
 
     def __init__(self, checkpoint: str | None = None, threshold: float = 0.01, eps: float = 1.5,
-                 min_samples: int = 2, lift_samples: int = 50_000, seed: int = 0) -> None:
+                 min_samples: int = 2, mask_dilate_px: int = 2, lift_samples: int = 50_000, seed: int = 0,
+                 module=None) -> None:
         super().__init__(lift_samples, seed)
-        self.model = _DensityModel(checkpoint)
+        self.model = _DensityModel(checkpoint, module)
         self.threshold, self.eps, self.min_samples = float(threshold), float(eps), int(min_samples)
+        self.mask_dilate_px = int(mask_dilate_px)
 
     def __call__(self, view: RootView) -> RootResult:
-        density = self.model.density(view.orientation)
+        if _warn_empty_mask(view):
+            return RootResult(np.zeros((0, 3)), np.zeros((0, 2)), {"count_source": self.count, "count": 0})
+        mask = view.orientation[0].cpu().numpy() > 0.5
+        density = mask_gate(self.model.density(view.orientation), mask, self.mask_dilate_px)
         uv, info = extract_roots_2d(density, self.threshold, self.count, self.eps, self.min_samples, self.seed)
         return RootResult(self.lift(view.head, uv, view.camera), uv, info)
 
@@ -137,9 +171,10 @@ class RandomRoots(_Lifting):
         return self.fixed_count
 
     def __call__(self, view: RootView) -> RootResult:
-        mask = view.orientation[0].cpu().numpy() > 0.5
-        rows, cols = np.nonzero(mask)
-        n = self._count(view) if len(rows) else 0
+        if _warn_empty_mask(view):
+            return RootResult(np.zeros((0, 3)), np.zeros((0, 2)), {"count_source": self.count_source, "count": 0})
+        rows, cols = np.nonzero(view.orientation[0].cpu().numpy() > 0.5)
+        n = self._count(view)
         info = {"count_source": self.count_source, "count": int(n)}
         if n == 0:
             return RootResult(np.zeros((0, 3)), np.zeros((0, 2)), info)

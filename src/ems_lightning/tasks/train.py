@@ -59,8 +59,9 @@ def run_train(cfg) -> dict:
     module = build_module(cfg)
     loggers = [instantiate(c) for c in (cfg.get("logger") or {}).values() if c]
     callbacks = []
-    for name, c in (cfg.get("callbacks") or {}).items():
-        if not c or (name == "lr_monitor" and not loggers):
+    no_bar = cfg.trainer.get("enable_progress_bar") is False
+    for name, c in {**(cfg.get("callbacks") or {}), **(cfg.module.get("callbacks") or {})}.items():
+        if not c or (name == "lr_monitor" and not loggers) or (name == "progress_bar" and no_bar):
             continue
         callbacks.append(instantiate(c))
     trainer = instantiate(cfg.trainer, logger=loggers or False, callbacks=callbacks)

@@ -1,0 +1,1 @@
+"""Lightning callbacks that evaluate a module with the pipeline's strategies during training."""

@@ -1,0 +1,118 @@
+"""Validation NDE/DCD of a RootFinder during training.
+
+The RootFinder's loss is a pixel-wise MSE; what the paper reports is the root metrics after
+clustering and lifting. :class:`RootMetricsCallback` closes that gap: at the end of every
+``every_n_epochs``-th validation epoch it runs the given root strategies (by default the
+paper's ``density`` and ``density_count``) with the module being trained on the first
+``num_views`` validation views, lifts the roots onto each view's head, and logs
+``val/<strategy>/nde@φ``, ``val/<strategy>/dcd@φ`` and ``val/<strategy>/num_roots`` (means over the
+views) against the ground-truth roots (the first point of every ground-truth fiber).
+"""
+
+from __future__ import annotations
+
+import warnings
+from collections.abc import Sequence
+
+import lightning.pytorch as pl
+import numpy as np
+import torch
+
+from ..data.dataset import collate_views
+from ..geometry.camera import Camera
+from ..geometry.head import Head
+from ..metrics import root_metrics
+from ..registry import ROOTS
+from ..strategies.roots import RootView
+
+
+class RootMetricsCallback(pl.Callback):
+    """Log root metrics of the module's predicted density on a few validation views.
+
+    Args:
+        num_views: the first this many views of the validation split (fixed, so epochs compare).
+        every_n_epochs: evaluate every this many epochs (and after the last one).
+        strategies: ``roots`` registry names that accept ``module=`` (density, density_count).
+        radii: the radii φ.
+        lift_samples: dense brow samples for lifting (the paper: ≥ 50k).
+    """
+
+    def __init__(
+        self,
+        num_views: int = 4,
+        every_n_epochs: int = 1,
+        strategies: Sequence[str] = ("density", "density_count"),
+        radii: Sequence[float] = (0.04, 0.02, 0.01),
+        lift_samples: int = 50_000,
+    ) -> None:
+        super().__init__()
+        self.num_views, self.every_n_epochs = int(num_views), max(1, int(every_n_epochs))
+        self.strategy_names = list(strategies)
+        self.radii = [float(r) for r in radii]
+        self.lift_samples = int(lift_samples)
+        self._heads: dict[str, Head] = {}
+        self._strategies: dict | None = None
+        self._module = None
+
+    def _due(self, trainer: pl.Trainer) -> bool:
+        if trainer.sanity_checking or self.num_views <= 0:
+            return False
+        epoch = trainer.current_epoch + 1
+        return epoch % self.every_n_epochs == 0 or epoch >= (trainer.max_epochs or epoch)
+
+    def on_validation_epoch_end(self, trainer: pl.Trainer, pl_module: pl.LightningModule) -> None:
+        if not self._due(trainer) or trainer.datamodule is None:
+            return
+        was_training = pl_module.training
+        pl_module.eval()
+        try:
+            values = self.compute(pl_module, trainer.datamodule)
+        finally:
+            pl_module.train(was_training)
+        for key, value in values.items():
+            pl_module.log(f"val/{key}", value, batch_size=self.num_views)
+
+    def compute(self, module: torch.nn.Module, datamodule) -> dict[str, float]:
+        """``{"<strategy>/nde@φ": mean, "<strategy>/dcd@φ": mean, "<strategy>/num_roots": mean}``.
+
+        ``module`` is anything with ``predict_density(orientation (B, 3, H, W)) -> (B, 1, H, W)``;
+        ``datamodule`` an :class:`~ems_lightning.data.datamodule.EyebrowDataModule` (its
+        ``on_after_batch_transfer`` supplies Gabor orientation maps when configured). Views where a
+        strategy finds no root enter ``num_roots`` only.
+        """
+        if "val" not in datamodule.datasets:
+            datamodule.setup("validate")
+        dataset = datamodule.datasets["val"]
+        n = min(self.num_views, len(dataset))
+        if n == 0:
+            return {}
+        if self._strategies is None or self._module is not module:
+            self._module = module
+            self._strategies = {
+                name: ROOTS.get(name)(module=module, lift_samples=self.lift_samples) for name in self.strategy_names
+            }
+        items = [dataset[i] for i in range(n)]
+        device = next(module.parameters()).device
+        batch = collate_views(items)
+        batch = datamodule.on_after_batch_transfer(
+            {k: v.to(device) if isinstance(v, torch.Tensor) else v for k, v in batch.items()}, 0
+        )
+        sums: dict[str, list[float]] = {}
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)  # zero-root views show in num_roots
+            for i, item in enumerate(items):
+                if item["head"] not in self._heads:
+                    self._heads[item["head"]] = Head.load(item["head"])
+                h, w = item["orientation"].shape[-2:]
+                view = RootView(
+                    batch["orientation"][i], Camera(item["P"].double().numpy(), w, h), self._heads[item["head"]]
+                )
+                gt = item["fibers"][:, 0].double().numpy()
+                for name, strategy in self._strategies.items():
+                    result = strategy(view)
+                    sums.setdefault(f"{name}/num_roots", []).append(float(len(result.points)))
+                    if len(result.points) == 0:
+                        continue
+                    for key, value in root_metrics(result.points, gt, self.radii).items():
+                        sums.setdefault(f"{name}/{key}", []).append(float(value))
+        return {key: float(np.mean(values)) for key, values in sums.items()}

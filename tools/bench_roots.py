@@ -1,0 +1,90 @@
+"""Benchmark one view of the root stage: density prediction, DBSCAN/integral extraction, lifting.
+
+For the first views of the test split of the default dataset (384×160) it times, per view:
+
+* ``unet``: the CPU-default RootFinder U-Net forward pass (untrained weights: the cost does not
+  depend on them), or a given checkpoint's;
+* ``extract[dbscan]`` / ``extract[integral]``: :func:`extract_roots_2d` on the view's
+  *ground-truth* density (so the root count is realistic, ~1000 per view, whatever the weights);
+* ``lift``: :meth:`RootLifter.lift` of those roots (visibility z-buffer + 2D KD-tree per view);
+* ``lifter_init``: building the 50k dense brow samples of a head (once per head, not per view).
+
+Prints the median over views in milliseconds. Single process; torch uses ``--threads`` threads.
+
+Usage:
+    .venv/bin/python tools/bench_roots.py [--views 6] [--threads 1] [--checkpoint PATH]
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+import time
+import warnings
+
+import torch
+from hydra import compose, initialize_config_dir
+
+from ems_lightning.config_paths import config_dir
+from ems_lightning.data.datamodule import EyebrowDataModule
+from ems_lightning.data.dataset import EyebrowViews
+from ems_lightning.geometry.camera import Camera
+from ems_lightning.geometry.head import Head
+from ems_lightning.modules.checkpoints import load_module_checkpoint
+from ems_lightning.modules.rootfinder import RootFinderModule
+from ems_lightning.strategies.lifting import RootLifter
+from ems_lightning.strategies.root_extraction import extract_roots_2d
+
+
+def _ms(fn) -> tuple[float, object]:
+    start = time.perf_counter()
+    out = fn()
+    return 1000 * (time.perf_counter() - start), out
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--views", type=int, default=6)
+    parser.add_argument("--threads", type=int, default=1)
+    parser.add_argument("--checkpoint", default=None)
+    args = parser.parse_args()
+    torch.set_num_threads(args.threads)
+    warnings.simplefilter("ignore", RuntimeWarning)
+    with initialize_config_dir(config_dir=str(config_dir()), version_base=None):
+        cfg = compose("evaluate")
+    dm = EyebrowDataModule.from_config(cfg.data)
+    dm.prepare_data()
+    views = EyebrowViews(dm.dataset_dir, "test", load_photo=False)
+    module = load_module_checkpoint(args.checkpoint, "rootfinder") if args.checkpoint else RootFinderModule().eval()
+    times: dict[str, list[float]] = {}
+    heads: dict[str, tuple[Head, RootLifter]] = {}
+    counts = []
+    for i in range(min(args.views, len(views))):
+        item = views[i]
+        if item["head"] not in heads:
+            head = Head.load(item["head"])
+            t, lifter = _ms(lambda head=head: RootLifter(head, num_samples=50_000))
+            times.setdefault("lifter_init (per head)", []).append(t)
+            heads[item["head"]] = (head, lifter)
+        _, lifter = heads[item["head"]]
+        h, w = item["orientation"].shape[-2:]
+        camera = Camera(item["P"].double().numpy(), w, h)
+        with torch.no_grad():
+            t, _ = _ms(lambda item=item: module.predict_density(item["orientation"][None]))
+        times.setdefault("unet", []).append(t)
+        density = item["density"][0].numpy()
+        for count in ("dbscan", "integral"):
+            t, (uv, info) = _ms(lambda count=count, density=density: extract_roots_2d(density, count=count))
+            times.setdefault(f"extract[{count}]", []).append(t)
+        counts.append(len(uv))
+        t, _ = _ms(lambda uv=uv, camera=camera, lifter=lifter: lifter.lift(uv, camera))
+        times.setdefault("lift", []).append(t)
+    print(f"views: {len(counts)} at {w}x{h}, roots per view (integral): median {statistics.median(counts):.0f}")
+    for key, values in times.items():
+        print(f"{key:24s} median {statistics.median(values):8.1f} ms   max {max(values):8.1f} ms")
+    per_view = sum(statistics.median(times[k]) for k in ("unet", "extract[dbscan]", "lift"))
+    print(f"per view (unet + dbscan extraction + lift): {per_view:.1f} ms")
+
+
+if __name__ == "__main__":
+    main()
