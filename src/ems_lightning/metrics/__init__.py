@@ -3,8 +3,24 @@
 Root localisation (paper §6.2): NDE and DCD in :mod:`ems_lightning.metrics.nde_dcd`. The package
 re-exports its functions, so ``ems_lightning.metrics.nde_dcd`` is the *function*; the module is
 ``importlib.import_module("ems_lightning.metrics.nde_dcd")``.
+
+Orientation (§6.3): the mean L2 error :func:`orientation_l2` in :mod:`ems_lightning.metrics.orientation`.
+Whole-eyebrow geometry (§6.2): FDO (:func:`fdo`, :func:`directed_fdo`) in :mod:`ems_lightning.metrics.fdo`
+(likewise ``ems_lightning.metrics.fdo`` is the re-exported function, not the module).
 """
 
+from .fdo import directed_fdo, fdo, fiber_directions
 from .nde_dcd import DEFAULT_RADII, directed_nde_dcd, nde_dcd, neighbour_density, root_metrics
+from .orientation import orientation_l2
 
-__all__ = ["DEFAULT_RADII", "directed_nde_dcd", "nde_dcd", "neighbour_density", "root_metrics"]
+__all__ = [
+    "DEFAULT_RADII",
+    "directed_fdo",
+    "directed_nde_dcd",
+    "fdo",
+    "fiber_directions",
+    "nde_dcd",
+    "neighbour_density",
+    "orientation_l2",
+    "root_metrics",
+]

@@ -1,0 +1,243 @@
+"""Fiber-level eyebrow synthesis ``S = Syn(R, D, L)``: grow every root step by step (EMS §5.5).
+
+The paper's algorithm table ("Growing algorithm of the fiber-level eyebrow"), verbatim::
+
+    for i = 0 : n do
+        build the empty point list S_i of the i-th fiber
+        p_{i,0} = r_i
+        S_i = {S_i, p_{i,0}}
+        while j = 0 : ∞ do
+            d_{i,j} = D(p_{i,j})
+            l_{i,j} = L(S_i)
+            if l_{i,j} = 0: break
+            p_{i,j+1} = p_{i,j} + s̄ d_{i,j}
+            S_i = {S_i, p_{i,j+1}}
+        end
+    end
+
+Our reading, followed exactly by both :func:`grow` and :func:`grow_reference`:
+
+* The root is the fiber's first point; ``counts[i]`` counts it.
+* At iteration ``j`` the fiber holds ``j + 1`` points ``p_0 … p_j`` (``j`` steps taken). The ender is asked
+  about that fiber *before* the next point is added, and stopping keeps ``p_j`` as the tip. So the first
+  question is asked at ``j = 0`` about the root-only fiber (an ender may leave a fiber as just its root), and
+  one more after every appended point. A fiber stopped at ``j`` has ``j`` steps, ``j + 1`` points and length
+  ``j·s̄`` — length level ``j`` in the supplementary's convention (:func:`~ems_lightning.geometry.fibers.length_levels`).
+  In the ender interface ``step = j``.
+* The table queries ``D(p_{i,j})`` before ``L``; the direction is unused when the fiber stops.
+  :func:`grow_reference` keeps that order; :func:`grow` asks the ender first and queries the orienter only on
+  the fibers that continue, which gives the same fibers for any orienter without side effects.
+* Direction smoothing (§5.5, not in the table): "the growing direction is set to the mean value of the current
+  and the last node if their angle difference is larger than a particular threshold θ", θ = 30°. With
+  ``d = D(p_j)/‖D(p_j)‖`` and ``d_prev`` the (already smoothed) direction of the previous step ``p_{j-1} → p_j``:
+  if ``angle(d, d_prev) > θ`` (strictly, i.e. ``d·d_prev < cos θ``) the step uses ``(d + d_prev)/‖d + d_prev‖``,
+  else ``d``. The first step (``j = 0``) has no previous direction and uses ``d`` as is. If ``d + d_prev`` is
+  (numerically) zero — exactly opposite directions — ``d_prev`` is kept. A zero orienter output normalises to
+  zero; after the first step it is then always smoothed (its dot product 0 < cos θ), i.e. replaced by ``d_prev``.
+* Every step therefore has length exactly ``s̄`` (unless the orienter returns zero on the first step).
+* The loop is capped at ``max_steps`` steps (and at the ender's ``max_steps`` attribute, if set): a fiber still
+  growing after the cap keeps ``max_steps + 1`` points and is not asked again.
+
+Orienter contract: ``orienter(points (m, 3)) -> directions (m, 3)`` (registry ``orienters``), unit vectors
+(re-normalised here); :func:`grow` calls it once per step on the ``m`` active tips only. Ender contract: see
+:mod:`ems_lightning.strategies.enders`. Growing runs under :func:`torch.no_grad`; points keep the dtype
+(float32/float64) and device of ``roots``.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from typing import Any
+
+import torch
+
+from .errors import ConfigError
+from .geometry.fibers import STEP_LENGTH, PaddedFibers
+
+__all__ = ["grow", "grow_reference"]
+
+Orienter = Callable[[torch.Tensor], torch.Tensor]
+
+_EPS = 1e-12
+
+
+def _check_args(roots: Any, step_length: float, theta_deg: float, max_steps: int) -> torch.Tensor:
+    r = roots if isinstance(roots, torch.Tensor) else torch.as_tensor(roots)
+    if r.ndim == 1 and r.numel() == 0:
+        r = r.reshape(0, 3)
+    if r.ndim != 2 or r.shape[1] != 3:
+        raise ValueError(f"roots must have shape (n, 3), got {tuple(r.shape)}")
+    if not r.dtype.is_floating_point:
+        r = r.to(torch.get_default_dtype())
+    if not (isinstance(step_length, (int, float)) and math.isfinite(step_length) and step_length > 0):
+        raise ConfigError(f"step_length must be a finite number > 0, got {step_length!r}")
+    if not (isinstance(theta_deg, (int, float)) and 0.0 <= theta_deg <= 180.0):
+        raise ConfigError(f"theta_deg must be in [0, 180], got {theta_deg!r}")
+    if isinstance(max_steps, bool) or not isinstance(max_steps, int) or max_steps < 0:
+        raise ConfigError(f"max_steps must be an integer >= 0, got {max_steps!r}")
+    return r.detach()
+
+
+def _cap(ender: Any, max_steps: int) -> int:
+    bound = getattr(ender, "max_steps", None)
+    return max_steps if bound is None else max(0, min(max_steps, int(bound)))
+
+
+def _unit(d: torch.Tensor) -> torch.Tensor:
+    """Row-normalise ``(m, 3)``; zero rows stay zero."""
+    return d / d.norm(dim=-1, keepdim=True).clamp_min(_EPS)
+
+
+def _smooth(d: torch.Tensor, prev: torch.Tensor, cos_theta: float) -> torch.Tensor:
+    """The θ rule on ``(m, 3)`` unit rows: ``normalize(d + prev)`` where ``d·prev < cos θ``, else ``d``."""
+    mean = d + prev
+    norm = mean.norm(dim=-1, keepdim=True)
+    mean = torch.where(norm > _EPS, mean / norm.clamp_min(_EPS), prev)
+    turn = (d * prev).sum(-1, keepdim=True) < cos_theta
+    return torch.where(turn, mean, d)
+
+
+def _orient(orienter: Orienter, points: torch.Tensor) -> torch.Tensor:
+    d = orienter(points)
+    if not isinstance(d, torch.Tensor) or d.shape != points.shape:
+        got = tuple(d.shape) if isinstance(d, torch.Tensor) else type(d).__name__
+        raise ValueError(f"orienter must return directions of shape {tuple(points.shape)}, got {got}")
+    return _unit(d.to(device=points.device, dtype=points.dtype))
+
+
+def _ask(ender: Any, tips: torch.Tensor, dirs: torch.Tensor, step: int, active: torch.Tensor) -> torch.Tensor:
+    stop = ender.should_stop(tips, dirs, step, active)
+    stop = torch.as_tensor(stop, device=active.device)
+    if stop.shape != active.shape:
+        raise ValueError(
+            f"{type(ender).__name__}.should_stop must return a ({len(active)},) bool tensor, got {tuple(stop.shape)}"
+        )
+    return stop.to(torch.bool)
+
+
+def _empty(roots: torch.Tensor) -> PaddedFibers:
+    return PaddedFibers(roots.new_zeros(0, 1, 3), torch.zeros(0, dtype=torch.long, device=roots.device))
+
+
+@torch.no_grad()
+def grow(
+    roots: torch.Tensor,
+    orienter: Orienter,
+    ender: Any,
+    step_length: float = STEP_LENGTH,
+    theta_deg: float = 30.0,
+    max_steps: int = 64,
+    context: dict[str, Any] | None = None,
+) -> PaddedFibers:
+    """Grow all fibers at once (batched over the active fibers; no Python loop over fibers).
+
+    Per step ``j = 0, 1, …`` (see the module docstring for the exact reading of the paper's table):
+    ``stop = ender.should_stop(tips, last_dirs, j, active)``; stopped fibers become inactive; the remaining
+    ``m`` tips are gathered, ``d = normalize(orienter(tips))`` (one call on ``(m, 3)``), the θ rule is applied
+    against each fiber's previous step direction (from ``j = 1`` on), and ``p_{j+1} = p_j + s̄·d`` is scattered
+    back. The loop ends when no fiber is active or after ``min(max_steps, ender.max_steps)`` steps.
+
+    Args:
+        roots: ``(n, 3)`` root points (float32/float64, any device; ``n = 0`` allowed).
+        orienter: ``orienter(points (m, 3)) -> (m, 3)`` growing directions (normalised here).
+        ender: an :class:`~ems_lightning.strategies.enders.Ender` (``start`` is called once here).
+        step_length: fixed step ``s̄`` (world units, face width 2); default 0.014.
+        theta_deg: smoothing threshold ``θ`` in degrees (default 30; 180 disables smoothing).
+        max_steps: hard cap on the steps per fiber (``≥ 0``).
+        context: passed to ``ender.start`` (e.g. ``{"gt_steps": (n,)}``, camera, head, image); default ``{}``.
+
+    Returns:
+        :class:`PaddedFibers` with ``points (n, T, 3)`` (dtype/device of ``roots``; ``T = max(counts)``, ``T = 1``
+        for ``n = 0``; padding is zero) and ``counts (n,)`` long — points per fiber, root included (``≥ 1``).
+
+    Raises:
+        ValueError: ``roots`` not ``(n, 3)``; the orienter or the ender returned a wrong shape.
+        ConfigError: a bad ``step_length``, ``theta_deg`` or ``max_steps``.
+    """
+    roots = _check_args(roots, step_length, theta_deg, max_steps)
+    ender.start(roots, {} if context is None else context)
+    n = roots.shape[0]
+    if n == 0:
+        return _empty(roots)
+    cap = _cap(ender, max_steps)
+    cos_theta = math.cos(math.radians(theta_deg))
+    dev = roots.device
+    buf = roots.new_zeros(n, cap + 1, 3)
+    buf[:, 0] = roots
+    counts = torch.ones(n, dtype=torch.long, device=dev)
+    tips = roots.clone()
+    dirs = torch.zeros_like(roots)
+    active = torch.ones(n, dtype=torch.bool, device=dev)
+    for step in range(cap):
+        active = active & ~_ask(ender, tips, dirs, step, active)
+        idx = active.nonzero(as_tuple=True)[0]
+        if idx.numel() == 0:
+            break
+        p = tips[idx]
+        d = _orient(orienter, p)
+        if step > 0:
+            d = _smooth(d, dirs[idx], cos_theta)
+        new = p + step_length * d
+        tips[idx] = new
+        dirs[idx] = d
+        buf[idx, step + 1] = new  # every active fiber has exactly step + 1 points
+        counts[idx] += 1
+    t = int(counts.max())
+    return PaddedFibers(buf[:, :t].contiguous(), counts)
+
+
+@torch.no_grad()
+def grow_reference(
+    roots: torch.Tensor,
+    orienter: Orienter,
+    ender: Any,
+    step_length: float = STEP_LENGTH,
+    theta_deg: float = 30.0,
+    max_steps: int = 64,
+    context: dict[str, Any] | None = None,
+) -> PaddedFibers:
+    """The paper's table, literally: a Python loop over fibers, and for each a loop over steps.
+
+    For testing and benchmarking :func:`grow` (same arguments, same result). Per fiber ``i`` and step ``j``:
+    ``d = normalize(orienter(p_j[None]))`` (then the θ rule for ``j ≥ 1``), ``l = ender.should_stop(...)`` with
+    only fiber ``i`` active (``(n, 3)`` tips/directions of which row ``i`` is fiber ``i``'s), break if it
+    stops, else append ``p_j + s̄·d``. ``ender.start`` is called once for all fibers; ``step`` restarts at 0
+    for every fiber, which the ender contract (decisions depend on a fiber's own history) allows.
+    """
+    roots = _check_args(roots, step_length, theta_deg, max_steps)
+    ender.start(roots, {} if context is None else context)
+    n = roots.shape[0]
+    if n == 0:
+        return _empty(roots)
+    cap = _cap(ender, max_steps)
+    cos_theta = math.cos(math.radians(theta_deg))
+    dev = roots.device
+    tips = roots.clone()
+    dirs = torch.zeros_like(roots)
+    fibers: list[list[torch.Tensor]] = []
+    for i in range(n):  # for i = 0 : n do
+        fiber = [roots[i]]  # build the empty point list S_i;  p_{i,0} = r_i;  S_i = {S_i, p_{i,0}}
+        only_i = torch.zeros(n, dtype=torch.bool, device=dev)
+        only_i[i] = True
+        prev = None
+        for j in range(cap):  # while j = 0 : ∞ do  (capped)
+            p = fiber[-1]
+            d = _orient(orienter, p[None])  # d_{i,j} = D(p_{i,j})
+            if prev is not None:
+                d = _smooth(d, prev[None], cos_theta)
+            d = d[0]
+            stop = _ask(ender, tips, dirs, j, only_i)[i]  # l_{i,j} = L(S_i)
+            if bool(stop):  # if l_{i,j} = 0: break
+                break
+            nxt = p + step_length * d  # p_{i,j+1} = p_{i,j} + s̄ d_{i,j}
+            fiber.append(nxt)  # S_i = {S_i, p_{i,j+1}}
+            tips[i] = nxt
+            dirs[i] = d
+            prev = d
+        fibers.append(fiber)
+    counts = torch.tensor([len(f) for f in fibers], dtype=torch.long, device=dev)
+    out = roots.new_zeros(n, int(counts.max()), 3)
+    for i, fiber in enumerate(fibers):
+        out[i, : len(fiber)] = torch.stack(fiber)
+    return PaddedFibers(out, counts)
