@@ -239,3 +239,27 @@ def test_cuda_matches_cpu(dtype):
     gpu = grow(roots.cuda(), Swirl(), FixedLengthEnder(steps.cuda()))
     assert gpu.points.device.type == "cuda" and gpu.points.dtype == dtype
     _assert_same(cpu, PaddedFibers(gpu.points.cpu(), gpu.counts.cpu()), atol=1e-5)
+
+
+def test_a_nan_direction_stops_that_fiber_and_is_counted():
+    """Fibers whose orienter output turns NaN stop at their tip; the others grow on; both ways agree."""
+
+    def orienter(points):
+        d = torch.zeros_like(points)
+        d[:, 1] = 1.0
+        d[points[:, 0] < 0, :] = float("nan")  # fibers left of x = 0 get NaN from their first step
+        d[(points[:, 0] > 0.5) & (points[:, 1] > 0.03)] = float("nan")  # these after a few steps
+        return d
+
+    roots = torch.tensor([[-0.2, 0.0, 0.0], [0.2, 0.0, 0.0], [0.7, 0.0, 0.0]], dtype=torch.float64)
+    for fn in (grow, grow_reference):
+        fibers = fn(roots, orienter, MaxStepsEnder(6))
+        assert torch.isfinite(fibers.points).all()
+        assert fibers.counts.tolist() == [1, 7, 4]  # 0.014·3 = 0.042 > 0.03 stops the third after 3 steps
+        assert fibers.meta["num_stopped_nonfinite"] == 2
+        assert fibers.meta["stopped_nonfinite"].tolist() == [True, False, True]
+
+
+def test_zero_roots_give_an_empty_eyebrow():
+    fibers = grow(torch.zeros(0, 3), lambda p: p, MaxStepsEnder(3))
+    assert len(fibers) == 0 and fibers.meta["num_stopped_nonfinite"] == 0

@@ -34,6 +34,8 @@ Our reading, followed exactly by both :func:`grow` and :func:`grow_reference`:
   else ``d``. The first step (``j = 0``) has no previous direction and uses ``d`` as is. If ``d + d_prev`` is
   (numerically) zero — exactly opposite directions — ``d_prev`` is kept. A zero orienter output normalises to
   zero; after the first step it is then always smoothed (its dot product 0 < cos θ), i.e. replaced by ``d_prev``.
+* A non-finite (NaN/inf) orienter direction stops that fiber where it is (the tip stays ``p_j``); the fiber
+  is flagged in ``meta["stopped_nonfinite"]`` (n,) bool and counted in ``meta["num_stopped_nonfinite"]``.
 * Every step therefore has length exactly ``s̄`` (unless the orienter returns zero on the first step).
 * The loop is capped at ``max_steps`` steps (and at the ender's ``max_steps`` attribute, if set): a fiber still
   growing after the cap keeps ``max_steps + 1`` points and is not asked again.
@@ -117,7 +119,8 @@ def _ask(ender: Any, tips: torch.Tensor, dirs: torch.Tensor, step: int, active: 
 
 
 def _empty(roots: torch.Tensor) -> PaddedFibers:
-    return PaddedFibers(roots.new_zeros(0, 1, 3), torch.zeros(0, dtype=torch.long, device=roots.device))
+    return _result(roots.new_zeros(0, 1, 3), torch.zeros(0, dtype=torch.long, device=roots.device),
+                   torch.zeros(0, dtype=torch.bool, device=roots.device))
 
 
 @torch.no_grad()
@@ -169,6 +172,7 @@ def grow(
     tips = roots.clone()
     dirs = torch.zeros_like(roots)
     active = torch.ones(n, dtype=torch.bool, device=dev)
+    nonfinite = torch.zeros(n, dtype=torch.bool, device=dev)
     for step in range(cap):
         active = active & ~_ask(ender, tips, dirs, step, active)
         idx = active.nonzero(as_tuple=True)[0]
@@ -176,6 +180,13 @@ def grow(
             break
         p = tips[idx]
         d = _orient(orienter, p)
+        finite = torch.isfinite(d).all(-1)
+        if not bool(finite.all()):  # a non-finite direction stops that fiber (counted in meta)
+            nonfinite[idx[~finite]] = True
+            active[idx[~finite]] = False
+            idx, p, d = idx[finite], p[finite], d[finite]
+            if idx.numel() == 0:
+                break
         if step > 0:
             d = _smooth(d, dirs[idx], cos_theta)
         new = p + step_length * d
@@ -184,7 +195,12 @@ def grow(
         buf[idx, step + 1] = new  # every active fiber has exactly step + 1 points
         counts[idx] += 1
     t = int(counts.max())
-    return PaddedFibers(buf[:, :t].contiguous(), counts)
+    return _result(buf[:, :t].contiguous(), counts, nonfinite)
+
+
+def _result(points: torch.Tensor, counts: torch.Tensor, nonfinite: torch.Tensor) -> PaddedFibers:
+    meta = {"stopped_nonfinite": nonfinite, "num_stopped_nonfinite": int(nonfinite.sum())}
+    return PaddedFibers(points, counts, meta)
 
 
 @torch.no_grad()
@@ -216,6 +232,7 @@ def grow_reference(
     tips = roots.clone()
     dirs = torch.zeros_like(roots)
     fibers: list[list[torch.Tensor]] = []
+    nonfinite = torch.zeros(n, dtype=torch.bool, device=dev)
     for i in range(n):  # for i = 0 : n do
         fiber = [roots[i]]  # build the empty point list S_i;  p_{i,0} = r_i;  S_i = {S_i, p_{i,0}}
         only_i = torch.zeros(n, dtype=torch.bool, device=dev)
@@ -224,6 +241,9 @@ def grow_reference(
         for j in range(cap):  # while j = 0 : ∞ do  (capped)
             p = fiber[-1]
             d = _orient(orienter, p[None])  # d_{i,j} = D(p_{i,j})
+            if not bool(torch.isfinite(d).all()):  # a fiber the ender keeps, stopped by a non-finite direction
+                nonfinite[i] = not bool(_ask(ender, tips, dirs, j, only_i)[i])
+                break
             if prev is not None:
                 d = _smooth(d, prev[None], cos_theta)
             d = d[0]
@@ -240,4 +260,4 @@ def grow_reference(
     out = roots.new_zeros(n, int(counts.max()), 3)
     for i, fiber in enumerate(fibers):
         out[i, : len(fiber)] = torch.stack(fiber)
-    return PaddedFibers(out, counts)
+    return _result(out, counts, nonfinite)

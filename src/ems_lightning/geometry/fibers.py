@@ -7,7 +7,7 @@ read. Ground-truth fibers have ``T = 20`` and every count equal to 20.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 import torch
@@ -33,10 +33,15 @@ def _valid_mask(num_points: int, counts: torch.Tensor) -> torch.Tensor:
 
 @dataclass
 class PaddedFibers:
-    """``points (n, T, 3)`` float tensor and ``counts (n,)`` long tensor of valid points."""
+    """``points (n, T, 3)`` float tensor and ``counts (n,)`` long tensor of valid points.
+
+    ``meta`` carries per-set or per-fiber extras of whoever made the fibers (e.g. the synthesis flags
+    fibers stopped by a non-finite direction); per-fiber entries are ``(n, ...)`` tensors.
+    """
 
     points: torch.Tensor
     counts: torch.Tensor
+    meta: dict = field(default_factory=dict)
 
     def __post_init__(self) -> None:
         if self.points.ndim != 3 or self.points.shape[-1] != 3:
