@@ -1,18 +1,26 @@
 # Evaluate a strategy on a split. Example (roots, the paper's RootFinder table):
 #   python -m ems_lightning evaluate stage=roots pipeline/roots=density ckpt.rootfinder=PATH
+#   python -m ems_lightning evaluate stage=orientation pipeline/orienter=learned ckpt.oripredictor=PATH
 defaults:
   - paths: default
   - hydra: default
   - data: synth
   - pipeline/roots: density
+  - pipeline/orienter: learned
   - _self_
 
 task_name: evaluate
-stage: roots            # roots (later issues add the whole pipeline)
+stage: roots            # roots | orientation (later issues add the whole pipeline)
 split: test
 max_views: null         # evaluate only the first N views of the split
 seed: 0
 radii: [0.04, 0.02, 0.01]
 ckpt:
   rootfinder: null
+  oripredictor: null
+# The paper's growing algorithm (ems_lightning.synthesis.grow).
+synthesis:
+  step_length: 0.014    # s̄ (face width 2)
+  theta_deg: 30.0       # smoothing threshold θ
+  max_steps: 64
 plugins: []

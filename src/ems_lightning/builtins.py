@@ -7,5 +7,7 @@ from .data import (
 from .modules import rootfinder  # noqa: F401  modules: rootfinder
 from .strategies import (
     enders,  # noqa: F401, E402  enders: max_steps, lengths
+    mean_direction,  # noqa: F401, E402  orienters: mean_direction
+    orienters,  # noqa: F401, E402  orienters: learned, oracle, image_lift (+ modules: oripredictor)
     roots,  # noqa: F401, E402  roots: density, density_count, random, dense_uniform
 )

@@ -7,8 +7,8 @@ Calling contract of the built-in registries:
 registry             what an entry is
 ==================== ====================================================================
 ``roots``            ``cls(**params)``; ``obj(view) -> roots (n, 3)`` 3D roots for one view
-``orienters``        ``cls(**params)``; ``obj(points (n, 3)) -> unit directions (n, 3)``
-``enders``           ``cls(**params)``; stateful per-step stop decisions during synthesis
+``orienters``        ``cls(**params)``; ``obj.bind(view)(points (n, 3)) -> unit directions (n, 3)``
+``enders``           ``cls(**params)``; ``start(roots, context)`` then ``should_stop(...)`` once per step
 ``modules``          a ``LightningModule`` subclass built with ``cls(**module_params)``
 ``datasets``         a dataset generator / reader selected by ``data.name``
 ``orientation_filters`` ``cls(**params)``; ``obj(gray (B,1,H,W)) -> OrientationField``

@@ -78,6 +78,15 @@ class EyebrowViews(Dataset):
     def __len__(self) -> int:
         return len(self.items)
 
+    @property
+    def models(self) -> list[str]:
+        """The split's model names, in order, each once."""
+        return list(dict.fromkeys(model for model, _ in self.items))
+
+    def model_fibers(self, model: str) -> np.ndarray:
+        """Ground-truth fibers ``(N, 20, 3)`` of one model (root first)."""
+        return self._model(model)[0]
+
     @lru_cache(maxsize=64)  # noqa: B019 (a dataset lives as long as its loaders)
     def _model(self, model: str) -> tuple[np.ndarray, str]:
         mdir = self.root / "models" / model

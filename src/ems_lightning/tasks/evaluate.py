@@ -1,27 +1,31 @@
-"""``evaluate`` task: run a strategy over a split and write ``metrics.json`` + a per-view CSV.
+"""``evaluate`` task: run a pipeline stage over a split and write ``metrics.json`` + a per-view CSV.
 
-``stage=roots``: the root strategy ``pipeline/roots`` on every view of ``split``; per view the
-paper's bidirectional NDE and DCD at each radius against the ground-truth roots (the first
-point of every ground-truth fiber); ``metrics.json`` holds their means over views (keys
-``dcd@0.04``, ``nde@0.04``, …), the count source, the mean number of roots and seconds per view.
+Stages (``stage=``), each in :mod:`ems_lightning.evaluation`:
+
+* ``roots``: the root strategy ``pipeline/roots`` against the ground-truth roots; NDE and DCD at each
+  radius (keys ``dcd@0.04``, ``nde@0.04``, …), the count source and the mean number of roots.
+* ``orientation``: the orienter ``pipeline/orienter``; ``ori_l2`` on the ground-truth fiber points and
+  ``fdo`` of fibers grown from the ground-truth roots, ended at the ground-truth lengths.
+
+``metrics.json`` holds the means over views of the stage's keys plus ``num_views`` and
+``seconds_per_view``; ``per_view.csv`` one row per view. Both are written atomically in the run folder.
 """
 
 from __future__ import annotations
 
 import csv
+import importlib
 import io
-import time
-import warnings
 from pathlib import Path
 
 import numpy as np
 
 from ..errors import ConfigError
 from ..plugins import load_config_plugins
-from ..registry import ROOTS
+from ..registry import ORIENTERS, ROOTS
 from ..utils.atomic import atomic_path, write_json_atomic
 
-STAGES = ("roots",)
+STAGES = ("roots", "orientation")
 
 
 def validate_evaluate(cfg) -> None:
@@ -35,68 +39,55 @@ def validate_evaluate(cfg) -> None:
 
     EyebrowDataModule.from_config(cfg.data)
     load_config_plugins(cfg.get("plugins"))
-    ROOTS.get(cfg.pipeline.roots.name)
+    if cfg.stage == "roots":
+        ROOTS.get(cfg.pipeline.roots.name)
+    if cfg.stage == "orientation":
+        ORIENTERS.get(cfg.pipeline.orienter.name)
+
+
+def _mean(rows: list[dict], key: str) -> float:
+    values = [r[key] for r in rows if key in r]
+    return float(np.mean(values)) if values else float("nan")
 
 
 def run_evaluate(cfg) -> dict:
     from hydra.core.hydra_config import HydraConfig
-    from omegaconf import OmegaConf
 
     from ..data.datamodule import EyebrowDataModule
-    from ..data.dataset import EyebrowViews
-    from ..geometry.camera import Camera
-    from ..geometry.head import Head
-    from ..metrics import root_metrics
-    from ..strategies.roots import RootView
+    from ..evaluation.views import iter_views
 
     load_config_plugins(cfg.get("plugins"))
-    params = OmegaConf.to_container(cfg.pipeline.roots.get("params") or {}, resolve=True)
-    strategy = ROOTS.get(cfg.pipeline.roots.name)(**params)
+    stage = importlib.import_module(f"..evaluation.{cfg.stage}", __package__)
     dm = EyebrowDataModule.from_config(cfg.data)
     dm.prepare_data()
+    built = stage.build(cfg, dm)
     split = dm.splits.get(cfg.split, cfg.split)
-    views = EyebrowViews(dm.dataset_dir, split, load_photo=False)
-    n_views = len(views) if cfg.get("max_views") is None else min(len(views), int(cfg.max_views))
-    radii = [float(r) for r in cfg.radii]
-    heads: dict[str, Head] = {}
     rows = []
-    for i in range(n_views):
-        item = views[i]
-        if item["head"] not in heads:
-            heads[item["head"]] = Head.load(item["head"])
-        head = heads[item["head"]]
-        h, w = item["orientation"].shape[-2:]
-        camera = Camera(item["P"].double().numpy(), w, h)
-        gt = item["fibers"][:, 0].double().numpy()
-        start = time.perf_counter()
-        result = strategy(RootView(item["orientation"], camera, head, gt_count=len(gt)))
-        seconds = time.perf_counter() - start
-        row = {"model": item["model"], "view": item["view"], "num_roots": len(result.points),
-               "num_gt_roots": len(gt), "seconds": seconds, "count_source": result.info.get("count_source", "")}
-        if len(result.points):
-            row.update(root_metrics(result.points, gt, radii))
-        else:
-            warnings.warn(f"{item['model']} view {item['view']}: no roots predicted", RuntimeWarning, stacklevel=1)
+    for view in iter_views(dm, split, cfg.get("max_views")):
+        row = {"model": view.item["model"], "view": view.item["view"]}
+        row.update(stage.evaluate_view(built, view, cfg))
         rows.append(row)
-    metrics: dict = {"stage": cfg.stage, "roots": cfg.pipeline.roots.name, "split": split, "num_views": n_views}
-    keys = [k for r in radii for k in (f"dcd@{r:g}", f"nde@{r:g}")]
-    for key in keys:
-        values = [r[key] for r in rows if key in r]
-        metrics[key] = float(np.mean(values)) if values else float("nan")
-    metrics["num_roots"] = float(np.mean([r["num_roots"] for r in rows])) if rows else 0.0
-    metrics["num_gt_roots"] = float(np.mean([r["num_gt_roots"] for r in rows])) if rows else 0.0
-    metrics["count_source"] = rows[0]["count_source"] if rows else ""
-    metrics["seconds_per_view"] = float(np.mean([r["seconds"] for r in rows])) if rows else 0.0
-    metrics["views_without_roots"] = sum(1 for r in rows if keys[0] not in r)
+    keys = stage.metric_keys(cfg)
+    metrics: dict = {"stage": cfg.stage, "split": split, "num_views": len(rows)}
+    if cfg.stage == "roots":
+        metrics["roots"] = cfg.pipeline.roots.name
+    if cfg.stage == "orientation":
+        metrics["orienter"] = cfg.pipeline.orienter.name
+    metrics.update({key: _mean(rows, key) for key in keys})
+    extra = [k for k in ("num_roots", "num_gt_roots", "num_fibers") if rows and k in rows[0]]
+    metrics.update({k: _mean(rows, k) for k in extra})
+    if cfg.stage == "roots":
+        metrics["count_source"] = rows[0]["count_source"] if rows else ""
+        metrics["views_without_roots"] = sum(1 for r in rows if keys[0] not in r)
+    metrics["seconds_per_view"] = _mean(rows, "seconds") if rows else 0.0
     out = Path(HydraConfig.get().runtime.output_dir)
     buf = io.StringIO()
-    fields = ["model", "view", "num_roots", "num_gt_roots", "count_source", "seconds", *keys]
+    fields = ["model", "view", *extra, *(["count_source"] if cfg.stage == "roots" else []), "seconds", *keys]
     writer = csv.DictWriter(buf, fieldnames=fields, extrasaction="ignore")
     writer.writeheader()
     writer.writerows(rows)
     with atomic_path(out / "per_view.csv") as tmp:
         tmp.write_text(buf.getvalue())
     write_json_atomic(out / "metrics.json", metrics)
-    print(" ".join(f"{k}={metrics[k]:.4f}" for k in keys), f"num_roots={metrics['num_roots']:.0f}",
-          f"-> {out / 'metrics.json'}")
+    print(" ".join(f"{k}={metrics[k]:.4f}" for k in keys), f"-> {out / 'metrics.json'}")
     return metrics

@@ -1,0 +1,18 @@
+# The paper's OriPredictor (supplementary "Implementation Details"): Hourglass with four stacks,
+# MLP 277-1024-512-256-128-3, Adam lr 1e-4 decayed by 0.1 at epoch 60, batch 4, 100 epochs, 1500x600 input.
+#   python -m ems_lightning train module=oripredictor_paper data=synth_paper trainer=gpu trainer.max_epochs=100
+# The hourglass depth is not stated in the paper: 4 (Newell et al.) here.
+defaults:
+  - oripredictor
+  - _self_
+
+params:
+  num_stacks: 4
+  depth: 4
+  width: 256
+  out_channels: 256
+  mlp_channels: [277, 1024, 512, 256, 128, 3]
+  lr: 1.0e-4
+  lr_milestones: [60]
+  lr_milestone_fractions: null
+  lr_gamma: 0.1

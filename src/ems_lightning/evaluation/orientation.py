@@ -1,0 +1,68 @@
+"""``evaluate stage=orientation``: an orienter's field and the fibers it grows (paper §6.3).
+
+Per view, with ``D`` the bound orienter (:mod:`ems_lightning.strategies.orienters`):
+
+* ``ori_l2``: mean ``‖D(p) − d*(p)‖₂`` over the ground-truth fiber points ``p`` = the midpoint of
+  every segment of every fiber, ``d*`` that segment's unit direction (the points and directions
+  ``val/ori_l2`` uses during training)
+  (:func:`ems_lightning.metrics.orientation_l2`; the paper reports 0.0951 for OriPredictor);
+* ``fdo``: fibers grown from the ground-truth roots with ``D`` by the paper's algorithm
+  (:func:`ems_lightning.synthesis.grow`, step s̄, θ-smoothing), each ended at its ground-truth
+  length level (the ``lengths`` ender), against the ground-truth fibers. Both sets are resampled to
+  20 points by arc length before comparing (the EBStore convention; the synthesis' points are
+  s̄ apart, the ground truth's are not), so point ``i`` of either fiber sits at the same fraction
+  of its length. ``fdo`` is the per-point mean of the paper's sum (``reduction="mean"``: the paper's
+  magnitudes, 0.23–0.98, are per-point), ``fdo_sum`` the paper's literal per-fiber sum.
+"""
+
+from __future__ import annotations
+
+import time
+
+import torch
+from omegaconf import OmegaConf
+
+from ..geometry.fibers import fiber_lengths, length_levels, resample_arclength
+from ..metrics import fdo, orientation_l2
+from ..modules.oripredictor import fiber_segment_midpoints
+from ..registry import ENDERS, ORIENTERS
+from ..strategies.orienters import OrientationView
+from ..synthesis import grow
+from .views import EvalView, fit_on_training_split
+
+KEYS = ["ori_l2", "fdo", "fdo_sum"]
+
+
+def metric_keys(cfg) -> list[str]:
+    return list(KEYS)
+
+
+def build(cfg, datamodule):
+    params = OmegaConf.to_container(cfg.pipeline.orienter.get("params") or {}, resolve=True)
+    orienter = ORIENTERS.get(cfg.pipeline.orienter.name)(**params)
+    fit_on_training_split(orienter, datamodule)
+    return orienter
+
+
+def synthesis_kwargs(cfg) -> dict:
+    syn = cfg.synthesis
+    return {"step_length": float(syn.step_length), "theta_deg": float(syn.theta_deg), "max_steps": int(syn.max_steps)}
+
+
+def evaluate_view(orienter, view: EvalView, cfg) -> dict:
+    fibers = view.item["fibers"].double()  # (N, 20, 3)
+    start = time.perf_counter()
+    field = orienter.bind(OrientationView(view.orientation, view.camera, view.head, gt_fibers=fibers))
+    points, dirs, valid = fiber_segment_midpoints(fibers[None], torch.ones(1, len(fibers), dtype=torch.bool))
+    pred = field(points[valid].float()).double()
+    row = {"ori_l2": orientation_l2(pred, dirs[valid])}
+    kwargs = synthesis_kwargs(cfg)
+    steps = length_levels(fiber_lengths(fibers), step=kwargs["step_length"])
+    grown = grow(fibers[:, 0], field, ENDERS.get("lengths")(steps=steps), context={}, **kwargs)
+    pred_pts = resample_arclength(grown.points, grown.counts, num=fibers.shape[1])
+    result = fdo(pred_pts, fibers, reduction="mean")
+    row["fdo"] = result["fdo"]
+    row["fdo_sum"] = fdo(pred_pts, fibers, reduction="sum")["fdo"]
+    row["num_fibers"] = len(fibers)
+    row["seconds"] = time.perf_counter() - start
+    return row

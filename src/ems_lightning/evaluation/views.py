@@ -1,0 +1,62 @@
+"""Iterate the views of a split with their head and camera, for evaluation."""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+from dataclasses import dataclass
+
+import torch
+
+from ..data.dataset import EyebrowViews
+from ..geometry.camera import Camera
+from ..geometry.head import Head
+
+
+@dataclass
+class EvalView:
+    """One test view.
+
+    Attributes:
+        item: the dataset item (see :mod:`ems_lightning.data.dataset`; ``fibers (N, 20, 3)`` root first).
+        orientation: ``(3, H, W)`` [mask, cos 2θ, sin 2θ] map the strategies see (rendered or Gabor).
+        camera: the view's camera.
+        head: its head mesh (loaded once per path).
+    """
+
+    item: dict
+    orientation: torch.Tensor
+    camera: Camera
+    head: Head
+
+
+def iter_views(datamodule, split: str, max_views: int | None) -> Iterator[EvalView]:
+    """The first ``max_views`` views (all when None) of ``split`` of a prepared datamodule.
+
+    The orientation map is the one training used: ``datamodule.orientation_source=gabor`` estimates
+    it from the photo (through the datamodule's ``on_after_batch_transfer``, without augmentation).
+    """
+    gabor = datamodule.orientation_source == "gabor"
+    views = EyebrowViews(datamodule.dataset_dir, split, load_photo=gabor, density=datamodule.density)
+    count = len(views) if max_views is None else min(len(views), int(max_views))
+    heads: dict[str, Head] = {}
+    for i in range(count):
+        item = views[i]
+        if item["head"] not in heads:
+            heads[item["head"]] = Head.load(item["head"])
+        orientation = item["orientation"]
+        if gabor:
+            batch = {"photo": item["photo"][None], "mask": item["mask"][None], "orientation": orientation[None]}
+            orientation = datamodule.orientation_from_photo(batch)["orientation"][0]
+        h, w = orientation.shape[-2:]
+        yield EvalView(item, orientation, Camera(item["P"].double().numpy(), w, h), heads[item["head"]])
+
+
+def fit_on_training_split(strategy, datamodule) -> None:
+    """Call ``strategy.fit(train_views)`` when the strategy has a ``fit`` (statistics of the training split).
+
+    Baselines such as the constant mean direction or the mean fiber length are fitted on the training
+    split of the evaluated dataset, never on the split they are scored on.
+    """
+    fit = getattr(strategy, "fit", None)
+    if callable(fit):
+        fit(EyebrowViews(datamodule.dataset_dir, datamodule.splits["train"], load_photo=False))

@@ -1,0 +1,63 @@
+"""``evaluate stage=orientation``: orienters scored by ori_l2 and the FDO of fibers grown at GT lengths."""
+
+import json
+import os
+
+import pytest
+
+from conftest import REPO, run_cli
+
+
+def _evaluate(tiny_dataset, isolated_env, tmp_path, *overrides):
+    res = run_cli(
+        ["evaluate", "stage=orientation", f"data.root={tiny_dataset}", "max_views=2", *overrides],
+        env=isolated_env,
+        cwd=tmp_path,
+    )
+    return res
+
+
+@pytest.fixture(scope="module")
+def scores(tiny_dataset, tmp_path_factory):
+    isolated_env = {
+        **os.environ,
+        "EMS_LIGHTNING_CACHE": str(tmp_path_factory.mktemp("cache")),
+        "PYTHONPATH": os.pathsep.join(filter(None, [str(REPO / "src"), os.environ.get("PYTHONPATH")])),
+    }
+    out = {}
+    for name in ("oracle", "image_lift"):
+        tmp = tmp_path_factory.mktemp(name)
+        res = _evaluate(
+            tiny_dataset,
+            isolated_env,
+            tmp,
+            f"pipeline/orienter={name}",
+            "pipeline.orienter.params.normal_samples=20000" if name == "image_lift" else "seed=0",
+        )
+        assert res.returncode == 0, res.stderr[-3000:]
+        run = next((tmp / "outputs/evaluate/runs").iterdir())
+        out[name] = (json.loads((run / "metrics.json").read_text()), (run / "per_view.csv").read_text())
+    return out
+
+
+def test_oracle_is_near_exact_and_beats_the_rule_based_orienter(scores):
+    oracle, rule = scores["oracle"][0], scores["image_lift"][0]
+    assert oracle["stage"] == "orientation" and oracle["orienter"] == "oracle" and oracle["num_views"] == 2
+    # The oracle returns the nearest ground-truth segment's direction: only points at a fiber's
+    # joints (or where another fiber passes closer) differ.
+    assert oracle["ori_l2"] < 0.05 and oracle["fdo"] < 0.1
+    assert rule["ori_l2"] > oracle["ori_l2"] and rule["fdo"] > oracle["fdo"]
+    for m in (oracle, rule):
+        assert m["fdo_sum"] > m["fdo"] > 0 and m["num_fibers"] > 0
+
+
+def test_per_view_csv(scores):
+    header, *rows = scores["oracle"][1].strip().splitlines()
+    assert header.split(",")[:2] == ["model", "view"] and {"ori_l2", "fdo"} <= set(header.split(","))
+    assert len(rows) == 2
+
+
+def test_learned_orienter_needs_a_checkpoint(tiny_dataset, isolated_env, tmp_path):
+    res = _evaluate(tiny_dataset, isolated_env, tmp_path, "pipeline/orienter=learned")
+    assert res.returncode == 2 and "ckpt.oripredictor" in res.stderr.strip().splitlines()[-1]
+    assert not list((tmp_path / "outputs").rglob("metrics.json"))
