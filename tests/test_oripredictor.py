@@ -284,3 +284,24 @@ def test_checkpoint_round_trip(checkpoint, batch, one_thread):
 def test_oripredictor_checkpoint_is_not_a_rootfinder(checkpoint):
     with pytest.raises(DataError, match="is a oripredictor checkpoint, expected a rootfinder checkpoint"):
         load_module_checkpoint(checkpoint[0], "rootfinder")
+
+
+def test_points_out_of_view_get_the_zero_feature_and_finite_directions():
+    from ems_lightning.geometry.camera import Camera, project
+    from ems_lightning.nets.pixel_aligned import sample_in_view
+
+    cam = Camera.from_look_at([0, 0, 5], [0, 0, 0], focal=100.0, width=64, height=48)
+    points = torch.tensor([[0.0, 0.0, 0.0],  # image centre
+                           [0.0, 0.0, 6.0],  # behind the camera
+                           [0.0, 0.0, 5.0],  # at the camera centre (depth 0)
+                           [9.0, 0.0, 0.0],  # far right of the image
+                           [float("nan"), 0.0, 0.0]])[None]
+    P = torch.as_tensor(cam.P, dtype=torch.float32)[None]
+    uv, depth = project(points, P)
+    feats = torch.rand(1, 5, 12, 16) + 1.0  # stride 4 map of a 48x64 image, all values ≥ 1
+    out = sample_in_view(feats, uv, depth, 4, (48, 64))
+    assert torch.isfinite(out).all()
+    assert (out[0, :, 0] >= 1).all() and (out[0, :, 1:] == 0).all()
+    module = OriPredictorModule(num_stacks=1, depth=2, width=16, out_channels=16, mlp_channels=[37, 16, 3]).eval()
+    d = module.predict_directions(torch.rand(1, 3, 48, 64), P, points[0, :4])
+    assert torch.isfinite(d).all() and torch.allclose(d.norm(dim=-1), torch.ones(4), atol=1e-5)

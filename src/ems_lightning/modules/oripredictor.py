@@ -8,7 +8,8 @@ Network (NeuralHDHair / PIFu style):
 * **Query** — a 3D point ``p`` is projected with the view's camera ``P (B, 3, 4)``
   (:func:`~ems_lightning.geometry.camera.project`, so augmentation that composes ``P`` stays
   consistent) and every stack's map is sampled pixel-aligned at ``π(p)``
-  (:func:`~ems_lightning.nets.pixel_aligned.sample_pixel_aligned`); the positional encoding
+  (:func:`~ems_lightning.nets.pixel_aligned.sample_in_view`: a point behind the camera or
+  projecting outside the image gets the all-zero image feature, never NaN); the positional encoding
   ``Φ(p)`` (21 dims, :func:`~ems_lightning.geometry.encoding.positional_encoding`, world units)
   is concatenated.
 * **Decoder** — one :class:`~ems_lightning.nets.mlp.PointMLP` shared by all stacks (as PIFu's
@@ -51,7 +52,7 @@ from ..geometry.camera import project
 from ..geometry.encoding import positional_encoding, positional_encoding_dim
 from ..nets.hourglass import StackedHourglass
 from ..nets.mlp import PointMLP
-from ..nets.pixel_aligned import sample_pixel_aligned
+from ..nets.pixel_aligned import sample_in_view
 from ..registry import MODULES
 from .checkpoints import MODULE_TYPE_KEY
 
@@ -246,10 +247,11 @@ class OriPredictorModule(pl.LightningModule):
             P: ``(B, 3, 4)`` projections of the views; image_size: ``(H, W)`` of the encoded image.
         """
         s, b, m = len(features), points.shape[0], points.shape[1]
-        uv, _ = project(points, P.to(points.dtype))
+        uv, depth = project(points, P.to(points.dtype))
         pe = positional_encoding(points, self.hparams.num_freqs).transpose(1, 2)  # (B, 21, M)
         stride = self.encoder.stride
-        joint = [torch.cat([sample_pixel_aligned(f, uv, stride, image_size), pe], 1) for f in features]
+        # points behind the camera or outside the image get the zero image feature (never NaN)
+        joint = [torch.cat([sample_in_view(f, uv, depth, stride, image_size), pe], 1) for f in features]
         d = self.decoder(torch.cat(joint, 0))  # (S·B, 3, M): stacks along the batch, one MLP call
         return d.view(s, b, 3, m).transpose(2, 3)
 

@@ -124,3 +124,40 @@ def _bilinear_gather(features: torch.Tensor, f: torch.Tensor, padding_mode: str)
         value = torch.gather(flat, 2, idx[:, None, :].expand(b, c, m))
         out = out + value * (weight * inside)[:, None, :]
     return out
+
+
+def in_view(
+    uv: torch.Tensor, depth: torch.Tensor, image_size: tuple[int, int], min_depth: float = 1e-6
+) -> torch.Tensor:
+    """``(B, M)`` bool: the projection is finite, in front of the camera and inside the image.
+
+    "Inside" is the image's pixel area ``[-0.5, W - 0.5] × [-0.5, H - 0.5]`` (pixel centres on integers).
+    """
+    h, w = int(image_size[0]), int(image_size[1])
+    finite = torch.isfinite(uv).all(-1) & torch.isfinite(depth)
+    u, v = uv[..., 0], uv[..., 1]
+    inside = (u >= -0.5) & (u <= w - 0.5) & (v >= -0.5) & (v <= h - 0.5)
+    return finite & (depth > min_depth) & inside
+
+
+def sample_in_view(
+    features: torch.Tensor,
+    uv: torch.Tensor,
+    depth: torch.Tensor,
+    stride: int,
+    image_size: tuple[int, int],
+    backend: str = "auto",
+) -> torch.Tensor:
+    """:func:`sample_pixel_aligned` whose features are exactly **zero** where the point is not in view.
+
+    A point behind the camera (``depth ≤ 1e-6``), with a non-finite projection, or projecting outside
+    the image (see :func:`in_view`) gets the zero feature vector, never NaN; the others are sampled
+    as usual (``"border"`` padding between the outermost cell centres and the image edge).
+
+    Args:
+        features: ``(B, C, h, w)``; uv: ``(B, M, 2)`` input pixels; depth: ``(B, M)`` camera depths.
+    """
+    visible = in_view(uv, depth, image_size)
+    safe_uv = torch.where(visible[..., None], uv, torch.zeros_like(uv))
+    out = sample_pixel_aligned(features, safe_uv, stride, image_size, "border", backend)
+    return out * visible[:, None, :].to(out.dtype)
