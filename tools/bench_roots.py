@@ -82,8 +82,9 @@ def main() -> None:
     print(f"views: {len(counts)} at {w}x{h}, roots per view (integral): median {statistics.median(counts):.0f}")
     for key, values in times.items():
         print(f"{key:24s} median {statistics.median(values):8.1f} ms   max {max(values):8.1f} ms")
-    per_view = sum(statistics.median(times[k]) for k in ("unet", "extract[dbscan]", "lift"))
-    print(f"per view (unet + dbscan extraction + lift): {per_view:.1f} ms")
+    for count in ("dbscan", "integral"):
+        per_view = sum(statistics.median(times[k]) for k in ("unet", f"extract[{count}]", "lift"))
+        print(f"per view (unet + {count} extraction + lift): {per_view:.1f} ms")
 
 
 if __name__ == "__main__":
