@@ -29,7 +29,9 @@ orientation_source: rendered   # rendered | gabor (estimated from photo.png on t
 batch_size: 4
 num_workers: 0
 splits: {train: train, val: val, test: test}
-density: {k: 3, beta: 0.3, sigma_min: 0.8, sigma_max: 4.0}
+# Ground-truth density kernels (pixels): sigma = beta x mean distance to the k nearest roots, clamped.
+# At 384x160 the roots are ~2 px apart, so sigma_min=1.5 px sets most kernels (see README RootFinder).
+density: {k: 3, beta: 0.3, sigma_min: 1.5, sigma_max: 4.0}
 gabor: {name: gabor, params: {}}   # orientation filter for orientation_source=gabor
 # Kornia batch augmentation on the device, training only (ems_lightning.data.augment.BatchAugment).
 # Geometric transforms keep orientation, mask, density, roots and the camera consistent.

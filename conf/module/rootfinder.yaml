@@ -7,9 +7,9 @@ params:
   norm: batch
   lr: 1.0e-3
   weight_decay: 0.0
-  lr_decay: 0.01
+  lr_decay: 0.1           # total exponential decay over max_epochs (paper preset: 0.01)
   max_epochs: ${trainer.max_epochs}
-  density_scale: 100.0
+  density_scale: 10.0     # target multiplier: brow densities ~0.3 roots/px become O(1) outputs
   image_log_every: 1
 monitor: val/loss
 monitor_mode: min

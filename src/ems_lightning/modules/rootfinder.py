@@ -3,9 +3,12 @@
 Input ``orientation (B, 3, H, W)`` = [mask, cos 2θ, sin 2θ] (the mask is channel 0, so the
 network sees "the orientation map plus mask"); output ``(B, 1, H, W)`` density. The loss is the
 paper's pixel-wise MSE against the ground-truth density ``P*`` (adaptive Gaussian kernels whose
-integral is the number of roots in view). Raw ``P*`` values are small (a kernel of σ = 2 px
-peaks at 0.04), so the target is multiplied by ``density_scale`` (default 100) for training and
-:meth:`predict_density` divides it back: predictions are count-preserving densities again.
+integral is the number of roots in view). Raw ``P*`` values are small (≈ 0.3 roots per pixel
+inside a brow at 384×160; a lone σ = 1.5 px kernel peaks at 0.07), so the target is multiplied by
+``density_scale`` (default 10, bringing it to O(1)) for training and :meth:`predict_density`
+divides it back: predictions are count-preserving densities again. Measured on the default data:
+with ×100 the network needed several epochs just to reach the output scale (the predicted count
+was 43 % of the truth after 6 epochs); with ×10 it is within 10 % after 3.
 
 Optimiser: Adam(lr, weight_decay); the learning rate decays exponentially to
 ``lr · lr_decay`` over ``max_epochs`` (the paper: lr 1e-5 "decayed by the factor of 0.01" over
@@ -43,9 +46,9 @@ class RootFinderModule(pl.LightningModule):
         norm: str = "batch",
         lr: float = 1e-3,
         weight_decay: float = 0.0,
-        lr_decay: float = 0.01,
+        lr_decay: float = 0.1,
         max_epochs: int = 30,
-        density_scale: float = 100.0,
+        density_scale: float = 10.0,
         image_log_every: int = 1,
     ) -> None:
         super().__init__()
