@@ -10,4 +10,5 @@ from .strategies import (
     mean_direction,  # noqa: F401, E402  orienters: mean_direction
     orienters,  # noqa: F401, E402  orienters: learned, oracle, image_lift (+ modules: oripredictor)
     roots,  # noqa: F401, E402  roots: density, density_count, random, dense_uniform
+    rule_enders,  # noqa: F401, E402  enders: mean_length, mesh_cut, mask_exit
 )
