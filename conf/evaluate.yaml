@@ -1,16 +1,18 @@
 # Evaluate a strategy on a split. Example (roots, the paper's RootFinder table):
 #   python -m ems_lightning evaluate stage=roots pipeline/roots=density ckpt.rootfinder=PATH
 #   python -m ems_lightning evaluate stage=orientation pipeline/orienter=learned ckpt.oripredictor=PATH
+#   python -m ems_lightning evaluate stage=length pipeline/ender=rnn ckpt.fiberender=PATH ckpt.oripredictor=PATH
 defaults:
   - paths: default
   - hydra: default
   - data: synth
   - pipeline/roots: density
   - pipeline/orienter: learned
+  - pipeline/ender: rnn
   - _self_
 
 task_name: evaluate
-stage: roots            # roots | orientation (later issues add the whole pipeline)
+stage: roots            # roots | orientation | length (later issues add the whole pipeline)
 split: test
 max_views: null         # evaluate only the first N views of the split
 seed: 0
@@ -18,6 +20,7 @@ radii: [0.04, 0.02, 0.01]
 ckpt:
   rootfinder: null
   oripredictor: null
+  fiberender: null
 # The paper's growing algorithm (ems_lightning.synthesis.grow).
 synthesis:
   step_length: 0.014    # s̄ (face width 2)

@@ -64,5 +64,6 @@ def evaluate_view(orienter, view: EvalView, cfg) -> dict:
     row["fdo"] = result["fdo"]
     row["fdo_sum"] = fdo(pred_pts, fibers, reduction="sum")["fdo"]
     row["num_fibers"] = len(fibers)
+    row["num_stopped_nonfinite"] = grown.meta.get("num_stopped_nonfinite", 0)
     row["seconds"] = time.perf_counter() - start
     return row

@@ -6,6 +6,8 @@ Stages (``stage=``), each in :mod:`ems_lightning.evaluation`:
   radius (keys ``dcd@0.04``, ``nde@0.04``, …), the count source and the mean number of roots.
 * ``orientation``: the orienter ``pipeline/orienter``; ``ori_l2`` on the ground-truth fiber points and
   ``fdo`` of fibers grown from the ground-truth roots, ended at the ground-truth lengths.
+* ``length``: the ender ``pipeline/ender`` growing the ground-truth roots with ``pipeline/orienter``;
+  ``mle`` (×10⁻², as the paper prints it), ``iou`` and ``fdo``.
 
 ``metrics.json`` holds the means over views of the stage's keys plus ``num_views`` and
 ``seconds_per_view``; ``per_view.csv`` one row per view. Both are written atomically in the run folder.
@@ -22,10 +24,10 @@ import numpy as np
 
 from ..errors import ConfigError
 from ..plugins import load_config_plugins
-from ..registry import ORIENTERS, ROOTS
+from ..registry import ENDERS, ORIENTERS, ROOTS
 from ..utils.atomic import atomic_path, write_json_atomic
 
-STAGES = ("roots", "orientation")
+STAGES = ("roots", "orientation", "length")
 
 
 def validate_evaluate(cfg) -> None:
@@ -41,8 +43,10 @@ def validate_evaluate(cfg) -> None:
     load_config_plugins(cfg.get("plugins"))
     if cfg.stage == "roots":
         ROOTS.get(cfg.pipeline.roots.name)
-    if cfg.stage == "orientation":
+    if cfg.stage in ("orientation", "length"):
         ORIENTERS.get(cfg.pipeline.orienter.name)
+    if cfg.stage == "length":
+        ENDERS.get(cfg.pipeline.ender.name)
 
 
 def _mean(rows: list[dict], key: str) -> float:
@@ -71,10 +75,12 @@ def run_evaluate(cfg) -> dict:
     metrics: dict = {"stage": cfg.stage, "split": split, "num_views": len(rows)}
     if cfg.stage == "roots":
         metrics["roots"] = cfg.pipeline.roots.name
-    if cfg.stage == "orientation":
+    if cfg.stage in ("orientation", "length"):
         metrics["orienter"] = cfg.pipeline.orienter.name
+    if cfg.stage == "length":
+        metrics["ender"] = cfg.pipeline.ender.name
     metrics.update({key: _mean(rows, key) for key in keys})
-    extra = [k for k in ("num_roots", "num_gt_roots", "num_fibers") if rows and k in rows[0]]
+    extra = [k for k in ("num_roots", "num_gt_roots", "num_fibers", "num_stopped_nonfinite") if rows and k in rows[0]]
     metrics.update({k: _mean(rows, k) for k in extra})
     if cfg.stage == "roots":
         metrics["count_source"] = rows[0]["count_source"] if rows else ""

@@ -1,0 +1,8 @@
+# The paper's FiberEnder as the ending function: one GRU step per growing step, stop where p(continue) < threshold.
+#   ... pipeline/ender=rnn ckpt.fiberender=PATH   (a checkpoint of module=fiberender, _nope or _norecurrent)
+name: rnn
+params:
+  checkpoint: ${oc.select:ckpt.fiberender,null}
+  threshold: null    # null = the checkpoint's validation-calibrated threshold (val/threshold_best); e.g. 0.5
+  max_steps: 64       # upper bound on the steps of any fiber
+  device: null        # null = CPU (where the checkpoint is loaded); e.g. cuda

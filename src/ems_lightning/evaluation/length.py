@@ -1,0 +1,72 @@
+"""``evaluate stage=length``: an ender's fiber lengths (paper Table "determination of fiber length").
+
+Per view, every ground-truth root grows a fiber with the orienter ``pipeline/orienter`` (the
+paper: OriPredictor, ``learned``) and the ender ``pipeline/ender`` by the paper's algorithm
+(:func:`ems_lightning.synthesis.grow`). The ender sees the context
+``{"orientation", "camera", "head", "gt_fibers", "gt_steps"}``. Row keys:
+
+* ``mle``: the paper's MLE, ``s̄·|l − l*|`` averaged over the fibers of the view, ``l`` the grown
+  and ``l*`` the ground-truth length level (fiber ``i`` ↔ root ``i``), **×10⁻² as the paper prints
+  it** (``mle = 100 · mean s̄·|l − l*|``; :func:`ems_lightning.metrics.mle`);
+* ``iou``: :func:`ems_lightning.metrics.eyebrow_iou` of the grown and ground-truth eyebrows;
+* ``fdo``: as in ``stage=orientation`` (both sets resampled to 20 points, per-point mean);
+* ``mean_level``: the mean grown length level, ``num_stopped_nonfinite``: fibers stopped by a
+  non-finite direction.
+"""
+
+from __future__ import annotations
+
+import time
+
+import torch
+from omegaconf import OmegaConf
+
+from ..geometry.fibers import fiber_lengths, length_levels, resample_arclength
+from ..metrics import eyebrow_iou, fdo, mle, steps_from_counts
+from ..registry import ENDERS
+from ..strategies.orienters import OrientationView
+from ..synthesis import grow
+from . import orientation
+from .views import EvalView, fit_on_training_split
+
+KEYS = ["mle", "iou", "fdo", "mean_level"]
+
+
+def metric_keys(cfg) -> list[str]:
+    return list(KEYS)
+
+
+def build(cfg, datamodule):
+    params = OmegaConf.to_container(cfg.pipeline.ender.get("params") or {}, resolve=True)
+    ender = ENDERS.get(cfg.pipeline.ender.name)(**params)
+    fit_on_training_split(ender, datamodule)
+    return orientation.build(cfg, datamodule), ender
+
+
+def evaluate_view(built, view: EvalView, cfg) -> dict:
+    orienter, ender = built
+    fibers = view.item["fibers"].double()  # (N, 20, 3)
+    kwargs = orientation.synthesis_kwargs(cfg)
+    gt_steps = length_levels(fiber_lengths(fibers), step=kwargs["step_length"])
+    start = time.perf_counter()
+    field = orienter.bind(OrientationView(view.orientation, view.camera, view.head, gt_fibers=fibers))
+    context = {
+        "orientation": view.orientation,
+        "camera": view.camera,
+        "head": view.head,
+        "gt_fibers": fibers,
+        "gt_steps": gt_steps,
+    }
+    grown = grow(fibers[:, 0], field, ender, context=context, **kwargs)
+    seconds = time.perf_counter() - start
+    steps = steps_from_counts(grown.counts)
+    pred_pts = resample_arclength(grown.points, grown.counts, num=fibers.shape[1])
+    return {
+        "mle": 100.0 * mle(steps, gt_steps.numpy(), kwargs["step_length"]),
+        "iou": eyebrow_iou(grown.points, fibers, pred_counts=grown.counts),
+        "fdo": fdo(pred_pts, fibers, reduction="mean")["fdo"],
+        "mean_level": float(torch.as_tensor(steps).double().mean()),
+        "num_fibers": len(fibers),
+        "num_stopped_nonfinite": grown.meta.get("num_stopped_nonfinite", 0),
+        "seconds": seconds,
+    }

@@ -1,0 +1,744 @@
+"""FiberEnder (paper §5.4): a pixel-aligned stacked-GRU classifier of "continue / stop" per growing step.
+
+The ending function of a growing fiber ``S = {p_0 … p_{q-1}}`` is
+``L(S) = C(G(p_0), …, G(p_{q-1}))`` with the per-point growing feature ``G(p) = [F(π(p)), Φ(p)]``:
+
+* **Encoder** ``F`` — a :class:`~ems_lightning.nets.hourglass.StackedHourglass` on the orientation map
+  ``orientation (B, 3, H, W)``; the supplementary uses one stack ("only one stack of feature lists"), the
+  default here; with more stacks only the **last** stack's map is used (no intermediate supervision).
+  Points are projected with the view's ``P (B, 3, 4)`` and sampled pixel-aligned with
+  :func:`~ems_lightning.nets.pixel_aligned.sample_in_view` (a point behind the camera or off the image gets
+  the zero image feature). ``Φ(p)`` is :func:`~ems_lightning.geometry.encoding.positional_encoding`
+  (21 dims for ``num_freqs = 3``).
+* **Recurrent encoder** — a :class:`~ems_lightning.nets.stacked_gru.StackedGRU` from the zero code ``h_0``
+  over ``G(p_0) … G(p_{q-1})`` gives ``h_q`` (the paper: hidden size 256; its layer count is not stated,
+  2 here — ``gru_layers``).
+* **Decoder** — a :class:`~ems_lightning.nets.mlp.PointMLP` on ``[h_q, Φ(p_{q-1})]`` (the paper's
+  277-1024-512-256-128-1: 256 + 21 = 277) → one logit; ``sigmoid`` of it is the probability that the fiber
+  **continues** past its tip ``p_{q-1}``. Hidden layers have no norm (a GroupNorm would mix the fibers of a
+  batch, so a fiber's decision would depend on the others').
+
+Variants (registered as their own modules, flags of this class, paper Table "fiber length"):
+``fiberender_nope`` — no positional encoding anywhere: ``G(p) = F(π(p))`` and the decoder sees ``h_q``
+only; ``fiberender_norecurrent`` — no GRU: the decoder sees ``G(p_{q-1})`` only.
+
+**Sequences and labels.** A fiber of length level ``k`` (its length in growing steps s̄ = 0.014, rounded,
+≥ 1: :func:`~ems_lightning.geometry.fibers.length_levels`) is a sequence of ``k + 1`` points, root first.
+The ender is asked at every step ``j = 0, 1, …`` about the prefix ``p_0 … p_j`` (``q = j + 1`` points,
+see :mod:`ems_lightning.synthesis`), and must answer "continue" (label 1) for ``q ≤ k`` and "stop"
+(label 0) at ``q = k + 1``. Training pairs (:func:`make_pairs`, the paper's ``{S⁻, S⁺}``): per fiber and
+epoch, the full sequence up to the tip labelled 0 and one proper prefix drawn uniformly from
+``q ∈ {1, …, k}`` labelled 1 (a one-point fiber gives only its negative). Loss: ``BCEWithLogits``, the
+mean over all pairs of the batch.
+
+**Training fibers** (``labels``):
+
+* ``gt`` (default; needs nothing but the dataset): every ground-truth 20-point fiber is resampled in arc
+  length to ``k + 1`` points (:func:`fibers_at_levels`), so consecutive points are ``length / k ≈ s̄``
+  apart (exactly s̄ when the length is a whole number of steps; within ``[⅔ s̄, 2 s̄]`` for ``k = 1``,
+  and ever closer to s̄ as ``k`` grows) — the fiber as the synthesis would grow it along a perfect field.
+* ``pseudo`` (the supplementary's recipe): fibers grown by a trained OriPredictor (``pseudo_oripredictor``,
+  via the ``learned`` orienter and :func:`~ems_lightning.synthesis.grow` with the θ = 30° smoothing) from
+  the ground-truth roots, ended by the ``lengths`` ender at the ground-truth levels ``k``: the labels are
+  pseudo-labels "according to the length of the corresponding ground-truth fiber". They are grown on the
+  (possibly augmented) view of the batch, every step, under ``no_grad``. A fiber the orienter stopped early
+  (non-finite direction) is left out.
+
+All fibers of one view are one batch (the supplementary: "all fibers of one eyebrow are passed into the
+network in a batch"); a data batch of ``B`` views concatenates their pairs. To bound memory, the fibers of a
+view are processed ``fiber_chunk`` at a time; with more than one chunk each chunk runs under
+:func:`torch.utils.checkpoint.checkpoint` (non-reentrant), so only one chunk's activations are alive at a time
+and the loss and gradients are those of the unchunked batch. Both pairs of a fiber are prefixes of the same
+sequence, so each fiber is run through the GRU once and the decoder is applied at the two prefix ends.
+
+**Metrics.** ``val/loss``; ``val/acc`` — stop/continue accuracy of the pairs (``p ≥ threshold`` ⇔ continue);
+``val/mle`` — the paper's mean length error ``s̄·mean|l − l*|`` computed grow-free: for each validation
+fiber, the ground-truth fiber resampled at its level (:func:`fibers_at_levels`) and extended straight along
+its last segment by ``mle_margin`` more points s̄ apart (:func:`extend_straight`) is fed to the ender
+incrementally; the predicted level ``l`` is the first step ``j`` with ``p(continue) < threshold``, or
+``k* + mle_margin`` if it never stops (the cap). ``val/mle_mean_length`` is the paper's baseline on the same
+fibers (every fiber at the mean level 5). Pseudo-label runs compute ``val/loss`` and ``val/acc`` on pseudo
+fibers and ``val/mle`` as above. A TensorBoard image shows the validation view's fibers coloured by length
+error (green exact, red too long, blue too short; saturated at 4 steps).
+
+**Threshold calibration.** The paper states no stop threshold. With its balanced pairs a fiber of level ``k``
+gives each proper prefix weight ``1/k`` against 1 for the stop, so where the level is uncertain
+``p(continue)`` is biased low and the first crossing of 0.5 stops fibers early (on the embedded dataset by
+about 1.3 steps on average). ``val/mle_best`` is therefore also logged: the same MLE at the best threshold of
+the grid 0.05 … 0.95 (``val/threshold_best``); that threshold is kept in the buffer ``calibrated_threshold``
+(saved in checkpoints, not updated by the sanity check) and is what the ``rnn`` ender uses unless it is given
+one. ``test/mle_calibrated`` is the test MLE at the calibrated threshold.
+
+**Encoder initialisation** (``init_from``, the supplementary loads an OriPredictor checkpoint): at the start
+of fitting (``setup("fit")``, so rebuilding a trained FiberEnder from its own checkpoint never reads that file),
+the OriPredictor's encoder tensors are copied into this encoder **by parameter name where the shapes match**
+(others keep their initialisation). Names encode the stack: with one FiberEnder stack the stem and the
+OriPredictor's *first* stack (``hourglasses.0``, ``features.0``, ``heads.0``) are copied — the stack that
+reads the stem directly, so the copied weights see the inputs they were trained on. Nothing matching is an
+error. The copied/skipped counts are kept in ``init_report``.
+
+Optimiser: Adam and MultiStepLR (× ``lr_gamma``); milestones in epochs (``lr_milestones``, the paper: [50] of
+100) or as fractions of ``max_epochs`` (``lr_milestone_fractions``, the CPU default [0.5]); exactly one.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import lightning.pytorch as pl
+import torch
+import torch.nn.functional as F
+from lightning.pytorch.utilities import rank_zero_info
+from torch.utils.checkpoint import checkpoint as activation_checkpoint
+from torchmetrics import MeanMetric, Metric
+
+from ..errors import ConfigError
+from ..geometry.camera import project
+from ..geometry.encoding import positional_encoding, positional_encoding_dim
+from ..geometry.fibers import STEP_LENGTH, fiber_lengths, length_levels, resample_arclength
+from ..nets.hourglass import StackedHourglass
+from ..nets.mlp import PointMLP
+from ..nets.pixel_aligned import sample_in_view
+from ..nets.stacked_gru import StackedGRU
+from ..registry import MODULES
+from .checkpoints import MODULE_TYPE_KEY, load_module_checkpoint
+
+__all__ = [
+    "FIBERENDER_TYPES",
+    "FiberEnderModule",
+    "FiberEnderNoPEModule",
+    "FiberEnderNoRecurrentModule",
+    "FiberPairs",
+    "ThresholdGridMLE",
+    "extend_straight",
+    "fibers_at_levels",
+    "first_stop",
+    "make_pairs",
+]
+
+LABEL_SOURCES = ("gt", "pseudo")
+THRESHOLD_GRID = tuple(round(0.05 * i, 2) for i in range(1, 20))
+"""Thresholds 0.05 … 0.95 over which validation calibrates the stop threshold (``val/mle_best``)."""
+MEAN_LEVEL = 5
+"""The paper's "mean length" baseline: every fiber at level 5 (0.0714 ≈ 5·s̄)."""
+
+
+# ------------------------------------------------------------------------------------------ data
+@dataclass
+class FiberPairs:
+    """Pairs of one view: ``fiber (P,)`` index, prefix ``length (P,)`` in points, ``label (P,)``.
+
+    ``label`` is 1.0 for "continue" (a proper prefix) and 0.0 for "stop" (the full sequence).
+    """
+
+    fiber: torch.Tensor
+    length: torch.Tensor
+    label: torch.Tensor
+
+    def __len__(self) -> int:
+        return int(self.fiber.shape[0])
+
+
+def make_pairs(counts: torch.Tensor, generator: torch.Generator | None = None) -> FiberPairs:
+    """The paper's ``{S⁻, S⁺}`` pair of every fiber.
+
+    Args:
+        counts: ``(n,)`` points per fiber (root included, ≥ 1), i.e. level + 1.
+        generator: CPU generator for the prefixes (default: the global RNG).
+
+    Returns:
+        :class:`FiberPairs` on ``counts``' device: first the ``n`` negatives (``length = counts``, label 0),
+        then one positive per fiber with ``counts ≥ 2`` (``length`` uniform in ``[1, counts − 1]``, label 1).
+    """
+    c = counts.detach().to("cpu", torch.long)
+    n = c.shape[0]
+    if n and int(c.min()) < 1:
+        raise ValueError("make_pairs: every fiber needs at least one point")
+    u = torch.rand(n, generator=generator, dtype=torch.float64)
+    prefix = 1 + (u * (c - 1).to(torch.float64)).floor().long().clamp_max((c - 2).clamp_min(0))
+    has_pos = c >= 2
+    idx = torch.arange(n)
+    fiber = torch.cat([idx, idx[has_pos]])
+    length = torch.cat([c, prefix[has_pos]])
+    label = torch.cat([torch.zeros(n), torch.ones(int(has_pos.sum()))])
+    dev = counts.device
+    return FiberPairs(fiber.to(dev), length.to(dev), label.to(dev))
+
+
+def fibers_at_levels(
+    fibers: torch.Tensor, counts: torch.Tensor | None = None, step: float = STEP_LENGTH
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """Resample each fiber to ``level + 1`` points equally spaced in arc length (≈ ``step`` apart).
+
+    Args:
+        fibers: ``(n, T, 3)`` fibers, root first (e.g. the 20-point ground truth).
+        counts: ``(n,)`` valid points (default all ``T``).
+        step: the growing step s̄.
+
+    Returns:
+        ``points (n, K + 1, 3)`` (zero-padded, ``K = max level``), ``counts (n,) = levels + 1`` and
+        ``levels (n,)`` (``length_levels``: ≥ 1; a zero-length fiber becomes two copies of its root).
+    """
+    n = fibers.shape[0]
+    levels = length_levels(fiber_lengths(fibers, counts), step) if n else torch.zeros(0, dtype=torch.long)
+    levels = levels.to(fibers.device)
+    k_max = int(levels.max()) if n else 0
+    out = fibers.new_zeros(n, k_max + 1, 3)
+    for k in torch.unique(levels).tolist():
+        sel = (levels == k).nonzero(as_tuple=True)[0]
+        sub_counts = None if counts is None else counts[sel]
+        out[sel, : k + 1] = resample_arclength(fibers[sel], sub_counts, num=k + 1)
+    return out, levels + 1, levels
+
+
+def extend_straight(
+    points: torch.Tensor, counts: torch.Tensor, extra: int, step: float = STEP_LENGTH
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """Append ``extra`` points to every fiber, ``step`` apart along its last segment's direction.
+
+    Args:
+        points: ``(n, L, 3)`` padded fibers; counts: ``(n,)`` valid points (≥ 1).
+
+    Returns:
+        ``(n, max(counts) + extra, 3)`` points and ``counts + extra``. A fiber with one point (or a
+        zero-length last segment) repeats its tip.
+    """
+    n = points.shape[0]
+    if extra <= 0 or n == 0:
+        return points, counts
+    rows = torch.arange(n, device=points.device)
+    tip = points[rows, counts - 1]
+    prev = points[rows, (counts - 2).clamp_min(0)]
+    d = F.normalize(tip - prev, dim=-1, eps=1e-12)
+    length = int(counts.max()) + extra
+    out = points.new_zeros(n, length, 3)
+    out[:, : points.shape[1]] = points
+    t = torch.arange(length, device=points.device)
+    past = (t[None, :] - (counts[:, None] - 1)).clamp_min(0).to(points.dtype)  # steps past the tip
+    valid_ext = (t[None, :] >= counts[:, None]) & (t[None, :] < counts[:, None] + extra)
+    ext = tip[:, None] + step * past[..., None] * d[:, None]
+    out = torch.where(valid_ext[..., None], ext, out)
+    return out, counts + extra
+
+
+def first_stop(prob: torch.Tensor, counts: torch.Tensor, threshold: float = 0.5) -> torch.Tensor:
+    """Predicted level per fiber: the first step ``j < counts`` with ``prob[:, j] < threshold``, else ``counts − 1``.
+
+    Args:
+        prob: ``(n, L)`` probability of continuing after the prefix ``p_0 … p_j``; counts: ``(n,)``.
+    """
+    L = prob.shape[1]
+    t = torch.arange(L, device=prob.device)[None]
+    stop = (prob < threshold) & (t < counts[:, None])
+    first = torch.where(stop, t, torch.full_like(t, L)).min(1).values
+    return torch.minimum(first, counts - 1)
+
+
+def _error_colour(err: torch.Tensor, saturate: float = 4.0) -> torch.Tensor:
+    """Length error in steps ``(n,)`` → RGB ``(n, 3)``: green exact, red too long, blue too short."""
+    e = (err.to(torch.float32) / saturate).clamp(-1, 1)
+    return torch.stack([e.clamp_min(0), 1 - e.abs(), (-e).clamp_min(0)], -1)
+
+
+def length_error_image(
+    points: torch.Tensor, counts: torch.Tensor, err: torch.Tensor, P: torch.Tensor, height: int, width: int,
+    samples: int = 4,
+) -> torch.Tensor:
+    """Fibers ``(n, L, 3)`` drawn on a black ``(3, H, W)`` image, coloured by length error ``err (n,)`` in steps."""
+    n, L, _ = points.shape
+    img = points.new_zeros(3, height * width)
+    if n == 0 or L < 2:
+        return img.view(3, height, width)
+    a, b = points[:, :-1], points[:, 1:]
+    seg_ok = torch.arange(1, L, device=points.device)[None] < counts[:, None]  # (n, L-1)
+    f = torch.linspace(0, 1, samples, device=points.device)[:, None]
+    dense = a[:, :, None] + f * (b - a)[:, :, None]  # (n, L-1, samples, 3)
+    keep = seg_ok[:, :, None].expand(-1, -1, samples)
+    colour = _error_colour(err)[:, None, None].expand(-1, L - 1, samples, 3)
+    pts, col = dense[keep], colour[keep]
+    uv, depth = project(pts, P.to(pts.dtype))
+    px = uv.round().long()
+    inside = (px[:, 0] >= 0) & (px[:, 0] < width) & (px[:, 1] >= 0) & (px[:, 1] < height) & (depth > 0)
+    img[:, px[inside, 1] * width + px[inside, 0]] = col[inside].T.to(img.dtype)
+    return img.view(3, height, width)
+
+
+def _milestones(hp) -> list[int]:
+    if hp.lr_milestones is not None and hp.lr_milestone_fractions is not None:
+        raise ConfigError(
+            "module.params: set only one of lr_milestones (epochs) and lr_milestone_fractions (of max_epochs)"
+        )
+    if hp.lr_milestones is not None:
+        return sorted(int(m) for m in hp.lr_milestones)
+    fractions = list(hp.lr_milestone_fractions or [])
+    if fractions and (not isinstance(hp.max_epochs, int) or hp.max_epochs < 1):
+        raise ConfigError(f"module.params.lr_milestone_fractions need a positive max_epochs, got {hp.max_epochs!r}")
+    if any(not 0 < float(f) <= 1 for f in fractions):
+        raise ConfigError(f"module.params.lr_milestone_fractions must lie in (0, 1], got {fractions}")
+    return sorted(max(1, round(float(f) * hp.max_epochs)) for f in fractions)
+
+
+# ---------------------------------------------------------------------------------------- module
+class ThresholdGridMLE(Metric):
+    """Mean absolute level error ``(G,)`` of predicted levels at each of ``G`` thresholds (summed across ranks)."""
+
+    full_state_update = False
+
+    def __init__(self, num_thresholds: int) -> None:
+        super().__init__()
+        self.add_state("err", default=torch.zeros(num_thresholds), dist_reduce_fx="sum")
+        self.add_state("count", default=torch.zeros(()), dist_reduce_fx="sum")
+
+    def update(self, levels: torch.Tensor, target: torch.Tensor) -> None:
+        """``levels (G, n)`` predicted at each threshold, ``target (n,)`` ground-truth levels."""
+        self.err += (levels - target[None]).abs().sum(1).to(self.err.dtype)
+        self.count += target.numel()
+
+    def compute(self) -> torch.Tensor:
+        return self.err / self.count if float(self.count) > 0 else torch.full_like(self.err, float("nan"))
+
+
+@MODULES.register("fiberender")
+class FiberEnderModule(pl.LightningModule):
+    """LightningModule of FiberEnder (see the module docstring).
+
+    Args:
+        num_stacks, depth, width, out_channels, num_groups, stem_stride, upsample: the encoder
+            (:class:`~ems_lightning.nets.hourglass.StackedHourglass`; the paper preset: 1 stack, width/out 256).
+        num_freqs: octaves of ``Φ(p)`` (3 → 21 dims).
+        gru_hidden, gru_layers: the stacked GRU (the paper: hidden 256; layers not stated, 2).
+        mlp_channels: decoder layer sizes, the input size first and 1 last (the paper:
+            ``[277, 1024, 512, 256, 128, 1]``). The input size is ``gru_hidden + 21`` (full model),
+            ``gru_hidden`` (``fiberender_nope``) or ``out_channels + 21`` (``fiberender_norecurrent``);
+            ``None`` = ``[input, 128, 64, 1]``.
+        mlp_activation: ``leaky_relu`` or ``relu``.
+        labels: ``gt`` (ground-truth fibers resampled at s̄) or ``pseudo`` (grown by ``pseudo_oripredictor``).
+        pseudo_oripredictor: OriPredictor checkpoint for ``labels=pseudo``.
+        init_from: OriPredictor checkpoint whose encoder initialises this encoder (names and shapes that match).
+        fiber_chunk: fibers per GRU/decoder chunk (memory bound; > fibers of a view = no chunking).
+        threshold: ``p(continue)`` below which the fiber stops (accuracy, MLE).
+        mle_margin: extra straight steps past the tip that ``val/mle`` lets the ender grow.
+        lr, weight_decay, lr_milestones, lr_milestone_fractions, lr_gamma, max_epochs: Adam + MultiStepLR.
+        image_log_every: a TensorBoard length-error image every this many epochs (0 = never).
+    """
+
+    MODULE_TYPE = "fiberender"
+    USE_PE = True
+    RECURRENT = True
+
+    def __init__(
+        self,
+        num_stacks: int = 1,
+        depth: int = 3,
+        width: int = 64,
+        out_channels: int = 64,
+        num_groups: int = 32,
+        stem_stride: int = 4,
+        upsample: str = "nearest",
+        num_freqs: int = 3,
+        gru_hidden: int = 64,
+        gru_layers: int = 2,
+        mlp_channels: Sequence[int] | None = None,
+        mlp_activation: str = "leaky_relu",
+        labels: str = "gt",
+        pseudo_oripredictor: str | None = None,
+        init_from: str | None = None,
+        fiber_chunk: int = 2048,
+        threshold: float = 0.5,
+        mle_margin: int = 8,
+        lr: float = 1e-3,
+        weight_decay: float = 0.0,
+        lr_milestones: Sequence[int] | None = None,
+        lr_milestone_fractions: Sequence[float] | None = (0.5,),
+        lr_gamma: float = 0.1,
+        max_epochs: int = 20,
+        image_log_every: int = 1,
+    ) -> None:
+        super().__init__()
+        pe_dim = positional_encoding_dim(int(num_freqs)) if self.USE_PE else 0
+        dec_in = int(gru_hidden) + pe_dim if self.RECURRENT else int(out_channels) + pe_dim
+        # plain lists (not tuples / ListConfig) in the saved hyper-parameters; read from the frame's locals
+        mlp_channels = [dec_in, 128, 64, 1] if mlp_channels is None else [int(c) for c in mlp_channels]
+        lr_milestones = None if lr_milestones is None else [int(m) for m in lr_milestones]
+        lr_milestone_fractions = None if lr_milestone_fractions is None else [float(f) for f in lr_milestone_fractions]
+        self.save_hyperparameters()
+        if mlp_channels[0] != dec_in or mlp_channels[-1] != 1:
+            what = {(True, True): "gru_hidden + PE dims", (True, False): "gru_hidden",
+                    (False, True): "out_channels + PE dims", (False, False): "out_channels"}
+            raise ConfigError(
+                f"module.params.mlp_channels must start with {what[(self.RECURRENT, self.USE_PE)]} = {dec_in} "
+                f"and end with 1, got {mlp_channels}"
+            )
+        if labels not in LABEL_SOURCES:
+            raise ConfigError(f"module.params.labels must be one of {', '.join(LABEL_SOURCES)}, got {labels!r}")
+        if labels == "pseudo" and not pseudo_oripredictor:
+            raise ConfigError("module.params.labels=pseudo needs module.params.pseudo_oripredictor (a checkpoint)")
+        if isinstance(fiber_chunk, bool) or int(fiber_chunk) < 1:
+            raise ConfigError(f"module.params.fiber_chunk must be >= 1, got {fiber_chunk!r}")
+        if not 0.0 < float(threshold) < 1.0:
+            raise ConfigError(f"module.params.threshold must lie in (0, 1), got {threshold!r}")
+        if int(mle_margin) < 0:
+            raise ConfigError(f"module.params.mle_margin must be >= 0, got {mle_margin!r}")
+        _milestones(self.hparams)  # validate now
+        self.pe_dim = pe_dim
+        self.encoder = StackedHourglass(
+            in_channels=3, num_stacks=num_stacks, depth=depth, width=width, out_channels=out_channels,
+            num_groups=num_groups, stem_stride=stem_stride, upsample=upsample,
+        )
+        self.feature_dim = int(out_channels) + pe_dim  # size of G(p)
+        self.rnn = StackedGRU(self.feature_dim, int(gru_hidden), int(gru_layers)) if self.RECURRENT else None
+        self.decoder = PointMLP(mlp_channels, activation=mlp_activation, norm="none")
+        self._pseudo: list = []  # the pseudo-label OriPredictor (a list: not a submodule, not saved)
+        self._initialised = False
+        self.init_report: dict[str, int] = {}
+        self.val_acc, self.val_mle, self.val_mle_mean = MeanMetric(), MeanMetric(), MeanMetric()
+        self.test_acc, self.test_mle, self.test_mle_mean = MeanMetric(), MeanMetric(), MeanMetric()
+        self.val_grid = ThresholdGridMLE(len(THRESHOLD_GRID))
+        self.test_mle_calibrated = MeanMetric()
+        # the validation-best stop threshold of the last validation epoch (NaN until then); saved with the weights
+        self.register_buffer("calibrated_threshold", torch.tensor(float("nan")))
+
+    # ------------------------------------------------------------------ network
+    def encode(self, orientation: torch.Tensor) -> torch.Tensor:
+        """Image features of the last stack: ``orientation (B, 3, H, W) -> (B, C, ceil(H/s), ceil(W/s))``."""
+        return self.encoder(orientation)[-1]
+
+    def point_features(
+        self, features: torch.Tensor, P: torch.Tensor, points: torch.Tensor, image_size: tuple[int, int]
+    ) -> torch.Tensor:
+        """Growing features ``G(p)`` ``(B, M, D)`` at ``points (B, M, 3)`` (``D = C + 21``, or ``C`` without PE).
+
+        Args:
+            features: ``(B, C, h, w)`` from :meth:`encode`; P: ``(B, 3, 4)``; image_size: ``(H, W)``.
+        """
+        uv, depth = project(points, P.to(points.dtype))
+        g = sample_in_view(features, uv, depth, self.encoder.stride, image_size).transpose(1, 2)  # (B, M, C)
+        if self.USE_PE:
+            g = torch.cat([g, positional_encoding(points, self.hparams.num_freqs).to(g.dtype)], -1)
+        return g
+
+    def _view_features(self, features, P, points, image_size) -> torch.Tensor:
+        """``G`` of one view's fibers ``points (n, L, 3) -> (n, L, D)``; features ``(1, C, h, w)``, P ``(1, 3, 4)``."""
+        n, L, _ = points.shape
+        P = P.reshape(1, 3, 4)
+        return self.point_features(features, P, points.reshape(1, n * L, 3), image_size).view(n, L, -1)
+
+    def decode(self, code: torch.Tensor, points: torch.Tensor) -> torch.Tensor:
+        """Logits ``(N,)`` of "continue" from per-sequence codes ``code (N, ·)`` and tips ``points (N, 3)``.
+
+        ``code`` is ``h_q`` (recurrent variants; ``[h_q, Φ(p_{q-1})]`` is decoded when PE is on) or
+        ``G(p_{q-1})`` (``fiberender_norecurrent``, which already holds ``Φ``).
+        """
+        if self.RECURRENT and self.USE_PE:
+            code = torch.cat([code, positional_encoding(points, self.hparams.num_freqs).to(code.dtype)], -1)
+        if code.shape[0] == 0:
+            return code.new_zeros(0)
+        return self.decoder(code.T[None])[0, 0]
+
+    def prefix_logits(
+        self, features: torch.Tensor, P: torch.Tensor, points: torch.Tensor, counts: torch.Tensor,
+        image_size: tuple[int, int],
+    ) -> torch.Tensor:
+        """Logits after every prefix of one view's fibers: ``(n, L)``, entry ``j`` for ``p_0 … p_j``.
+
+        One causal pass (what the incremental ender computes step by step); entries ``j ≥ counts`` are
+        meaningless. Args as :meth:`fiber_logits`.
+        """
+        n, L, _ = points.shape
+        g = self._view_features(features, P, points, image_size)
+        code = self.rnn.outputs(g, counts) if self.RECURRENT else g
+        return self.decode(code.reshape(n * L, -1), points.reshape(n * L, 3)).view(n, L)
+
+    def fiber_logits(
+        self, features: torch.Tensor, P: torch.Tensor, points: torch.Tensor, lengths: torch.Tensor,
+        image_size: tuple[int, int],
+    ) -> torch.Tensor:
+        """``L(S)`` logits ``(n,)`` of the prefixes ``p_0 … p_{lengths−1}`` of one view's fibers (a full run each).
+
+        Args:
+            features: ``(1, C, h, w)``; P: ``(1, 3, 4)`` or ``(3, 4)``; points: ``(n, L, 3)`` padded fibers;
+            lengths: ``(n,)`` prefix lengths in points, in ``[1, L]``; image_size: ``(H, W)``.
+        """
+        n = points.shape[0]
+        rows = torch.arange(n, device=points.device)
+        tips = points[rows, lengths - 1]
+        if not self.RECURRENT:
+            return self.decode(self._view_features(features, P, tips[:, None], image_size)[:, 0], tips)
+        g = self._view_features(features, P, points, image_size)
+        return self.decode(self.rnn(g, lengths), tips)
+
+    def initial_state(self, n: int, device=None) -> torch.Tensor | None:
+        """The zero recurrent state of ``n`` fibers ``(layers, n, H)`` (``None`` without a GRU)."""
+        return self.rnn.initial_state(n, device) if self.RECURRENT else None
+
+    def step(
+        self, features: torch.Tensor, P: torch.Tensor, points: torch.Tensor, state: torch.Tensor | None,
+        image_size: tuple[int, int],
+    ) -> tuple[torch.Tensor, torch.Tensor | None]:
+        """One incremental step: feed ``G(p_j)`` of ``points (m, 3)`` → ``(logits (m,), new_state)``.
+
+        ``state (layers, m, H)`` is the fibers' GRU state after ``p_0 … p_{j−1}`` (``None`` = ``h_0``).
+        """
+        g = self._view_features(features, P, points[:, None], image_size)[:, 0]
+        if not self.RECURRENT:
+            return self.decode(g, points), None
+        h, new_state = self.rnn.step(g, state)
+        return self.decode(h, points), new_state
+
+    def _chunk_logits(self, features, P, points, counts, fiber, length, image_size) -> torch.Tensor:
+        """Logits of the pairs ``(fiber, length)`` of a chunk of fibers ``points (c, L, 3)``."""
+        if not self.RECURRENT:
+            tips = points[fiber, length - 1]
+            return self.decode(self._view_features(features, P, tips[:, None], image_size)[:, 0], tips)
+        g = self._view_features(features, P, points, image_size)
+        out = self.rnn.outputs(g, counts)  # (c, L, H)
+        return self.decode(out[fiber, length - 1], points[fiber, length - 1])
+
+    def pair_logits(
+        self, features: torch.Tensor, P: torch.Tensor, points: torch.Tensor, counts: torch.Tensor,
+        pairs: FiberPairs, image_size: tuple[int, int], chunk: int | None = None,
+    ) -> torch.Tensor:
+        """Logits ``(P,)`` of one view's pairs (in the pairs' order), ``fiber_chunk`` fibers at a time.
+
+        With more than one chunk and gradients on, every chunk is activation-checkpointed.
+        """
+        chunk = int(chunk or self.hparams.fiber_chunk)
+        n = points.shape[0]
+        if n <= chunk:
+            return self._chunk_logits(features, P, points, counts, pairs.fiber, pairs.length, image_size)
+        logits, order = [], []
+        which = pairs.fiber // chunk
+        for c, start in enumerate(range(0, n, chunk)):
+            sel = (which == c).nonzero(as_tuple=True)[0]
+            if sel.numel() == 0:
+                continue
+            c_counts = counts[start : start + chunk]
+            c_points = points[start : start + chunk, : int(c_counts.max())]
+            args = (features, P, c_points, c_counts, pairs.fiber[sel] - start, pairs.length[sel], image_size)
+            if torch.is_grad_enabled():
+                logits.append(activation_checkpoint(self._chunk_logits, *args, use_reentrant=False))
+            else:
+                logits.append(self._chunk_logits(*args))
+            order.append(sel)
+        return torch.cat(logits)[torch.argsort(torch.cat(order))]
+
+    @torch.no_grad()
+    def predicted_levels(
+        self, features: torch.Tensor, P: torch.Tensor, points: torch.Tensor, counts: torch.Tensor,
+        image_size: tuple[int, int], thresholds: Sequence[float] | None = None, chunk: int | None = None,
+    ) -> torch.Tensor:
+        """Grow-free predicted levels along given fibers ``points (n, L, 3)`` (see :func:`first_stop`).
+
+        Returns ``(n,)`` at ``hparams.threshold``, or ``(len(thresholds), n)`` when ``thresholds`` are given.
+        """
+        chunk = int(chunk or self.hparams.fiber_chunk)
+        grid = [self.hparams.threshold] if thresholds is None else [float(t) for t in thresholds]
+        out = []
+        for start in range(0, points.shape[0], chunk):
+            c_counts = counts[start : start + chunk]
+            c_points = points[start : start + chunk, : int(c_counts.max())]
+            prob = torch.sigmoid(self.prefix_logits(features, P, c_points, c_counts, image_size))
+            out.append(torch.stack([first_stop(prob, c_counts, t) for t in grid]))
+        levels = torch.cat(out, 1) if out else counts.new_zeros(len(grid), 0)
+        return levels[0] if thresholds is None else levels
+
+    # ------------------------------------------------------------------ training fibers
+    def _pseudo_module(self):
+        if not self._pseudo:
+            module = load_module_checkpoint(self.hparams.pseudo_oripredictor, "oripredictor")
+            for p in module.parameters():
+                p.requires_grad_(False)
+            self._pseudo.append(module.eval())
+        module = self._pseudo[0]
+        if next(module.parameters()).device != self.device:
+            self._pseudo[0] = module = module.to(self.device)
+        return module
+
+    @torch.no_grad()
+    def pseudo_fibers(
+        self, orientation: torch.Tensor, P: torch.Tensor, roots: torch.Tensor, levels: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """Fibers grown by the pseudo-label OriPredictor from ``roots (n, 3)``, ended at ``levels (n,)``.
+
+        Args:
+            orientation: ``(3, H, W)`` of the view; P: ``(3, 4)``.
+
+        Returns:
+            ``points (n, max(levels) + 1, 3)`` and ``counts (n,)`` (``levels + 1`` unless a non-finite
+            direction stopped the fiber earlier).
+        """
+        # Layering exception, on purpose: the paper's recipe grows training fibers with the synthesis and the
+        # learned orienter (layers below this one); imported here, at use, so importing modules stays cheap.
+        from ..geometry.camera import Camera
+        from ..strategies.enders import FixedLengthEnder
+        from ..strategies.orienters import LearnedOrienter, OrientationView
+        from ..synthesis import grow
+
+        h, w = orientation.shape[-2:]
+        camera = Camera(P.detach().to("cpu", torch.float64).numpy(), int(w), int(h))
+        field = LearnedOrienter(module=self._pseudo_module()).bind(OrientationView(orientation, camera, None))
+        steps = levels.detach().cpu()
+        grown = grow(roots, field, FixedLengthEnder(steps), max_steps=int(steps.max()) if len(steps) else 0)
+        return grown.points.to(roots.dtype), grown.counts.to(roots.device)
+
+    def _view_fibers(self, batch: dict, b: int) -> dict:
+        """The view's ground-truth fibers at their levels and the training fibers of the label source."""
+        gt = batch["fibers"][b][batch["root_valid"][b]]
+        points, counts, levels = fibers_at_levels(gt)
+        out = {"gt_points": points, "gt_counts": counts, "levels": levels}
+        if self.hparams.labels == "gt":
+            out["points"], out["counts"] = points, counts
+        else:
+            pts, cnt = self.pseudo_fibers(batch["orientation"][b], batch["P"][b], gt[:, 0].contiguous(), levels)
+            keep = cnt == levels + 1  # fibers stopped early by a non-finite direction are left out
+            out["points"], out["counts"] = pts[keep], cnt[keep]
+        return out
+
+    # ------------------------------------------------------------------ steps
+    def _step(self, batch: dict, batch_idx: int, stage: str):
+        orientation = batch["orientation"]
+        size = tuple(orientation.shape[-2:])
+        feats = self.encode(orientation)
+        generator = None if stage == "train" else torch.Generator().manual_seed(int(batch_idx))
+        logits, labels, views = [], [], []
+        for b in range(orientation.shape[0]):
+            fib = self._view_fibers(batch, b)
+            views.append(fib)
+            if fib["points"].shape[0] == 0:
+                continue
+            pairs = make_pairs(fib["counts"], generator)
+            logits.append(self.pair_logits(feats[b : b + 1], batch["P"][b : b + 1], fib["points"], fib["counts"],
+                                           pairs, size))
+            labels.append(pairs.label)
+        if logits:
+            logits_t, labels_t = torch.cat(logits), torch.cat(labels)
+            loss = F.binary_cross_entropy_with_logits(logits_t, labels_t)
+        else:  # no fiber in the whole batch: a zero loss that still touches every parameter
+            logits_t = labels_t = feats.new_zeros(0)
+            loss = feats.sum() * 0.0 + sum(p.sum() * 0.0 for p in self.parameters())
+        self.log(f"{stage}/loss", loss, prog_bar=True, batch_size=max(1, labels_t.numel()))
+        if stage != "train" and labels_t.numel():
+            acc = self.val_acc if stage == "val" else self.test_acc
+            acc.update(((torch.sigmoid(logits_t) >= self.hparams.threshold).float() == labels_t).float())
+            self.log(f"{stage}/acc", acc, prog_bar=stage == "val", on_step=False, on_epoch=True)
+        return loss, feats, views
+
+    def _length_metrics(self, batch: dict, feats: torch.Tensor, views: list[dict], stage: str) -> list:
+        val = stage == "val"
+        mle, mle_mean = (self.val_mle, self.val_mle_mean) if val else (self.test_mle, self.test_mle_mean)
+        calibrated = float(self.calibrated_threshold)
+        # validation: the fixed threshold + the calibration grid; test: the fixed + the calibrated threshold
+        extra = list(THRESHOLD_GRID) if val else ([calibrated] if math.isfinite(calibrated) else [])
+        size = tuple(batch["orientation"].shape[-2:])
+        results = []
+        for b, fib in enumerate(views):
+            if fib["gt_points"].shape[0] == 0:
+                results.append(None)
+                continue
+            pts, cnt = extend_straight(fib["gt_points"], fib["gt_counts"], int(self.hparams.mle_margin))
+            pred = self.predicted_levels(feats[b : b + 1], batch["P"][b : b + 1], pts, cnt, size,
+                                         thresholds=[self.hparams.threshold, *extra])
+            err = (pred[0] - fib["levels"]).to(torch.float32)
+            mle.update(STEP_LENGTH * err.abs())
+            mle_mean.update(STEP_LENGTH * (MEAN_LEVEL - fib["levels"]).abs().to(torch.float32))
+            if val:
+                self.val_grid.update(pred[1:], fib["levels"])
+            elif extra:
+                self.test_mle_calibrated.update(STEP_LENGTH * (pred[1] - fib["levels"]).abs().to(torch.float32))
+            results.append(err)
+        self.log(f"{stage}/mle", mle, prog_bar=val, on_step=False, on_epoch=True)
+        self.log(f"{stage}/mle_mean_length", mle_mean, on_step=False, on_epoch=True)
+        if not val and extra:
+            self.log("test/mle_calibrated", self.test_mle_calibrated, on_step=False, on_epoch=True)
+        return results
+
+    def on_validation_epoch_end(self) -> None:
+        """Log ``val/mle_best`` / ``val/threshold_best`` and keep the best threshold (not in the sanity check)."""
+        if float(self.val_grid.count) > 0 or self.trainer.world_size > 1:
+            errors = self.val_grid.compute()  # mean |l − l*| per threshold (synchronised across ranks)
+            if torch.isfinite(errors).all():
+                best = int(errors.argmin())
+                self.log("val/mle_best", STEP_LENGTH * errors[best], prog_bar=True)
+                self.log("val/threshold_best", THRESHOLD_GRID[best])
+                if not self.trainer.sanity_checking:
+                    self.calibrated_threshold.fill_(THRESHOLD_GRID[best])
+        self.val_grid.reset()
+
+    def training_step(self, batch: dict, batch_idx: int) -> torch.Tensor:
+        return self._step(batch, batch_idx, "train")[0]
+
+    def validation_step(self, batch: dict, batch_idx: int) -> None:
+        _, feats, views = self._step(batch, batch_idx, "val")
+        errors = self._length_metrics(batch, feats, views, "val")
+        every = self.hparams.image_log_every
+        if batch_idx == 0 and every and self.current_epoch % every == 0 and errors and errors[0] is not None:
+            self._log_image(batch, views[0], errors[0])
+
+    def test_step(self, batch: dict, batch_idx: int) -> None:
+        _, feats, views = self._step(batch, batch_idx, "test")
+        self._length_metrics(batch, feats, views, "test")
+
+    def _log_image(self, batch: dict, fib: dict, err: torch.Tensor) -> None:
+        """TensorBoard image of the first view: orientation mask | fibers coloured by length error."""
+        experiment = getattr(self.logger, "experiment", None)
+        if experiment is None or not hasattr(experiment, "add_images"):
+            return
+        o = batch["orientation"][0]
+        h, w = o.shape[-2:]
+        mask = o[0:1].expand(3, -1, -1) * 0.5
+        fibers = length_error_image(fib["gt_points"], fib["gt_counts"], err, batch["P"][0], h, w)
+        grid = torch.cat([mask, fibers], dim=2)
+        experiment.add_images("val/length_error", grid[None].clamp(0, 1), self.global_step)
+
+    # --------------------------------------------------------------- lifecycle
+    def init_encoder_from(self, path: str) -> dict[str, int]:
+        """Copy an OriPredictor checkpoint's encoder tensors whose names and shapes match (see the module docs)."""
+        source = load_module_checkpoint(path, "oripredictor").encoder.state_dict()
+        target = self.encoder.state_dict()
+        copied = {k: v for k, v in source.items() if k in target and target[k].shape == v.shape}
+        if not copied:
+            raise ConfigError(
+                f"module.params.init_from: no encoder tensor of {path} matches this encoder's names and shapes "
+                "(use the same width/out_channels/depth/stem as the OriPredictor)"
+            )
+        self.encoder.load_state_dict(copied, strict=False)
+        self.init_report = {"copied": len(copied), "skipped": len(target) - len(copied),
+                            "source_unused": len(source) - len(copied)}
+        rank_zero_info(f"FiberEnder encoder initialised from {path}: {self.init_report}")
+        return self.init_report
+
+    def setup(self, stage: str) -> None:
+        if stage == "fit" and self.hparams.init_from and not self._initialised:
+            self.init_encoder_from(self.hparams.init_from)
+            self._initialised = True
+
+    def on_save_checkpoint(self, checkpoint: dict) -> None:
+        checkpoint[MODULE_TYPE_KEY] = self.MODULE_TYPE
+
+    def configure_optimizers(self):
+        opt = torch.optim.Adam(self.parameters(), lr=self.hparams.lr, weight_decay=self.hparams.weight_decay)
+        sched = torch.optim.lr_scheduler.MultiStepLR(opt, milestones=_milestones(self.hparams),
+                                                     gamma=self.hparams.lr_gamma)
+        return {"optimizer": opt, "lr_scheduler": {"scheduler": sched, "interval": "epoch"}}
+
+
+@MODULES.register("fiberender_nope")
+class FiberEnderNoPEModule(FiberEnderModule):
+    """FiberEnder without positional encoding: ``G(p) = F(π(p))``, the decoder sees ``h_q`` only."""
+
+    MODULE_TYPE = "fiberender_nope"
+    USE_PE = False
+
+
+@MODULES.register("fiberender_norecurrent")
+class FiberEnderNoRecurrentModule(FiberEnderModule):
+    """FiberEnder without the recurrent module: an MLP on ``G(p_{q−1}) = [F(π(p)), Φ(p)]`` of the tip alone."""
+
+    MODULE_TYPE = "fiberender_norecurrent"
+    RECURRENT = False
+
+
+FIBERENDER_TYPES = ("fiberender", "fiberender_nope", "fiberender_norecurrent")
+"""The ``modules`` registry names (and checkpoint types) of the FiberEnder variants."""

@@ -1,0 +1,45 @@
+"""``evaluate stage=length``: enders scored by MLE (×10⁻²), IoU and FDO on fibers grown from GT roots."""
+
+import json
+
+from conftest import run_cli
+
+
+def _evaluate(tiny_dataset, env, cwd, ender):
+    cwd.mkdir(parents=True, exist_ok=True)
+    res = run_cli(
+        [
+            "evaluate",
+            "stage=length",
+            f"data.root={tiny_dataset}",
+            "max_views=1",
+            "pipeline/orienter=oracle",
+            f"pipeline/ender={ender}",
+        ],
+        env={**env, "OMP_NUM_THREADS": "1"},
+        cwd=cwd,
+    )
+    assert res.returncode == 0, res.stderr[-3000:]
+    return json.loads(next((cwd / "outputs/evaluate/runs").glob("*/metrics.json")).read_text())
+
+
+def test_mean_length_and_mesh_cut(tiny_dataset, isolated_env, tmp_path):
+    mean = _evaluate(tiny_dataset, isolated_env, tmp_path / "a", "mean_length")
+    cut = _evaluate(tiny_dataset, isolated_env, tmp_path / "b", "mesh_cut")
+    for m in (mean, cut):
+        assert m["stage"] == "length" and m["orienter"] == "oracle" and m["num_views"] == 1
+        assert m["mle"] > 0 and 0 < m["iou"] <= 1 and m["fdo"] >= 0 and m["num_stopped_nonfinite"] == 0
+    assert mean["ender"] == "mean_length" and cut["ender"] == "mesh_cut"
+    # mean_length is fitted on the training split: one level for every fiber
+    assert float(mean["mean_level"]).is_integer() and 3 <= mean["mean_level"] <= 8
+    # cutting at the ground-truth mesh follows each fiber's own extent: a tighter eyebrow
+    assert cut["iou"] > mean["iou"]
+
+
+def test_rnn_ender_needs_a_checkpoint(tiny_dataset, isolated_env, tmp_path):
+    res = run_cli(
+        ["evaluate", "stage=length", f"data.root={tiny_dataset}", "pipeline/orienter=oracle", "pipeline/ender=rnn"],
+        env=isolated_env,
+        cwd=tmp_path,
+    )
+    assert res.returncode == 2 and "ckpt.fiberender" in res.stderr.strip().splitlines()[-1]
