@@ -9,6 +9,8 @@ name           roots
 ============== ======================================================================
 density        the paper: RootFinder density → DBSCAN count → K-Means centres → lift
 density_count  beyond the paper: the count is ``round(Σ density)`` instead of DBSCAN's
+               (both density strategies first zero the density outside the fiber mask
+               dilated by ``mask_dilate_px``; an empty mask gives zero roots + a warning)
 random         the paper's baseline: uniform pixels of the fiber mask → lift; the count
                comes from ``count_source`` = ``gt`` (oracle), ``density`` (RootFinder's
                integral) or ``fixed`` (``fixed_count``), recorded in ``info``

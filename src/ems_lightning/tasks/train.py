@@ -2,7 +2,9 @@
 
 Builds the DataModule (``data``), the module (``module.name`` from the ``modules``
 registry with ``module.params``), the loggers (``logger``), the callbacks
-(``callbacks``) and the Trainer (``trainer``), seeds everything, fits, optionally
+(``callbacks`` plus the module's own ``module.callbacks``, e.g. RootFinder's validation
+NDE/DCD; the progress bar is left out with ``trainer.enable_progress_bar=false``) and the
+Trainer (``trainer``), seeds everything, fits, optionally
 tests, and writes ``metrics.json`` (the final ``callback_metrics``) atomically in
 the run directory.
 """
