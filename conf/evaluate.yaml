@@ -12,9 +12,10 @@ defaults:
   - _self_
 
 task_name: evaluate
-stage: roots            # roots | orientation | length (later issues add the whole pipeline)
+stage: roots            # roots | orientation | length | full (the whole pipeline)
 split: test
 max_views: null         # evaluate only the first N views of the split
+render_views: 3         # stage=full: PNG renders (3 viewpoints, beside the ground truth) of the first N views
 seed: 0
 radii: [0.04, 0.02, 0.01]
 ckpt:

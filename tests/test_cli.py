@@ -18,7 +18,7 @@ def test_help_lists_every_task(isolated_env):
     "args,needle",
     [
         (["trian"], "unknown task 'trian'"),
-        (["evaluate", "stage=full"], "stage must be one of ['roots', 'orientation', 'length'], got 'full'"),
+        (["evaluate", "stage=bogus"], "stage must be one of ['roots', 'orientation', 'length', 'full'], got 'bogus'"),
         (["evaluate", "pipeline/roots=nope"], "config option 'pipeline/roots/nope' does not exist"),
         (["reconstruct", "input=x.jpg"], "task 'reconstruct' is not available yet"),
         (["synth", "data.no_such_key=1"], "data.no_such_key"),

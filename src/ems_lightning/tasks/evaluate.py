@@ -8,6 +8,8 @@ Stages (``stage=``), each in :mod:`ems_lightning.evaluation`:
   ``fdo`` of fibers grown from the ground-truth roots, ended at the ground-truth lengths.
 * ``length``: the ender ``pipeline/ender`` growing the ground-truth roots with ``pipeline/orienter``;
   ``mle`` (×10⁻², as the paper prints it), ``iou`` and ``fdo``.
+* ``full``: the whole pipeline from the view alone; ``iou``, ``fdo``, ``dcd@φ``/``nde@φ`` of its roots,
+  ``ori_l2``, ``num_fibers`` and ``seconds_per_view``, plus PNG renders of the first views.
 
 ``metrics.json`` holds the means over views of the stage's keys plus ``num_views`` and
 ``seconds_per_view``; ``per_view.csv`` one row per view. Both are written atomically in the run folder.
@@ -27,7 +29,7 @@ from ..plugins import load_config_plugins
 from ..registry import ENDERS, ORIENTERS, ROOTS
 from ..utils.atomic import atomic_path, write_json_atomic
 
-STAGES = ("roots", "orientation", "length")
+STAGES = ("roots", "orientation", "length", "full")
 
 
 def validate_evaluate(cfg) -> None:
@@ -41,11 +43,11 @@ def validate_evaluate(cfg) -> None:
 
     EyebrowDataModule.from_config(cfg.data)
     load_config_plugins(cfg.get("plugins"))
-    if cfg.stage == "roots":
+    if cfg.stage in ("roots", "full"):
         ROOTS.get(cfg.pipeline.roots.name)
-    if cfg.stage in ("orientation", "length"):
+    if cfg.stage in ("orientation", "length", "full"):
         ORIENTERS.get(cfg.pipeline.orienter.name)
-    if cfg.stage == "length":
+    if cfg.stage in ("length", "full"):
         ENDERS.get(cfg.pipeline.ender.name)
 
 
@@ -73,22 +75,22 @@ def run_evaluate(cfg) -> dict:
         rows.append(row)
     keys = stage.metric_keys(cfg)
     metrics: dict = {"stage": cfg.stage, "split": split, "num_views": len(rows)}
-    if cfg.stage == "roots":
+    if cfg.stage in ("roots", "full"):
         metrics["roots"] = cfg.pipeline.roots.name
-    if cfg.stage in ("orientation", "length"):
+    if cfg.stage in ("orientation", "length", "full"):
         metrics["orienter"] = cfg.pipeline.orienter.name
-    if cfg.stage == "length":
+    if cfg.stage in ("length", "full"):
         metrics["ender"] = cfg.pipeline.ender.name
     metrics.update({key: _mean(rows, key) for key in keys})
     extra = [k for k in ("num_roots", "num_gt_roots", "num_fibers", "num_stopped_nonfinite") if rows and k in rows[0]]
     metrics.update({k: _mean(rows, k) for k in extra})
-    if cfg.stage == "roots":
+    if cfg.stage in ("roots", "full"):
         metrics["count_source"] = rows[0]["count_source"] if rows else ""
-        metrics["views_without_roots"] = sum(1 for r in rows if keys[0] not in r)
+        metrics["views_without_roots"] = sum(1 for r in rows if "dcd@" + f"{float(cfg.radii[0]):g}" not in r)
     metrics["seconds_per_view"] = _mean(rows, "seconds") if rows else 0.0
     out = Path(HydraConfig.get().runtime.output_dir)
     buf = io.StringIO()
-    fields = ["model", "view", *extra, *(["count_source"] if cfg.stage == "roots" else []), "seconds", *keys]
+    fields = ["model", "view", *extra, *(["count_source"] if cfg.stage in ("roots", "full") else []), "seconds", *keys]
     writer = csv.DictWriter(buf, fieldnames=fields, extrasaction="ignore")
     writer.writeheader()
     writer.writerows(rows)

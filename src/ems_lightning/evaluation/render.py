@@ -1,0 +1,67 @@
+"""PNG renders of a reconstruction beside its ground truth, from three viewpoints.
+
+Fibers are drawn as anti-aliased polylines (OpenCV) on a white canvas, coloured by length
+(light = short, dark = long). Viewpoints look at the brow centre from the front and from 35° to
+either side (azimuth about the world y axis, radius 4, focal scaled to the canvas), so a wrong
+depth shows in the side views. Each row: reconstruction | ground truth; one row per viewpoint.
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from ..geometry.camera import Camera, project
+from ..geometry.fibers import PaddedFibers
+from ..utils.atomic import atomic_path
+
+AZIMUTHS_DEG = (0.0, -35.0, 35.0)
+
+
+def _cameras(target: np.ndarray, width: int, height: int) -> list[Camera]:
+    cams = []
+    for az in AZIMUTHS_DEG:
+        a = math.radians(az)
+        eye = target + 4.0 * np.array([math.sin(a), 0.0, math.cos(a)])
+        cams.append(Camera.from_look_at(eye, target, 2.2 * width, width, height))
+    return cams
+
+
+def _draw(fibers: PaddedFibers, camera: Camera) -> np.ndarray:
+    img = np.full((camera.height, camera.width, 3), 255, np.uint8)
+    pts = fibers.points.detach().cpu().double().numpy()
+    counts = fibers.counts.cpu().numpy()
+    uv, depth = project(pts.reshape(-1, 3), camera.P)
+    uv = uv.reshape(pts.shape[0], pts.shape[1], 2)
+    ok_all = np.isfinite(uv).all(-1) & (depth.reshape(pts.shape[:2]) > 0)
+    top = max(int(counts.max()) if len(counts) else 1, 2)
+    for i in np.argsort(-counts):  # long fibers first, short ones on top
+        c = int(counts[i])
+        if c < 2 or not ok_all[i, :c].all():
+            continue
+        shade = int(200 - 170 * min(1.0, (c - 1) / (top - 1)))
+        line = np.round(uv[i, :c] * 4).astype(np.int32)  # 2 fractional bits
+        cv2.polylines(img, [line], False, (shade, shade // 2, 40), 1, cv2.LINE_AA, shift=2)
+    return img
+
+
+def render_comparison(
+    pred: PaddedFibers, gt: PaddedFibers, out: str | Path, width: int = 480, height: int = 200
+) -> np.ndarray:
+    """Write (atomically) and return an RGB sheet ``(3·height, 2·width, 3)``: rows = viewpoints."""
+    gt_pts = gt.points.detach().cpu().double().numpy()
+    valid = gt.valid.cpu().numpy()
+    target = gt_pts[valid].mean(0) if valid.any() else np.zeros(3)
+    rows = []
+    for cam in _cameras(target, width, height):
+        rows.append(np.concatenate([_draw(pred, cam), _draw(gt, cam)], 1))
+    sheet = np.concatenate(rows, 0)
+    cv2.putText(sheet, "reconstruction", (6, 16), cv2.FONT_HERSHEY_SIMPLEX, 0.45, (0, 0, 0), 1, cv2.LINE_AA)
+    cv2.putText(sheet, "ground truth", (width + 6, 16), cv2.FONT_HERSHEY_SIMPLEX, 0.45, (0, 0, 0), 1, cv2.LINE_AA)
+    with atomic_path(Path(out)) as tmp:  # the temporary keeps the .png suffix
+        if not cv2.imwrite(str(tmp), cv2.cvtColor(sheet, cv2.COLOR_RGB2BGR)):
+            raise OSError(f"{out}: cannot write PNG")
+    return sheet

@@ -1,0 +1,122 @@
+"""The EMS pipeline: roots R, orientation field D and ending L assembled from the registries.
+
+``EyebrowPipeline(roots=..., orienter=..., ender=...)`` takes each stage as ``{"name": str,
+"params": dict}`` (the ``pipeline/<stage>`` config groups), builds it from the ``roots``,
+``orienters`` and ``enders`` registries, and grows one eyebrow per view with the paper's
+algorithm (:func:`ems_lightning.synthesis.grow`)::
+
+    pipe = EyebrowPipeline.from_config(cfg.pipeline, cfg.synthesis)
+    eyebrow = pipe.reconstruct(orientation, camera, head)     # -> Eyebrow
+
+Strategies with a ``fit`` method (baselines from training-split statistics, e.g. ``mean_length``)
+are fitted with :meth:`fit` before the first view.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+import torch
+from omegaconf import OmegaConf
+
+from .geometry.camera import Camera
+from .geometry.fibers import STEP_LENGTH, PaddedFibers
+from .geometry.head import Head
+from .registry import ENDERS, ORIENTERS, ROOTS
+from .strategies.orienters import OrientationView
+from .strategies.roots import RootView
+from .synthesis import grow
+
+
+@dataclass
+class Eyebrow:
+    """One reconstructed eyebrow.
+
+    Attributes:
+        fibers: grown fibers, ``points (n, T, 3)`` root first (world units), ``counts (n,)``.
+        roots_uv: ``(n, 2)`` 2D origin of each root in the view (pixels).
+        info: per-eyebrow metadata: the stage names, the root strategy's info (count source),
+            ``num_fibers``, ``num_stopped_nonfinite`` and ``seconds`` per stage.
+        fiber_meta: per-fiber ``(n,)`` arrays: ``steps`` (length level), ``stopped_nonfinite``.
+    """
+
+    fibers: PaddedFibers
+    roots_uv: np.ndarray
+    info: dict = field(default_factory=dict)
+    fiber_meta: dict = field(default_factory=dict)
+
+
+def _stage(spec) -> tuple[str, dict]:
+    if OmegaConf.is_config(spec):
+        spec = OmegaConf.to_container(spec, resolve=True)
+    return str(spec["name"]), dict(spec.get("params") or {})
+
+
+class EyebrowPipeline:
+    """Roots + orienter + ender, each a registry name plus parameters (see the module docstring).
+
+    Args:
+        roots, orienter, ender: ``{"name": ..., "params": {...}}`` of each stage.
+        step_length, theta_deg, max_steps: the synthesis (s̄ = 0.014, θ = 30°).
+    """
+
+    def __init__(
+        self, roots, orienter, ender, step_length: float = STEP_LENGTH, theta_deg: float = 30.0, max_steps: int = 64
+    ) -> None:
+        self.names = {}
+        built = {}
+        for key, registry, spec in (
+            ("roots", ROOTS, roots),
+            ("orienter", ORIENTERS, orienter),
+            ("ender", ENDERS, ender),
+        ):
+            name, params = _stage(spec)
+            self.names[key] = name
+            built[key] = registry.get(name)(**params)
+        self.roots, self.orienter, self.ender = built["roots"], built["orienter"], built["ender"]
+        self.synthesis = {"step_length": float(step_length), "theta_deg": float(theta_deg), "max_steps": int(max_steps)}
+
+    @classmethod
+    def from_config(cls, pipeline_cfg, synthesis_cfg=None) -> EyebrowPipeline:
+        syn = dict(OmegaConf.to_container(synthesis_cfg, resolve=True)) if synthesis_cfg is not None else {}
+        return cls(pipeline_cfg.roots, pipeline_cfg.orienter, pipeline_cfg.ender, **syn)
+
+    def fit(self, train_views) -> None:
+        """Fit every stage that has a ``fit`` (training-split statistics) on ``train_views``."""
+        for stage in (self.roots, self.orienter, self.ender):
+            if callable(getattr(stage, "fit", None)):
+                stage.fit(train_views)
+
+    def reconstruct(self, orientation: torch.Tensor, camera: Camera, head: Head, gt_fibers=None) -> Eyebrow:
+        """Grow the eyebrow of one view.
+
+        Args:
+            orientation: ``(3, H, W)`` [mask, cos 2θ, sin 2θ] map of the view.
+            camera: its camera; head: the head the eyebrow grows on.
+            gt_fibers: optional ``(N, T, 3)`` ground truth, only for oracle stages and ``gt`` counts.
+        """
+        seconds = {}
+        start = time.perf_counter()
+        gt_count = None if gt_fibers is None else len(gt_fibers)
+        roots = self.roots(RootView(orientation, camera, head, gt_count=gt_count))
+        seconds["roots"] = time.perf_counter() - start
+        start = time.perf_counter()
+        field_ = self.orienter.bind(OrientationView(orientation, camera, head, gt_fibers=gt_fibers))
+        context = {"orientation": orientation, "camera": camera, "head": head, "gt_fibers": gt_fibers, "gt_steps": None}
+        fibers = grow(
+            torch.as_tensor(roots.points, dtype=torch.float64), field_, self.ender, context=context, **self.synthesis
+        )
+        seconds["grow"] = time.perf_counter() - start
+        nonfinite = fibers.meta.get("stopped_nonfinite", torch.zeros(len(fibers), dtype=torch.bool))
+        info = {
+            **{f"{k}_strategy": v for k, v in self.names.items()},
+            **roots.info,
+            "num_fibers": len(fibers),
+            "num_stopped_nonfinite": int(nonfinite.sum()),
+            "seconds": sum(seconds.values()),
+            **{f"seconds_{k}": v for k, v in seconds.items()},
+        }
+        meta = {"steps": (fibers.counts - 1).numpy(), "stopped_nonfinite": nonfinite.numpy()}
+        return Eyebrow(fibers, np.asarray(roots.uv), info, meta)

@@ -1,0 +1,57 @@
+"""``evaluate stage=full``: the assembled pipeline on test views → metrics.json, per-view CSV, renders."""
+
+import json
+
+import cv2
+import torch
+
+from conftest import run_cli
+from ems_lightning.geometry.camera import Camera
+from ems_lightning.geometry.head import procedural_head
+from ems_lightning.pipeline import EyebrowPipeline
+
+
+def test_full_stage_writes_metrics_csv_and_renders(tiny_dataset, isolated_env, tmp_path):
+    res = run_cli(
+        [
+            "evaluate",
+            "stage=full",
+            f"data.root={tiny_dataset}",
+            "max_views=2",
+            "render_views=1",
+            "pipeline/roots=random",
+            "pipeline/orienter=oracle",
+            "pipeline/ender=mean_length",
+        ],
+        env={**isolated_env, "OMP_NUM_THREADS": "1"},
+        cwd=tmp_path,
+    )
+    assert res.returncode == 0, res.stderr[-3000:]
+    run = next((tmp_path / "outputs/evaluate/runs").iterdir())
+    m = json.loads((run / "metrics.json").read_text())
+    assert (m["stage"], m["roots"], m["orienter"], m["ender"]) == ("full", "random", "oracle", "mean_length")
+    assert 0 < m["iou"] <= 1 and m["fdo"] > 0 and m["ori_l2"] < 0.05 and m["num_fibers"] > 0
+    for r in ("0.04", "0.02", "0.01"):
+        assert m[f"dcd@{r}"] > 0 and m[f"nde@{r}"] >= 0
+    assert m["count_source"] == "gt" and m["seconds_per_view"] > 0
+    assert len((run / "per_view.csv").read_text().strip().splitlines()) == 3
+    renders = list((run / "renders").glob("*.png"))
+    assert len(renders) == 1
+    sheet = cv2.imread(str(renders[0]))
+    assert sheet.shape == (600, 960, 3) and (sheet < 200).any()  # 3 viewpoints x (reconstruction | truth)
+    assert list((run / "tensorboard").glob("events.out.tfevents*"))
+
+
+def test_pipeline_assembles_stages_by_name_and_grows_one_view():
+    head = procedural_head()
+    cam = Camera.from_look_at([0, 0.35, 4.95], [0, 0.35, 0.95], 731.4, 384, 160)
+    pipe = EyebrowPipeline(
+        roots={"name": "dense_uniform", "params": {"num_roots": 50}},
+        orienter={"name": "mean_direction", "params": {"direction": [1.0, 0.3, 0.0]}},
+        ender={"name": "max_steps", "params": {"steps": 4}},
+    )
+    eyebrow = pipe.reconstruct(torch.zeros(3, 160, 384), cam, head)
+    assert eyebrow.fibers.counts.tolist() == [5] * 50 and eyebrow.fiber_meta["steps"].tolist() == [4] * 50
+    assert eyebrow.info["roots_strategy"] == "dense_uniform" and eyebrow.info["num_fibers"] == 50
+    step = (eyebrow.fibers.points[:, 1:] - eyebrow.fibers.points[:, :-1]).norm(dim=-1)
+    assert torch.allclose(step, torch.full_like(step, 0.014))
