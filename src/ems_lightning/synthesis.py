@@ -81,6 +81,13 @@ def _check_args(roots: Any, step_length: float, theta_deg: float, max_steps: int
     return r.detach()
 
 
+def _start(roots, ender, step_length, theta_deg, max_steps, context) -> tuple[torch.Tensor, int, float]:
+    """Shared preamble of both growers: validated roots, ``ender.start``, the step cap and ``cos θ``."""
+    roots = _check_args(roots, step_length, theta_deg, max_steps)
+    ender.start(roots, {} if context is None else context)
+    return roots, _cap(ender, max_steps), math.cos(math.radians(theta_deg))
+
+
 def _cap(ender: Any, max_steps: int) -> int:
     bound = getattr(ender, "max_steps", None)
     return max_steps if bound is None else max(0, min(max_steps, int(bound)))
@@ -158,13 +165,10 @@ def grow(
         ValueError: ``roots`` not ``(n, 3)``; the orienter or the ender returned a wrong shape.
         ConfigError: a bad ``step_length``, ``theta_deg`` or ``max_steps``.
     """
-    roots = _check_args(roots, step_length, theta_deg, max_steps)
-    ender.start(roots, {} if context is None else context)
+    roots, cap, cos_theta = _start(roots, ender, step_length, theta_deg, max_steps, context)
     n = roots.shape[0]
     if n == 0:
         return _empty(roots)
-    cap = _cap(ender, max_steps)
-    cos_theta = math.cos(math.radians(theta_deg))
     dev = roots.device
     buf = roots.new_zeros(n, cap + 1, 3)
     buf[:, 0] = roots
@@ -221,13 +225,10 @@ def grow_reference(
     stops, else append ``p_j + s̄·d``. ``ender.start`` is called once for all fibers; ``step`` restarts at 0
     for every fiber, which the ender contract (decisions depend on a fiber's own history) allows.
     """
-    roots = _check_args(roots, step_length, theta_deg, max_steps)
-    ender.start(roots, {} if context is None else context)
+    roots, cap, cos_theta = _start(roots, ender, step_length, theta_deg, max_steps, context)
     n = roots.shape[0]
     if n == 0:
         return _empty(roots)
-    cap = _cap(ender, max_steps)
-    cos_theta = math.cos(math.radians(theta_deg))
     dev = roots.device
     tips = roots.clone()
     dirs = torch.zeros_like(roots)

@@ -41,7 +41,6 @@ points valid when omitted); numpy, torch or nested sequences. Everything runs in
 from __future__ import annotations
 
 import math
-import sys
 from dataclasses import dataclass
 from typing import Any
 
@@ -49,6 +48,8 @@ import numpy as np
 import trimesh
 from scipy import ndimage
 from scipy.spatial import cKDTree
+
+from .fibers import as_fiber_arrays, to_numpy
 
 __all__ = [
     "DEFAULT_GRID_SPACING",
@@ -76,12 +77,6 @@ _CHUNK_PAIRS = 4_000_000
 
 
 # ------------------------------------------------------------------------------------------- inputs
-def _to_numpy(x: Any) -> Any:
-    torch = sys.modules.get("torch")  # a tensor can only exist if torch is already imported
-    if torch is not None and isinstance(x, torch.Tensor):
-        x = x.detach().cpu()
-        return (x.to(torch.float64) if x.dtype.is_floating_point else x).numpy()
-    return x
 
 
 def _positive(value: Any, name: str) -> float:
@@ -94,34 +89,6 @@ def _positive(value: Any, name: str) -> float:
     return v
 
 
-def _as_fibers(fibers: Any, counts: Any = None, name: str = "fibers") -> tuple[np.ndarray, np.ndarray]:
-    """``points (n, T, 3)`` float64 and ``counts (n,)`` int64 (``n = 0`` allowed); errors name ``name``."""
-    if hasattr(fibers, "points") and hasattr(fibers, "counts"):
-        if counts is not None:
-            raise ValueError(f"{name} already carries counts; do not pass counts as well")
-        fibers, counts = fibers.points, fibers.counts
-    try:
-        pts = np.asarray(_to_numpy(fibers), dtype=np.float64)
-    except (TypeError, ValueError) as exc:
-        raise ValueError(f"{name} must be a numeric (n, T, 3) array of fibers: {exc}") from None
-    if pts.size == 0 and pts.ndim in (1, 2, 3):
-        pts = pts.reshape(0, 1, 3)
-    if pts.ndim != 3 or pts.shape[2] != 3 or pts.shape[1] == 0:
-        raise ValueError(f"{name} must have shape (n, T, 3) with T >= 1, got {tuple(pts.shape)}")
-    n, t, _ = pts.shape
-    if counts is None:
-        cnt = np.full(n, t, dtype=np.int64)
-    else:
-        c = np.asarray(_to_numpy(counts))
-        if c.shape != (n,) or not (np.issubdtype(c.dtype, np.integer) or np.all(c == np.round(c))):
-            raise ValueError(f"{name} counts must be ({n},) integers, got shape {c.shape}")
-        cnt = c.astype(np.int64)
-        if n and (cnt.min() < 1 or cnt.max() > t):
-            raise ValueError(f"{name} counts must be in [1, {t}], got [{cnt.min()}, {cnt.max()}]")
-    valid = np.arange(t)[None, :] < cnt[:, None]
-    if not np.isfinite(pts[valid]).all():
-        raise ValueError(f"{name} contains non-finite (NaN or inf) valid points")
-    return pts, cnt
 
 
 # ------------------------------------------------------------------------------------------ particles
@@ -142,7 +109,7 @@ def fibers_to_particles(fibers: Any, spacing: float = DEFAULT_GRID_SPACING / 2, 
     Raises:
         ValueError: bad fibers/counts or a non-positive ``spacing``.
     """
-    pts, cnt = _as_fibers(fibers, counts)
+    pts, cnt = as_fiber_arrays(fibers, counts)
     h = _positive(spacing, "spacing")
     n, t, _ = pts.shape
     if n == 0:
@@ -170,14 +137,14 @@ class ParticleField:
 
     def __init__(self, particles: Any, particle_radius: Any = DEFAULT_PARTICLE_RADIUS,
                  kernel_radius: float = DEFAULT_KERNEL_RADIUS) -> None:
-        p = np.asarray(_to_numpy(particles), dtype=np.float64)
+        p = np.asarray(to_numpy(particles), dtype=np.float64)
         if p.size == 0:
             p = p.reshape(0, 3)
         if p.ndim != 2 or p.shape[1] != 3:
             raise ValueError(f"particles must have shape (P, 3), got {tuple(p.shape)}")
         if not np.isfinite(p).all():
             raise ValueError("particles contains non-finite (NaN or inf) coordinates")
-        r = np.asarray(_to_numpy(particle_radius), dtype=np.float64)
+        r = np.asarray(to_numpy(particle_radius), dtype=np.float64)
         if r.ndim == 0:
             _positive(r, "particle_radius")
             r = np.full(len(p), float(r))
@@ -190,7 +157,7 @@ class ParticleField:
 
     def phi(self, points: Any) -> np.ndarray:
         """``(m,)`` float64 ``φ`` at ``points (m, 3)`` (``+R`` where no particle lies within ``R``)."""
-        q = np.asarray(_to_numpy(points), dtype=np.float64).reshape(-1, 3)
+        q = np.asarray(to_numpy(points), dtype=np.float64).reshape(-1, 3)
         out = np.full(len(q), self.far)
         if self.tree is None or len(q) == 0:
             return out

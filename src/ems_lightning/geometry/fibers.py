@@ -147,3 +147,51 @@ def resample_arclength(points, counts=None, num: int = NUM_FIBER_POINTS):
         out = p0 + frac * (p1 - p0)
     out = out.to(pts.dtype)
     return out.numpy() if to_np else out
+
+
+def to_numpy(x):
+    """A torch tensor (any device/dtype) becomes a numpy array (floats as float64); anything else is returned."""
+    if isinstance(x, torch.Tensor):
+        x = x.detach().cpu()
+        return (x.to(torch.float64) if x.dtype.is_floating_point else x).numpy()
+    return x
+
+
+def as_fiber_arrays(fibers, counts=None, name: str = "fibers", allow_empty: bool = True):
+    """Validate fibers to ``points (n, T, 3)`` float64 and ``counts (n,)`` int64 numpy arrays.
+
+    ``fibers`` is a :class:`PaddedFibers`-like object (``points`` + ``counts`` attributes; then
+    ``counts`` must be None) or a ``(n, T, 3)`` array/tensor/sequence with optional ``counts`` (all
+    ``T`` points valid when omitted). Only valid points are checked for finiteness (padding may be NaN).
+    ``allow_empty=False`` rejects ``n = 0``. Every error is a :class:`ValueError` naming ``name``.
+    """
+    if hasattr(fibers, "points") and hasattr(fibers, "counts"):
+        if counts is not None:
+            raise ValueError(f"{name} already carries counts; do not pass {name}_counts as well")
+        fibers, counts = fibers.points, fibers.counts
+    try:
+        pts = np.asarray(to_numpy(fibers), dtype=np.float64)
+    except (TypeError, ValueError) as exc:
+        raise ValueError(f"{name} must be a numeric (n, T, 3) array of fibers: {exc}") from None
+    if pts.size == 0 and pts.ndim in (1, 2, 3):
+        pts = pts.reshape(0, max(pts.shape[1], 1) if pts.ndim == 3 else 1, 3)
+    if pts.ndim != 3 or pts.shape[2] != 3 or pts.shape[1] == 0:
+        raise ValueError(f"{name} must have shape (n, T, 3) with T >= 1, got {tuple(pts.shape)}")
+    n, t, _ = pts.shape
+    if n == 0 and not allow_empty:
+        raise ValueError(f"{name} is empty: the metric averages over the fibers of both sets and needs at least one")
+    if counts is None:
+        cnt = np.full(n, t, dtype=np.int64)
+    else:
+        raw = np.asarray(to_numpy(counts))
+        if raw.shape != (n,) or not (np.issubdtype(raw.dtype, np.integer) or np.issubdtype(raw.dtype, np.floating)):
+            raise ValueError(f"{name} counts must be a numeric ({n},) array, got shape {raw.shape}")
+        cnt = raw.astype(np.int64)
+        if not np.array_equal(cnt, raw):
+            raise ValueError(f"{name} counts must be integers")
+        if n and (cnt.min() < 1 or cnt.max() > t):
+            raise ValueError(f"{name} counts must lie in [1, T={t}], got [{cnt.min()}, {cnt.max()}]")
+    valid = np.arange(t)[None, :] < cnt[:, None]
+    if not np.isfinite(pts[valid]).all():
+        raise ValueError(f"{name} contains non-finite (NaN or inf) coordinates in valid points")
+    return pts, cnt

@@ -36,60 +36,20 @@ points also raise :class:`ValueError` naming the argument.
 
 from __future__ import annotations
 
-import sys
 from typing import Any
 
 import numpy as np
 from scipy.spatial import cKDTree
+
+from ..geometry.fibers import as_fiber_arrays
 
 __all__ = ["directed_fdo", "fdo", "fiber_directions"]
 
 _REDUCTIONS = ("sum", "mean")
 
 
-def _to_numpy(x: Any) -> Any:
-    """A torch tensor (any device/dtype) becomes a numpy array (floats as float64); anything else is returned."""
-    torch = sys.modules.get("torch")  # a tensor can only exist if torch is already imported
-    if torch is not None and isinstance(x, torch.Tensor):
-        x = x.detach().cpu()
-        return (x.to(torch.float64) if x.dtype.is_floating_point else x).numpy()
-    return x
 
 
-def _as_fibers(fibers: Any, counts: Any, name: str) -> tuple[np.ndarray, np.ndarray]:
-    """Validate to ``points (n, T, 3)`` float64 and ``counts (n,)`` int64; errors name ``name``."""
-    if hasattr(fibers, "points") and hasattr(fibers, "counts"):
-        if counts is not None:
-            raise ValueError(f"{name} already carries counts; do not pass {name}_counts as well")
-        fibers, counts = fibers.points, fibers.counts
-    try:
-        pts = np.asarray(_to_numpy(fibers), dtype=np.float64)
-    except (TypeError, ValueError) as exc:
-        raise ValueError(f"{name} must be a numeric (n, T, 3) array of fibers: {exc}") from None
-    if pts.size == 0 and pts.ndim in (1, 3):
-        pts = pts.reshape(0, max(pts.shape[1], 1) if pts.ndim == 3 else 1, 3)
-    if pts.ndim != 3 or pts.shape[2] != 3:
-        raise ValueError(f"{name} must have shape (n, T, 3), got {tuple(pts.shape)}")
-    n, t, _ = pts.shape
-    if n == 0:
-        raise ValueError(f"{name} is empty: FDO averages over the fibers of both sets and needs at least one each")
-    if t == 0:
-        raise ValueError(f"{name} has no points (T = 0); every fiber needs at least its root")
-    if counts is None:
-        cnt = np.full(n, t, dtype=np.int64)
-    else:
-        raw = np.asarray(_to_numpy(counts))
-        if raw.shape != (n,) or not (np.issubdtype(raw.dtype, np.integer) or np.issubdtype(raw.dtype, np.floating)):
-            raise ValueError(f"{name} counts must be a numeric ({n},) array, got shape {raw.shape}")
-        cnt = raw.astype(np.int64)
-        if not np.array_equal(cnt, raw):
-            raise ValueError(f"{name} counts must be integers")
-        if cnt.min() < 1 or cnt.max() > t:
-            raise ValueError(f"{name} counts must lie in [1, T={t}], got [{cnt.min()}, {cnt.max()}]")
-    valid = np.arange(t)[None, :] < cnt[:, None]
-    if not np.isfinite(pts[valid]).all():
-        raise ValueError(f"{name} contains non-finite (NaN or inf) coordinates in valid points")
-    return pts, cnt
 
 
 def fiber_directions(points: np.ndarray, counts: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -168,8 +128,8 @@ def directed_fdo(
         ValueError: an empty, badly shaped or non-finite input (names ``source``/``target``), bad counts or
             reduction.
     """
-    src = _prepare(_as_fibers(source, source_counts, "source"))
-    tgt = _prepare(_as_fibers(target, target_counts, "target"))
+    src = _prepare(as_fiber_arrays(source, source_counts, "source", allow_empty=False))
+    tgt = _prepare(as_fiber_arrays(target, target_counts, "target", allow_empty=False))
     return _directed(src, tgt, _check_reduction(reduction), workers)
 
 
@@ -200,8 +160,8 @@ def fdo(
         ValueError: ``pred`` or ``gt`` empty, badly shaped or non-finite (names the argument); bad counts or
             reduction.
     """
-    p = _prepare(_as_fibers(pred, pred_counts, "pred"))
-    g = _prepare(_as_fibers(gt, gt_counts, "gt"))
+    p = _prepare(as_fiber_arrays(pred, pred_counts, "pred", allow_empty=False))
+    g = _prepare(as_fiber_arrays(gt, gt_counts, "gt", allow_empty=False))
     red = _check_reduction(reduction)
     p2g = _directed(p, g, red, workers)
     g2p = _directed(g, p, red, workers)

@@ -41,12 +41,12 @@ from ..geometry.brow_mesh import (
     DEFAULT_GRID_SPACING,
     DEFAULT_KERNEL_RADIUS,
     DEFAULT_PARTICLE_RADIUS,
-    _as_fibers,
     _positive,
     fibers_to_particles,
     implicit_field,
     shared_grid,
 )
+from ..geometry.fibers import as_fiber_arrays
 
 __all__ = ["eyebrow_iou"]
 
@@ -84,8 +84,8 @@ def eyebrow_iou(
     R = _positive(kernel_radius, "kernel_radius")
     r = _positive(particle_radius, "particle_radius")
     spacing = h / 2 if particle_spacing is None else _positive(particle_spacing, "particle_spacing")
-    pred = _as_fibers(pred_fibers, pred_counts, "pred_fibers")
-    gt = _as_fibers(gt_fibers, gt_counts, "gt_fibers")
+    pred = as_fiber_arrays(pred_fibers, pred_counts, "pred_fibers")
+    gt = as_fiber_arrays(gt_fibers, gt_counts, "gt_fibers")
     n_pred, n_gt = len(pred[0]), len(gt[0])
     if n_pred == 0 and n_gt == 0:
         return 1.0

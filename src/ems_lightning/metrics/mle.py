@@ -28,26 +28,20 @@ non-finite or mismatched inputs raise :class:`ValueError` naming the argument.
 from __future__ import annotations
 
 import math
-import sys
 from typing import Any
 
 import numpy as np
 
-from ..geometry.fibers import STEP_LENGTH
+from ..geometry.fibers import STEP_LENGTH, to_numpy
 
 __all__ = ["length_errors", "mle", "steps_from_counts"]
 
 
-def _to_numpy(x: Any) -> Any:
-    torch = sys.modules.get("torch")  # a tensor can only exist if torch is already imported
-    if torch is not None and isinstance(x, torch.Tensor):
-        return x.detach().cpu().numpy()
-    return x
 
 
 def _as_int_array(values: Any, name: str, minimum: int) -> np.ndarray:
     try:
-        a = np.asarray(_to_numpy(values))
+        a = np.asarray(to_numpy(values))
     except (TypeError, ValueError) as exc:
         raise ValueError(f"{name} must be a 1D array of integers: {exc}") from None
     if a.ndim != 1:

@@ -104,6 +104,7 @@ from ..nets.stacked_gru import StackedGRU
 from ..registry import MODULES
 from .checkpoints import MODULE_TYPE_KEY, load_module_checkpoint
 from .fiber_pairs import FiberPairs, extend_straight, fibers_at_levels, first_stop, length_error_image, make_pairs
+from .schedules import multistep_milestones
 
 __all__ = [
     "FIBERENDER_TYPES",
@@ -125,19 +126,6 @@ MEAN_LEVEL = 5
 """The paper's "mean length" baseline: every fiber at level 5 (0.0714 ≈ 5·s̄)."""
 
 
-def _milestones(hp) -> list[int]:
-    if hp.lr_milestones is not None and hp.lr_milestone_fractions is not None:
-        raise ConfigError(
-            "module.params: set only one of lr_milestones (epochs) and lr_milestone_fractions (of max_epochs)"
-        )
-    if hp.lr_milestones is not None:
-        return sorted(int(m) for m in hp.lr_milestones)
-    fractions = list(hp.lr_milestone_fractions or [])
-    if fractions and (not isinstance(hp.max_epochs, int) or hp.max_epochs < 1):
-        raise ConfigError(f"module.params.lr_milestone_fractions need a positive max_epochs, got {hp.max_epochs!r}")
-    if any(not 0 < float(f) <= 1 for f in fractions):
-        raise ConfigError(f"module.params.lr_milestone_fractions must lie in (0, 1], got {fractions}")
-    return sorted(max(1, round(float(f) * hp.max_epochs)) for f in fractions)
 
 
 # ---------------------------------------------------------------------------------------- module
@@ -241,7 +229,7 @@ class FiberEnderModule(pl.LightningModule):
             raise ConfigError(f"module.params.threshold must lie in (0, 1), got {threshold!r}")
         if int(mle_margin) < 0:
             raise ConfigError(f"module.params.mle_margin must be >= 0, got {mle_margin!r}")
-        _milestones(self.hparams)  # validate now
+        multistep_milestones(self.hparams)  # validate now
         self.pe_dim = pe_dim
         self.encoder = StackedHourglass(
             in_channels=3, num_stacks=num_stacks, depth=depth, width=width, out_channels=out_channels,
@@ -579,7 +567,7 @@ class FiberEnderModule(pl.LightningModule):
 
     def configure_optimizers(self):
         opt = torch.optim.Adam(self.parameters(), lr=self.hparams.lr, weight_decay=self.hparams.weight_decay)
-        sched = torch.optim.lr_scheduler.MultiStepLR(opt, milestones=_milestones(self.hparams),
+        sched = torch.optim.lr_scheduler.MultiStepLR(opt, milestones=multistep_milestones(self.hparams),
                                                      gamma=self.hparams.lr_gamma)
         return {"optimizer": opt, "lr_scheduler": {"scheduler": sched, "interval": "epoch"}}
 

@@ -55,6 +55,7 @@ from ..nets.mlp import PointMLP
 from ..nets.pixel_aligned import sample_in_view
 from ..registry import MODULES
 from .checkpoints import MODULE_TYPE_KEY
+from .schedules import multistep_milestones
 
 __all__ = ["OriPredictorModule", "fiber_segment_midpoints", "sample_fiber_points"]
 
@@ -220,7 +221,7 @@ class OriPredictorModule(pl.LightningModule):
             raise ConfigError(f"module.params.points_per_view must be >= 1, got {points_per_view!r}")
         if not float(point_jitter) >= 0:
             raise ConfigError(f"module.params.point_jitter must be >= 0, got {point_jitter!r}")
-        self._milestones()  # validate now
+        multistep_milestones(self.hparams)  # validate now
         self.encoder = StackedHourglass(
             in_channels=3, num_stacks=num_stacks, depth=depth, width=width, out_channels=out_channels,
             num_groups=num_groups, stem_stride=stem_stride, upsample=upsample,
@@ -370,24 +371,9 @@ class OriPredictorModule(pl.LightningModule):
     def on_save_checkpoint(self, checkpoint: dict) -> None:
         checkpoint[MODULE_TYPE_KEY] = "oripredictor"
 
-    def _milestones(self) -> list[int]:
-        hp = self.hparams
-        if hp.lr_milestones is not None and hp.lr_milestone_fractions is not None:
-            raise ConfigError(
-                "module.params: set only one of lr_milestones (epochs) and lr_milestone_fractions (of max_epochs)"
-            )
-        if hp.lr_milestones is not None:
-            return sorted(int(m) for m in hp.lr_milestones)
-        fractions = list(hp.lr_milestone_fractions or [])
-        if fractions and (not isinstance(hp.max_epochs, int) or hp.max_epochs < 1):
-            raise ConfigError(
-                f"module.params.lr_milestone_fractions need a positive max_epochs, got {hp.max_epochs!r}"
-            )
-        if any(not 0 < float(f) <= 1 for f in fractions):
-            raise ConfigError(f"module.params.lr_milestone_fractions must lie in (0, 1], got {fractions}")
-        return sorted(max(1, round(float(f) * hp.max_epochs)) for f in fractions)
 
     def configure_optimizers(self):
         opt = torch.optim.Adam(self.parameters(), lr=self.hparams.lr, weight_decay=self.hparams.weight_decay)
-        sched = torch.optim.lr_scheduler.MultiStepLR(opt, milestones=self._milestones(), gamma=self.hparams.lr_gamma)
+        milestones = multistep_milestones(self.hparams)
+        sched = torch.optim.lr_scheduler.MultiStepLR(opt, milestones=milestones, gamma=self.hparams.lr_gamma)
         return {"optimizer": opt, "lr_scheduler": {"scheduler": sched, "interval": "epoch"}}

@@ -39,33 +39,19 @@ import torch.nn.functional as F
 from torch import nn
 
 from ..errors import ConfigError
+from .common import group_count, positive_int
 
 UPSAMPLES = ("nearest", "bilinear")
 STEM_STRIDES = (1, 2, 4)
 PADDING_MODES = ("reflect", "replicate")
 
 
-def _group_count(channels: int, max_groups: int) -> int:
-    """The largest group count ≤ ``max_groups`` that divides ``channels``."""
-    for g in range(min(max_groups, channels), 0, -1):
-        if channels % g == 0:
-            return g
-    return 1
 
 
 def _norm(channels: int, num_groups: int) -> nn.GroupNorm:
-    return nn.GroupNorm(_group_count(channels, num_groups), channels)
+    return nn.GroupNorm(group_count(channels, num_groups), channels)
 
 
-def _positive(value: object, key: str) -> int:
-    """``value`` as an ``int`` ≥ 1 (any integer type, not bool), else a :class:`ConfigError` naming ``key``."""
-    try:
-        number = operator.index(value)  # type: ignore[arg-type]
-    except TypeError:
-        number = None
-    if isinstance(value, bool) or number is None or number < 1:
-        raise ConfigError(f"{key} must be an integer >= 1, got {value!r}")
-    return number
 
 
 class Residual(nn.Module):
@@ -152,13 +138,13 @@ class StackedHourglass(nn.Module):
         padding_mode: str = "reflect",
     ) -> None:
         super().__init__()
-        self.in_channels = _positive(in_channels, "in_channels")
-        self.num_stacks = _positive(num_stacks, "num_stacks")
-        self.depth = _positive(depth, "depth")
-        self.width = _positive(width, "width")
-        self.out_channels = _positive(out_channels, "out_channels")
-        self.num_groups = _positive(num_groups, "num_groups")
-        if _positive(stem_stride, "stem_stride") not in STEM_STRIDES:
+        self.in_channels = positive_int(in_channels, "in_channels")
+        self.num_stacks = positive_int(num_stacks, "num_stacks")
+        self.depth = positive_int(depth, "depth")
+        self.width = positive_int(width, "width")
+        self.out_channels = positive_int(out_channels, "out_channels")
+        self.num_groups = positive_int(num_groups, "num_groups")
+        if positive_int(stem_stride, "stem_stride") not in STEM_STRIDES:
             raise ConfigError(f"stem_stride must be one of 1, 2, 4, got {stem_stride!r}")
         self.stem_stride = operator.index(stem_stride)
         if upsample not in UPSAMPLES:

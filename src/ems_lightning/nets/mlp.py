@@ -15,7 +15,6 @@ nothing about Lightning.
 
 from __future__ import annotations
 
-import operator
 from collections.abc import Sequence
 
 import torch
@@ -23,6 +22,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from ..errors import ConfigError
+from .common import group_count, positive_int
 
 ACTIVATIONS = ("leaky_relu", "relu")
 NORMS = ("none", "group")
@@ -30,29 +30,14 @@ FINAL_ACTIVATIONS = ("none", "sigmoid", "tanh", "normalize")
 LEAKY_SLOPE = 0.01  # PIFu's F.leaky_relu default
 
 
-def _group_count(channels: int, max_groups: int) -> int:
-    """The largest group count ≤ ``max_groups`` that divides ``channels``."""
-    for g in range(min(max_groups, channels), 0, -1):
-        if channels % g == 0:
-            return g
-    return 1
 
 
 def _norm(kind: str, channels: int, num_groups: int) -> nn.Module:
     if kind == "group":
-        return nn.GroupNorm(_group_count(channels, num_groups), channels)
+        return nn.GroupNorm(group_count(channels, num_groups), channels)
     return nn.Identity()
 
 
-def _positive(value: object, key: str) -> int:
-    """``value`` as an ``int`` ≥ 1 (any integer type, not bool), else a :class:`ConfigError` naming ``key``."""
-    try:
-        number = operator.index(value)  # type: ignore[arg-type]
-    except TypeError:
-        number = None
-    if isinstance(value, bool) or number is None or number < 1:
-        raise ConfigError(f"{key} must be an integer >= 1, got {value!r}")
-    return number
 
 
 def _channels(channels: object) -> list[int]:
@@ -61,7 +46,7 @@ def _channels(channels: object) -> list[int]:
         raise ConfigError(f"channels must be a sequence of integers, got {channels!r}")
     if len(channels) < 2:
         raise ConfigError(f"channels must have at least 2 entries (input and output dims), got {list(channels)!r}")
-    return [_positive(c, f"channels[{i}]") for i, c in enumerate(channels)]
+    return [positive_int(c, f"channels[{i}]") for i, c in enumerate(channels)]
 
 
 class PointMLP(nn.Module):
@@ -110,7 +95,7 @@ class PointMLP(nn.Module):
             raise ConfigError(
                 f"final_activation must be None or one of {', '.join(FINAL_ACTIVATIONS)}, got {final_activation!r}"
             )
-        num_groups = _positive(num_groups, "num_groups")
+        num_groups = positive_int(num_groups, "num_groups")
         if isinstance(eps, bool) or not isinstance(eps, (int, float)) or not eps > 0:
             raise ConfigError(f"eps must be a number > 0, got {eps!r}")
         self.refeed_input = bool(refeed_input)

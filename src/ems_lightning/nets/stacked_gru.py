@@ -36,14 +36,11 @@ from torch import nn
 from torch.nn.utils.rnn import pack_padded_sequence, pad_packed_sequence
 
 from ..errors import ConfigError
+from .common import positive_int
 
 __all__ = ["StackedGRU"]
 
 
-def _positive(value: object, key: str) -> int:
-    if isinstance(value, bool) or not isinstance(value, int) or value < 1:
-        raise ConfigError(f"{key} must be an integer >= 1, got {value!r}")
-    return value
 
 
 class StackedGRU(nn.Module):
@@ -59,9 +56,9 @@ class StackedGRU(nn.Module):
 
     def __init__(self, input_size: int, hidden_size: int = 256, num_layers: int = 2, dropout: float = 0.0) -> None:
         super().__init__()
-        self.input_size = _positive(input_size, "input_size")
-        self.hidden_size = _positive(hidden_size, "hidden_size")
-        self.num_layers = _positive(num_layers, "num_layers")
+        self.input_size = positive_int(input_size, "input_size")
+        self.hidden_size = positive_int(hidden_size, "hidden_size")
+        self.num_layers = positive_int(num_layers, "num_layers")
         if not 0.0 <= float(dropout) < 1.0:
             raise ConfigError(f"dropout must be in [0, 1), got {dropout!r}")
         self.gru = nn.GRU(self.input_size, self.hidden_size, self.num_layers, batch_first=True,

@@ -19,6 +19,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from ..errors import ConfigError
+from .common import group_count, one_of
 
 NORMS = ("batch", "group", "none")
 UPSAMPLES = ("bilinear", "transpose")
@@ -26,25 +27,15 @@ FINAL_ACTIVATIONS = ("none", "relu", "softplus")
 PADDING_MODES = ("reflect", "replicate")
 
 
-def _check(value: str, allowed: tuple[str, ...], key: str) -> str:
-    if value not in allowed:
-        raise ConfigError(f"{key} must be one of {', '.join(allowed)}, got {value!r}")
-    return value
 
 
-def _group_count(channels: int, max_groups: int = 8) -> int:
-    """The largest group count ≤ ``max_groups`` that divides ``channels``."""
-    for g in range(min(max_groups, channels), 0, -1):
-        if channels % g == 0:
-            return g
-    return 1
 
 
 def _norm(kind: str, channels: int) -> nn.Module:
     if kind == "batch":
         return nn.BatchNorm2d(channels)
     if kind == "group":
-        return nn.GroupNorm(_group_count(channels), channels)
+        return nn.GroupNorm(group_count(channels, 8), channels)
     return nn.Identity()
 
 
@@ -129,10 +120,10 @@ class UNet(nn.Module):
             raise ConfigError(f"base_channels must be >= 1, got {base_channels!r}")
         if int(depth) < 0:
             raise ConfigError(f"depth must be >= 0, got {depth!r}")
-        self.norm = _check(norm, NORMS, "norm")
-        self.final_activation = _check(final_activation, FINAL_ACTIVATIONS, "final_activation")
-        self.upsample = _check(upsample, UPSAMPLES, "upsample")
-        self.padding_mode = _check(padding_mode, PADDING_MODES, "padding_mode")
+        self.norm = one_of(norm, NORMS, "norm")
+        self.final_activation = one_of(final_activation, FINAL_ACTIVATIONS, "final_activation")
+        self.upsample = one_of(upsample, UPSAMPLES, "upsample")
+        self.padding_mode = one_of(padding_mode, PADDING_MODES, "padding_mode")
         self.in_channels, self.out_channels = int(in_channels), int(out_channels)
         self.depth = int(depth)
         widths = [int(base_channels) * 2**i for i in range(self.depth + 1)]
