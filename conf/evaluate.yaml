@@ -2,6 +2,8 @@
 #   python -m ems_lightning evaluate stage=roots pipeline/roots=density ckpt.rootfinder=PATH
 #   python -m ems_lightning evaluate stage=orientation pipeline/orienter=learned ckpt.oripredictor=PATH
 #   python -m ems_lightning evaluate stage=length pipeline/ender=rnn ckpt.fiberender=PATH ckpt.oripredictor=PATH
+# The paper's tables, one Hydra multirun each (rows in conf/row/, tables in conf/experiment/table_*.yaml):
+#   python -m ems_lightning evaluate -m experiment=table_ablation ckpt.rootfinder=… ckpt.oripredictor=… ckpt.fiberender=…
 defaults:
   - paths: default
   - hydra: default
@@ -10,6 +12,8 @@ defaults:
   - pipeline/orienter: learned
   - pipeline/ender: rnn
   - _self_
+  - row: null           # one row of a paper table (conf/row/<row>.yaml: stage + pipeline)
+  - experiment: null    # a paper table as a multirun (conf/experiment/table_*.yaml)
 
 task_name: evaluate
 stage: roots            # roots | orientation | length | full (the whole pipeline)
@@ -17,11 +21,20 @@ split: test
 max_views: null         # evaluate only the first N views of the split
 render_views: 3         # stage=full: PNG renders (3 viewpoints, beside the ground truth) of the first N views
 seed: 0
+# A run whose folder already holds a metrics.json of the same config is not run again (interrupted sweeps
+# complete only the missing rows). false = always recompute.
+resume: true
+# Labels of a paper-table row (set by conf/row/*.yaml; read by the `tables` task).
+table: null
+table_row: null
+tables_name: default  # experiment sweeps write to ${paths.log_dir}/tables/<tables_name>/<table>/<row>
 radii: [0.04, 0.02, 0.01]
 ckpt:
   rootfinder: null
   oripredictor: null
   fiberender: null
+  fiberender_nope: null          # pipeline/ender=rnn_nope (the length table)
+  fiberender_norecurrent: null   # pipeline/ender=rnn_norecurrent (the length table)
 # The paper's growing algorithm (ems_lightning.synthesis.grow).
 synthesis:
   step_length: 0.014    # s̄ (face width 2)

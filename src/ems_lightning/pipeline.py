@@ -110,13 +110,21 @@ class EyebrowPipeline:
         )
         seconds["grow"] = time.perf_counter() - start
         nonfinite = fibers.meta.get("stopped_nonfinite", torch.zeros(len(fibers), dtype=torch.bool))
+        uv = np.asarray(roots.uv)
+        if getattr(self.ender, "drop_at_root", False):  # e.g. mesh_cut's remove_outside_roots
+            keep = ~((fibers.counts == 1) & ~nonfinite)
+            fibers = PaddedFibers(fibers.points[keep], fibers.counts[keep], {
+                k: v[keep] if torch.is_tensor(v) and v.shape[:1] == keep.shape else v for k, v in fibers.meta.items()
+            })
+            nonfinite, uv = nonfinite[keep], uv[keep.numpy()]
         info = {
             **{f"{k}_strategy": v for k, v in self.names.items()},
             **roots.info,
             "num_fibers": len(fibers),
+            "num_roots_removed": len(roots.points) - len(fibers),
             "num_stopped_nonfinite": int(nonfinite.sum()),
             "seconds": sum(seconds.values()),
             **{f"seconds_{k}": v for k, v in seconds.items()},
         }
         meta = {"steps": (fibers.counts - 1).numpy(), "stopped_nonfinite": nonfinite.numpy()}
-        return Eyebrow(fibers, np.asarray(roots.uv), info, meta)
+        return Eyebrow(fibers, uv, info, meta)

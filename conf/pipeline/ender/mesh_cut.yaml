@@ -8,3 +8,4 @@ params:
   particle_radius: 0.004  # particle radius r
   step_length: ${oc.select:synthesis.step_length,0.014}
   max_steps: 64
+  remove_outside_roots: false  # true: fibers rooted outside the mesh are cut away entirely (scalp-hair convention)

@@ -13,6 +13,48 @@ MODULE_TYPE_KEY = "ems_module_type"
 """Checkpoint key naming the ``modules`` registry entry that wrote it."""
 
 
+def checkpoint_module_type(path: str | Path) -> str | None:
+    """The ``modules`` registry name stored in a checkpoint (memory-mapped, weights-only read).
+
+    Raises:
+        DataError: missing or unreadable file, or not a Lightning checkpoint.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise DataError(f"{path}: checkpoint not found")
+    try:
+        ckpt = torch.load(path, map_location="cpu", weights_only=True, mmap=True)
+    except Exception as err:  # pickle errors, truncated files, refused globals
+        raise DataError(f"{path}: cannot load checkpoint safely ({str(err).splitlines()[0]})") from None
+    if not isinstance(ckpt, dict) or "state_dict" not in ckpt:
+        raise DataError(f"{path}: not a Lightning checkpoint")
+    return ckpt.get(MODULE_TYPE_KEY)
+
+
+def check_stage_checkpoint(strategy, label: str, params) -> None:
+    """Check the ``checkpoint`` parameter of a pipeline stage against the module types it accepts.
+
+    ``strategy`` is a registered class; its ``checkpoint_modules`` (a tuple of ``modules`` registry
+    names, absent for strategies without a network) lists the accepted types; a ``module_type``
+    parameter narrows them to one. A null checkpoint is left to the strategy (which says which
+    ``ckpt.*`` key it needs).
+
+    Raises:
+        DataError: ``"<label> needs a rootfinder checkpoint; PATH is a oripredictor checkpoint"``.
+    """
+    accepted = tuple(getattr(strategy, "checkpoint_modules", ()) or ())
+    if accepted and params.get("module_type"):
+        accepted = (str(params["module_type"]),)
+    path = params.get("checkpoint") if accepted else None
+    if not path:
+        return
+    kind = checkpoint_module_type(path)
+    if kind not in accepted:
+        raise DataError(
+            f"{label} needs a {' or '.join(accepted)} checkpoint; {path} is a {kind or 'unknown'} checkpoint"
+        )
+
+
 def load_module_checkpoint(path: str | Path, expected: str):
     """Rebuild a registered module from a Lightning checkpoint written by this project.
 

@@ -101,6 +101,8 @@ class LearnedOrienter:
         chunk: query points per decoder call.
     """
 
+    checkpoint_modules = ("oripredictor",)
+
     def __init__(self, checkpoint: str | None = None, module=None, device: str | None = None,
                  chunk: int = 65536) -> None:
         if module is None:

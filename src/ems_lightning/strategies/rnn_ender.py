@@ -57,17 +57,28 @@ class RNNEnder(Ender):
         max_steps: upper bound on the steps of any fiber (the synthesis caps its loop with it).
         device: where the network runs (default: where the module is, i.e. CPU after loading).
         module: an in-memory FiberEnder module instead of a checkpoint (validation, tests).
+        module_type: accept only this variant (``fiberender``, ``fiberender_nope`` or
+            ``fiberender_norecurrent``); ``None`` = any (the table rows name theirs).
 
     Attributes:
         probabilities: ``(n,)`` the latest ``p(continue)`` of every fiber (NaN before its first question).
     """
 
+    checkpoint_modules = FIBERENDER_TYPES
+
     def __init__(self, checkpoint: str | None = None, threshold: float | None = None, max_steps: int = 64,
-                 device: str | None = None, module: FiberEnderModule | None = None) -> None:
+                 device: str | None = None, module: FiberEnderModule | None = None,
+                 module_type: str | None = None) -> None:
+        if module_type is not None and module_type not in FIBERENDER_TYPES:
+            raise ConfigError(
+                f"pipeline.ender.module_type must be one of {list(FIBERENDER_TYPES)}, got {module_type!r}"
+            )
         if module is None:
             if not checkpoint:
                 raise ConfigError("pipeline.ender.checkpoint (ckpt.fiberender) is required for the rnn ender")
             module = load_fiberender(checkpoint)
+        if module_type is not None and module.MODULE_TYPE != module_type:
+            raise ConfigError(f"pipeline.ender.module_type={module_type} but the FiberEnder is a {module.MODULE_TYPE}")
         if not isinstance(module, FiberEnderModule):
             raise ConfigError(f"the rnn ender needs a FiberEnder module, got {type(module).__name__}")
         if threshold is None:

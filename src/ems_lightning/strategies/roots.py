@@ -123,6 +123,7 @@ def mask_gate(density: np.ndarray, mask: np.ndarray, dilate_px: int) -> np.ndarr
 class DensityRoots(_Lifting):
     """The paper's RootFinder roots (see the module docstring)."""
 
+    checkpoint_modules = ("rootfinder",)
     count = "dbscan"
 
     def __init__(self, checkpoint: str | None = None, threshold: float = 0.01, eps: float = 1.5,
@@ -152,6 +153,8 @@ class DensityCountRoots(DensityRoots):
 @ROOTS.register("random")
 class RandomRoots(_Lifting):
     """Uniform random pixels of the fiber mask, lifted (the paper's baseline)."""
+
+    checkpoint_modules = ("rootfinder",)  # read only with count_source=density
 
     def __init__(self, count_source: str = "gt", fixed_count: int = 1000, checkpoint: str | None = None,
                  lift_samples: int = 50_000, seed: int = 0) -> None:

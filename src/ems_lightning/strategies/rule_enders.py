@@ -150,6 +150,11 @@ class MeshCutEnder(Ender):
     the mesh boundary, where "inside" is a matter of one voxel). So a fiber's tip stays inside the mesh unless
     the actual step turned away from the lookahead.
 
+    With ``remove_outside_roots`` (the scalp-hair convention, where strands outside the hair volume are cut away
+    entirely) a fiber whose root itself is outside the mesh stops at ``step = 0`` and
+    :class:`~ems_lightning.pipeline.EyebrowPipeline` removes it (``drop_at_root``): dense pre-sampled roots keep
+    only those under the eyebrow.
+
     Inside test:
 
     * ``mesh = "gt"`` (default): the Zhu–Bridson implicit function ``φ`` of ``context["gt_fibers"]``
@@ -166,6 +171,7 @@ class MeshCutEnder(Ender):
         particle_radius: particle radius ``r``.
         step_length: ``s̄`` of the lookahead (default 0.014; configs pass ``synthesis.step_length``).
         max_steps: cap on the steps of any fiber (integer ≥ 1).
+        remove_outside_roots: remove the fibers whose root is outside the mesh (see above).
 
     Raises:
         ConfigError: bad parameters; a mesh file that is missing, unreadable, empty or not watertight.
@@ -180,6 +186,7 @@ class MeshCutEnder(Ender):
         particle_radius: float = DEFAULT_PARTICLE_RADIUS,
         step_length: float = STEP_LENGTH,
         max_steps: int = 64,
+        remove_outside_roots: bool = False,
     ) -> None:
         if not isinstance(mesh, (str, Path)) or not str(mesh):
             raise ConfigError(f"pipeline.ender.mesh must be 'gt' or a mesh file path, got {mesh!r}")
@@ -189,6 +196,11 @@ class MeshCutEnder(Ender):
         self.particle_radius = _check_positive(particle_radius, "pipeline.ender.particle_radius")
         self.step_length = _check_positive(step_length, "pipeline.ender.step_length")
         self.max_steps = _check_int(max_steps, "pipeline.ender.max_steps", 1)
+        if not isinstance(remove_outside_roots, bool):
+            raise ConfigError(
+                f"pipeline.ender.remove_outside_roots must be true or false, got {remove_outside_roots!r}"
+            )
+        self.drop_at_root = remove_outside_roots
         self._field: ParticleField | None = None
         self._trimesh = None if self.mesh == "gt" else self._load(self.mesh)
 
@@ -226,10 +238,13 @@ class MeshCutEnder(Ender):
         self, points: torch.Tensor, directions: torch.Tensor, step: int, active: torch.Tensor
     ) -> torch.Tensor:
         stop = _no_stop(active)
-        if step == 0:
+        if step == 0 and not self.drop_at_root:
             return stop
         idx = active.nonzero(as_tuple=True)[0]
         if idx.numel() == 0:
+            return stop
+        if step == 0:
+            stop[idx] = torch.from_numpy(~self.inside(points[idx].detach().cpu().double().numpy())).to(active.device)
             return stop
         p = points[idx].detach().cpu().to(torch.float64)
         d = directions[idx].detach().cpu().to(torch.float64)

@@ -54,6 +54,12 @@ TASKS: dict[str, TaskSpec] = {
             "ems_lightning.tasks.evaluate:validate_evaluate",
         ),
         TaskSpec(
+            "tables",
+            "aggregate paper-table runs into markdown beside the paper's numbers (dir=outputs/tables/default)",
+            "ems_lightning.tasks.tables:run_tables",
+            "tables",
+        ),
+        TaskSpec(
             "reconstruct",
             "reconstruct a 3D eyebrow from a portrait (input=photo.jpg out=DIR)",
             None,

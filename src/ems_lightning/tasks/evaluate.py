@@ -12,19 +12,33 @@ Stages (``stage=``), each in :mod:`ems_lightning.evaluation`:
   ``ori_l2``, ``num_fibers`` and ``seconds_per_view``, plus PNG renders of the first views.
 
 ``metrics.json`` holds the means over views of the stage's keys plus ``num_views`` and
-``seconds_per_view``; ``per_view.csv`` one row per view. Both are written atomically in the run folder.
+``seconds_per_view``; ``per_view.csv`` one row per view. Both are written atomically in the run folder,
+``metrics.json`` last: a run killed halfway leaves no ``metrics.json``.
+
+**Resuming.** ``metrics.json`` also records ``config_sha256``, the hash of the run's resolved config
+(everything but ``resume`` and Hydra's own node). With ``resume=true`` (default) a run whose folder
+already holds a ``metrics.json`` with the same hash returns it without recomputing, so re-running an
+interrupted sweep in the same folder (the paper-table experiments use fixed folders) completes only the
+rows that have none. A folder with a ``metrics.json`` of another config is recomputed and overwritten.
+
+**Checkpoints** named by the selected stages are checked (type key only, weights-only read) by the
+validator, before Hydra creates any folder or the dataset is touched.
 """
 
 from __future__ import annotations
 
 import csv
+import hashlib
 import importlib
 import io
+import json
+import shutil
 from pathlib import Path
 
 import numpy as np
 
 from ..errors import ConfigError
+from ..modules.checkpoints import check_stage_checkpoint
 from ..plugins import load_config_plugins
 from ..registry import ENDERS, ORIENTERS, ROOTS
 from ..utils.atomic import atomic_path, write_json_atomic
@@ -43,12 +57,43 @@ def validate_evaluate(cfg) -> None:
 
     EyebrowDataModule.from_config(cfg.data)
     load_config_plugins(cfg.get("plugins"))
-    if cfg.stage in ("roots", "full"):
-        ROOTS.get(cfg.pipeline.roots.name)
-    if cfg.stage in ("orientation", "length", "full"):
-        ORIENTERS.get(cfg.pipeline.orienter.name)
-    if cfg.stage in ("length", "full"):
-        ENDERS.get(cfg.pipeline.ender.name)
+    for key, registry in stage_registries(cfg.stage):
+        spec = cfg.pipeline[key]
+        check_stage_checkpoint(registry.get(spec.name), f"pipeline/{key}={spec.name}", (spec.get("params") or {}))
+
+
+def stage_registries(stage: str) -> list[tuple[str, object]]:
+    """The ``(pipeline key, registry)`` pairs a stage builds."""
+    pairs = []
+    if stage in ("roots", "full"):
+        pairs.append(("roots", ROOTS))
+    if stage in ("orientation", "length", "full"):
+        pairs.append(("orienter", ORIENTERS))
+    if stage in ("length", "full"):
+        pairs.append(("ender", ENDERS))
+    return pairs
+
+
+def config_sha256(cfg) -> str:
+    """SHA-256 of the resolved task config without ``resume`` (the identity of a run's results)."""
+    from omegaconf import OmegaConf
+
+    data = OmegaConf.to_container(cfg, resolve=True)
+    data.pop("resume", None)
+    data.pop("hydra", None)
+    return hashlib.sha256(json.dumps(data, sort_keys=True, default=str).encode()).hexdigest()
+
+
+def _finished(out: Path, digest: str) -> dict | None:
+    """The stored metrics of a finished run of the same config in ``out``, else None."""
+    path = out / "metrics.json"
+    if not path.is_file():
+        return None
+    try:
+        stored = json.loads(path.read_text())
+    except (OSError, ValueError):
+        return None
+    return stored if isinstance(stored, dict) and stored.get("config_sha256") == digest else None
 
 
 def _mean(rows: list[dict], key: str) -> float:
@@ -63,6 +108,13 @@ def run_evaluate(cfg) -> dict:
     from ..evaluation.views import iter_views
 
     load_config_plugins(cfg.get("plugins"))
+    out = Path(HydraConfig.get().runtime.output_dir)
+    digest = config_sha256(cfg)
+    if cfg.get("resume", True) and (done := _finished(out, digest)) is not None:
+        print(f"{out / 'metrics.json'}: already complete for this config (resume=true), not recomputed")
+        return done
+    for partial in ("renders", "tensorboard"):  # leftovers of an interrupted run of this folder
+        shutil.rmtree(out / partial, ignore_errors=True)
     stage = importlib.import_module(f"..evaluation.{cfg.stage}", __package__)
     dm = EyebrowDataModule.from_config(cfg.data)
     dm.prepare_data()
@@ -75,6 +127,8 @@ def run_evaluate(cfg) -> dict:
         rows.append(row)
     keys = stage.metric_keys(cfg)
     metrics: dict = {"stage": cfg.stage, "split": split, "num_views": len(rows)}
+    if cfg.get("table"):
+        metrics.update(table=str(cfg.table), table_row=str(cfg.table_row))
     if cfg.stage in ("roots", "full"):
         metrics["roots"] = cfg.pipeline.roots.name
     if cfg.stage in ("orientation", "length", "full"):
@@ -88,7 +142,7 @@ def run_evaluate(cfg) -> dict:
         metrics["count_source"] = rows[0]["count_source"] if rows else ""
         metrics["views_without_roots"] = sum(1 for r in rows if "dcd@" + f"{float(cfg.radii[0]):g}" not in r)
     metrics["seconds_per_view"] = _mean(rows, "seconds") if rows else 0.0
-    out = Path(HydraConfig.get().runtime.output_dir)
+    metrics["config_sha256"] = digest
     buf = io.StringIO()
     fields = ["model", "view", *extra, *(["count_source"] if cfg.stage in ("roots", "full") else []), "seconds", *keys]
     writer = csv.DictWriter(buf, fieldnames=fields, extrasaction="ignore")

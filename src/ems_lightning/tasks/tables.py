@@ -1,0 +1,166 @@
+"""``tables`` task: the paper-table runs of ``evaluate -m experiment=table_*`` as markdown.
+
+Every ``metrics.json`` under ``dir`` (searched recursively) that carries a ``table`` and ``table_row``
+label (set by ``conf/row/*.yaml``) becomes one row of its table. The tables, their columns, row labels,
+the paper's values and the orderings the paper's numbers show are configuration (``conf/tables.yaml``);
+each cell prints the measured value beside the paper's, and each ordering is checked on the measured
+values (``✓`` held, ``✗`` failed, ``–`` a row is missing) and listed under its table.
+
+Two runs of the same row (e.g. two sweep folders) keep the newest ``metrics.json`` and say so.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import dataclass
+from pathlib import Path
+
+from omegaconf import OmegaConf
+
+from ..errors import ConfigError, DataError
+from ..utils.atomic import atomic_path
+
+
+@dataclass
+class RowRun:
+    table: str
+    row: str
+    metrics: dict
+    path: Path
+
+
+def _dirs(value) -> list[Path]:
+    if OmegaConf.is_config(value):
+        value = OmegaConf.to_container(value, resolve=True)
+    items = value if isinstance(value, list | tuple) else [value]
+    if not items or any(not str(v).strip() for v in items):
+        raise ConfigError("dir must name at least one folder of evaluate runs")
+    return [Path(str(v)) for v in items]
+
+
+def collect_runs(dirs: list[Path]) -> tuple[dict[tuple[str, str], RowRun], list[str]]:
+    """``{(table, row): RowRun}`` of every labelled ``metrics.json`` under ``dirs``, and notes."""
+    runs: dict[tuple[str, str], RowRun] = {}
+    notes = []
+    for folder in dirs:
+        if not folder.is_dir():
+            raise DataError(f"{folder}: not a folder of evaluate runs")
+        for path in sorted(folder.rglob("metrics.json")):
+            try:
+                metrics = json.loads(path.read_text())
+            except (OSError, ValueError) as err:
+                raise DataError(f"{path}: unreadable metrics ({err})") from None
+            if not isinstance(metrics, dict) or not metrics.get("table"):
+                continue
+            key = (str(metrics["table"]), str(metrics.get("table_row")))
+            old = runs.get(key)
+            if old is not None:
+                path_is_newer = path.stat().st_mtime >= old.path.stat().st_mtime
+                newer, older = (path, old.path) if path_is_newer else (old.path, path)
+                notes.append(f"{key[0]}/{key[1]}: two runs, kept the newer {newer} (not {older})")
+                if newer == old.path:
+                    continue
+            runs[key] = RowRun(key[0], key[1], metrics, path)
+    if not runs:
+        raise DataError(f"no metrics.json of a table row under {', '.join(map(str, dirs))}")
+    return runs, notes
+
+
+def _fmt(value, digits: int) -> str:
+    if value is None:
+        return ""
+    if isinstance(value, float) and not math.isfinite(value):
+        return "n/a"
+    if isinstance(value, int | float):
+        return f"{value:.{digits}g}" if abs(value) < 10 ** digits else f"{value:.0f}"
+    return str(value)
+
+
+def check_ordering(values: dict[str, float], rows: list[str], better: str) -> bool | None:
+    """True when ``values`` of ``rows`` go strictly from best to worst; None when one is missing."""
+    seq = [values.get(r) for r in rows]
+    if any(v is None or not math.isfinite(v) for v in seq):
+        return None
+    pairs = list(zip(seq, seq[1:], strict=False))
+    return all(a > b for a, b in pairs) if better == "higher" else all(a < b for a, b in pairs)
+
+
+def render_table(name: str, spec: dict, runs: dict[tuple[str, str], RowRun], digits: int) -> tuple[str, list[dict]]:
+    """Markdown of one table and its ordering checks (``[{rows, metric, held, values}]``)."""
+    columns = list(spec.get("columns", []))
+    better = dict(spec.get("better") or {})
+    known = dict(spec.get("rows") or {})
+    present = [row for (table, row) in runs if table == name]
+    order = [r for r in known if r in present] + sorted(r for r in present if r not in known)
+    head = ["Method"]
+    for col in columns:
+        arrow = {"higher": " ↑", "lower": " ↓"}.get(better.get(col, ""), "")
+        head += [f"{col}{arrow}", "paper"] if any(col in (known.get(r, {}).get("paper") or {}) for r in known) else [
+            f"{col}{arrow}"
+        ]
+    lines = [f"### {spec.get('title', name)}", "", "| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    for row in order:
+        info = known.get(row, {})
+        metrics = runs[(name, row)].metrics
+        paper = info.get("paper") or {}
+        cells = [str(info.get("label", row))]
+        for col in columns:
+            cells.append(_fmt(metrics.get(col), digits))
+            if any(col in (known.get(r, {}).get("paper") or {}) for r in known):
+                cells.append(_fmt(paper.get(col), digits))
+        lines.append("| " + " | ".join(cells) + " |")
+    checks = []
+    for ordering in spec.get("orderings") or []:
+        rows = list(ordering["rows"])
+        for metric in ordering.get("metrics", []):
+            values = {r: runs[(name, r)].metrics.get(metric) for r in rows if (name, r) in runs}
+            held = check_ordering(values, rows, better.get(metric, "lower"))
+            checks.append({"table": name, "rows": rows, "metric": metric, "held": held,
+                           "values": values, "note": ordering.get("note", "")})
+    if checks:
+        lines += ["", "Orderings of the paper's numbers, on the measured values:", ""]
+        for c in checks:
+            mark = {True: "✓", False: "✗", None: "–"}[c["held"]]
+            rel = " > " if better.get(c["metric"], "lower") == "higher" else " < "
+            chain = rel.join(
+                f"{known.get(r, {}).get('label', r)} ({_fmt(c['values'].get(r), digits)})" for r in c["rows"]
+            )
+            note = f" — {c['note']}" if c["note"] else ""
+            lines.append(f"- {mark} {c['metric']}: {chain}{note}")
+    n_views = sorted({runs[(name, r)].metrics.get("num_views") for r in order})
+    lines += ["", f"Views per row: {', '.join(map(str, n_views))}."]
+    return "\n".join(lines) + "\n", checks
+
+
+def build_markdown(cfg) -> tuple[str, list[dict], list[str]]:
+    tables = OmegaConf.to_container(cfg.tables, resolve=True)
+    runs, notes = collect_runs(_dirs(cfg.dir))
+    digits = int(cfg.get("digits", 4))
+    parts, checks = [], []
+    if cfg.get("header"):
+        header = Path(str(cfg.header))
+        if not header.is_file():
+            raise DataError(f"{header}: header file not found")
+        parts.append(header.read_text().rstrip() + "\n")
+    names = [t for t in tables if any(table == t for table, _ in runs)]
+    names += sorted({table for table, _ in runs if table not in tables})
+    for name in names:
+        text, table_checks = render_table(name, tables.get(name, {}), runs, digits)
+        parts.append(text)
+        checks += table_checks
+    if notes:
+        parts.append("Notes:\n\n" + "\n".join(f"- {n}" for n in notes) + "\n")
+    return "\n".join(parts), checks, notes
+
+
+def run_tables(cfg) -> dict:
+    markdown, checks, _ = build_markdown(cfg)
+    if cfg.get("out"):
+        out = Path(str(cfg.out))
+        with atomic_path(out) as tmp:
+            tmp.write_text(markdown)
+        print(f"wrote {out}")
+    print(markdown)
+    failed = [c for c in checks if c["held"] is False]
+    return {"markdown": markdown, "checks": checks, "failed": failed}

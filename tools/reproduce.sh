@@ -1,0 +1,144 @@
+#!/usr/bin/env bash
+# Reproduce every table of the paper end to end: train RootFinder, OriPredictor, then FiberEnder
+# (its encoder initialised from the OriPredictor checkpoint, trained on pseudo-labels grown by it)
+# and its two ablated variants, run the four table sweeps and write the results markdown.
+#
+#   tools/reproduce.sh cpu  [OUT]   # CPU default sizes; about an hour on 2 cores -> docs/results.md
+#   tools/reproduce.sh paper [OUT]  # the paper's sizes and schedules, for one GPU -> docs/results_paper.md
+#   tools/reproduce.sh smoke [OUT]  # a few batches and views of everything (checks the script) -> OUT/results.md
+#
+# OUT (default outputs/reproduce/<preset>) holds the training runs (OUT/train/<network>), the table
+# sweeps (OUT/tables/<preset>/<table>/<row>) and timings. Re-running resumes: a network whose run
+# finished (OUT/train/<network>/DONE) is not retrained, and a table row with a metrics.json of the same
+# config is not recomputed. Extra arguments after OUT are passed to every train and evaluate call
+# (e.g. data.root=PATH for an EBStore-format dataset on disk).
+set -euo pipefail
+cd "$(dirname "$0")/.."
+
+PRESET=${1:-cpu}
+OUT=${2:-outputs/reproduce/$PRESET}
+shift $(( $# > 2 ? 2 : $# ))
+EXTRA=("$@")
+if [[ -x .venv/bin/python && -z "${PYTHON:-}" ]]; then PYTHON=.venv/bin/python; fi
+PYTHON=${PYTHON:-python}
+EMS=("$PYTHON" -m ems_lightning)
+
+case "$PRESET" in
+  cpu)
+    COMMON=(data=synth trainer=cpu)
+    EVAL=()
+    RF=(module=rootfinder trainer.max_epochs=10)
+    ORI=(module=oripredictor trainer.max_epochs=12)
+    FE_EPOCHS=6
+    FE_SUFFIX=""
+    RESULTS=docs/results.md
+    ;;
+  paper)
+    COMMON=(data=synth_paper trainer=gpu)
+    EVAL=()
+    RF=(module=rootfinder_paper trainer.max_epochs=300)
+    ORI=(module=oripredictor_paper trainer.max_epochs=100)
+    FE_EPOCHS=100
+    FE_SUFFIX="_paper"
+    RESULTS=docs/results_paper.md
+    ;;
+  smoke)
+    COMMON=(data=synth trainer=cpu)
+    TRAIN_LIMITS=(trainer.limit_train_batches=2 trainer.limit_val_batches=1 trainer.max_epochs=1)
+    EVAL=(max_views=1 render_views=1)
+    RF=(module=rootfinder "${TRAIN_LIMITS[@]}")
+    ORI=(module=oripredictor "${TRAIN_LIMITS[@]}")
+    FE_EPOCHS=1
+    FE_SUFFIX=""
+    FE_LIMITS=(trainer.limit_train_batches=2 trainer.limit_val_batches=1)
+    RESULTS=$OUT/results.md
+    ;;
+  *)
+    echo "reproduce.sh: error: preset must be cpu, paper or smoke, got '$PRESET'" >&2
+    exit 2
+    ;;
+esac
+
+mkdir -p "$OUT"
+TIMINGS="$OUT/timings.tsv"
+: > "$TIMINGS.new"
+[[ -f "$TIMINGS" ]] && cp "$TIMINGS" "$TIMINGS.new"
+
+stage() {  # stage NAME COMMAND... : run and record its wall time (seconds)
+  local name=$1; shift
+  local start=$SECONDS
+  echo "== $name: $*"
+  "$@"
+  local took=$(( SECONDS - start ))
+  grep -v "^$name	" "$TIMINGS.new" > "$TIMINGS.tmp" || true
+  printf '%s\t%s\n' "$name" "$took" >> "$TIMINGS.tmp"
+  mv "$TIMINGS.tmp" "$TIMINGS.new"
+  cp "$TIMINGS.new" "$TIMINGS"
+  echo "== $name: ${took} s"
+}
+
+train() {  # train NAME OVERRIDES... : one network into OUT/train/NAME, skipped when already DONE
+  local name=$1; shift
+  local dir="$OUT/train/$name"
+  if [[ -f "$dir/DONE" ]]; then
+    echo "== train_$name: done earlier ($dir/DONE), not retrained"
+    return
+  fi
+  rm -rf "$dir"
+  stage "train_$name" "${EMS[@]}" train "${COMMON[@]}" "$@" hydra.run.dir="$dir" \
+    trainer.enable_progress_bar=false ${EXTRA[@]+"${EXTRA[@]}"}
+  best=$(ls "$dir"/checkpoints/best-*.ckpt | tail -n 1)
+  cp "$best" "$dir/checkpoints/best.ckpt"
+  touch "$dir/DONE"
+}
+
+stage dataset "${EMS[@]}" synth "${COMMON[0]}"
+train rootfinder "${RF[@]}"
+train oripredictor "${ORI[@]}"
+ORI_CKPT="$OUT/train/oripredictor/checkpoints/best.ckpt"
+FE_RECIPE=(trainer.max_epochs=$FE_EPOCHS ${FE_LIMITS[@]+"${FE_LIMITS[@]}"} module.params.labels=pseudo
+           module.params.pseudo_oripredictor="$ORI_CKPT" module.params.init_from="$ORI_CKPT")
+train fiberender module=fiberender$FE_SUFFIX "${FE_RECIPE[@]}"
+train fiberender_nope module=fiberender_nope$FE_SUFFIX "${FE_RECIPE[@]}"
+train fiberender_norecurrent module=fiberender_norecurrent$FE_SUFFIX "${FE_RECIPE[@]}"
+
+CKPT=(ckpt.rootfinder="$OUT/train/rootfinder/checkpoints/best.ckpt"
+      ckpt.oripredictor="$ORI_CKPT"
+      ckpt.fiberender="$OUT/train/fiberender/checkpoints/best.ckpt"
+      ckpt.fiberender_nope="$OUT/train/fiberender_nope/checkpoints/best.ckpt"
+      ckpt.fiberender_norecurrent="$OUT/train/fiberender_norecurrent/checkpoints/best.ckpt")
+for table in roots length comparison ablation; do
+  stage "table_$table" "${EMS[@]}" evaluate -m experiment=table_$table "${CKPT[@]}" \
+    "${COMMON[0]}" paths.log_dir="$OUT" tables_name="$PRESET" ${EVAL[@]+"${EVAL[@]}"} ${EXTRA[@]+"${EXTRA[@]}"}
+done
+
+# provenance: the exact command, the commit, the machine and the wall time of every stage
+HEADER="$OUT/header.md"
+{
+  echo "# Reproduction results: preset \`$PRESET\`"
+  echo
+  echo "Made by \`tools/reproduce.sh $PRESET $OUT${EXTRA[*]:+ ${EXTRA[*]}}\` at commit" \
+       "\`$(git rev-parse HEAD 2>/dev/null || echo unknown)\`$(git diff --quiet HEAD 2>/dev/null || echo ' (with uncommitted changes)')" \
+       "on $(date -u +%Y-%m-%d)."
+  echo "Machine: $(nproc --all) CPU cores ($(grep -m1 'model name' /proc/cpuinfo 2>/dev/null | cut -d: -f2 | xargs || uname -m))," \
+       "torch $("$PYTHON" -c 'import torch; print(torch.__version__)')," \
+       "GPU: $("$PYTHON" -c 'import torch; print(torch.cuda.get_device_name(0) if torch.cuda.is_available() else "none")')."
+  echo
+  echo "| stage | wall time |"
+  echo "|---|---|"
+  total=0
+  while IFS=$'\t' read -r name secs; do
+    total=$(( total + secs ))
+    printf '| %s | %dm %02ds |\n' "$name" $(( secs / 60 )) $(( secs % 60 ))
+  done < "$TIMINGS"
+  printf '| **total** | **%dm %02ds** |\n' $(( total / 60 )) $(( total % 60 ))
+  echo
+  echo "Checkpoints (SHA-256):"
+  echo
+  for name in rootfinder oripredictor fiberender fiberender_nope fiberender_norecurrent; do
+    f="$OUT/train/$name/checkpoints/best.ckpt"
+    echo "- $name: \`$(sha256sum "$f" | cut -c1-16)…\` ($(basename "$(ls "$OUT/train/$name"/checkpoints/best-*.ckpt | tail -n 1)"))"
+  done
+  echo
+} > "$HEADER"
+"${EMS[@]}" tables dir="$OUT/tables/$PRESET" header="$HEADER" out="$RESULTS"
