@@ -14,6 +14,7 @@ defaults:
   - _self_
   - row: null           # one row of a paper table (conf/row/<row>.yaml: stage + pipeline)
   - experiment: null    # a paper table as a multirun (conf/experiment/table_*.yaml)
+  - launcher: null      # joblib (local parallel) | slurm (submitit); default: Hydra's sequential launcher
 
 task_name: evaluate
 stage: roots            # roots | orientation | length | full (the whole pipeline)

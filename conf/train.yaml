@@ -10,6 +10,7 @@ defaults:
   - logger: tensorboard
   - callbacks: default
   - experiment: null
+  - launcher: null   # joblib (local parallel sweeps) | slurm (submitit); default: sequential
   - debug: null
 
 task_name: train

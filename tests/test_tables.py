@@ -1,0 +1,168 @@
+"""Paper-table sweeps: row/experiment configs, resumable and deterministic evaluate runs, the tables task."""
+
+import json
+import signal
+import subprocess
+import sys
+import time
+
+import pytest
+import torch
+from hydra import compose, initialize_config_dir
+from omegaconf import OmegaConf
+
+from conftest import run_cli
+from ems_lightning.config_paths import config_dir
+from ems_lightning.tasks.tables import check_ordering
+
+TABLES = {"table_roots": "roots", "table_length": "length", "table_comparison": "comparison",
+          "table_ablation": "ablation"}
+TIMING_KEYS = {"seconds_per_view"}
+
+
+def _metrics(path):
+    data = json.loads(path.read_text())
+    return {k: v for k, v in data.items() if k not in TIMING_KEYS}
+
+
+def test_every_table_row_composes_and_names_its_pipeline():
+    root = config_dir()
+    tables_cfg = OmegaConf.load(root / "tables.yaml")
+    with initialize_config_dir(str(root), version_base="1.3"):
+        for experiment, table in TABLES.items():
+            exp = compose("evaluate", overrides=[f"experiment={experiment}"], return_hydra_config=True)
+            rows = exp.hydra.sweeper.params.row.split(",")
+            assert exp.hydra.sweep.dir.endswith(f"/{table}") and exp.hydra.mode.name == "MULTIRUN"
+            for row in rows:
+                cfg = compose("evaluate", overrides=[f"experiment={experiment}", f"row={row}"])
+                assert cfg.table == table and f"{table}_{cfg.table_row}" == row
+                assert cfg.table_row in tables_cfg.tables[table].rows  # the tables task knows its label/paper
+            labelled = {r for o in tables_cfg.tables[table].orderings for r in o.rows}
+            assert labelled <= {r.split("_", 1)[1] for r in rows}
+        svr = compose("evaluate", overrides=["row=comparison_scalp_svr"])
+        assert (svr.pipeline.roots.name, svr.pipeline.orienter.name, svr.pipeline.ender.name) == (
+            "dense_uniform", "learned", "mesh_cut")
+        assert svr.pipeline.ender.params.remove_outside_roots is True
+        rule = compose("evaluate", overrides=["row=comparison_rule_based"])
+        assert (rule.pipeline.roots.name, rule.pipeline.orienter.name, rule.pipeline.ender.name) == (
+            "random", "image_lift", "mask_exit")
+        nope = compose("evaluate", overrides=["row=length_nope", "ckpt.fiberender_nope=/x.ckpt"])
+        assert nope.pipeline.ender.params.checkpoint == "/x.ckpt"
+        assert nope.pipeline.ender.params.module_type == "fiberender_nope"
+        for launcher in ("joblib", "slurm"):
+            cfg = compose("evaluate", overrides=[f"launcher={launcher}"], return_hydra_config=True)
+            assert "launcher" in cfg.hydra.launcher._target_.lower()
+
+
+def test_check_ordering_hand_cases():
+    assert check_ordering({"a": 0.9, "b": 0.5, "c": 0.4}, ["a", "b", "c"], "higher") is True
+    assert check_ordering({"a": 0.9, "b": 0.95, "c": 0.4}, ["a", "b", "c"], "higher") is False
+    assert check_ordering({"a": 1.0, "b": 2.0}, ["a", "b"], "lower") is True
+    assert check_ordering({"a": 1.0, "b": 1.0}, ["a", "b"], "lower") is False  # ties do not keep an order
+    assert check_ordering({"a": 1.0}, ["a", "b"], "lower") is None
+    assert check_ordering({"a": 1.0, "b": float("nan")}, ["a", "b"], "lower") is None
+
+
+def _fake_row(folder, table, row, **metrics):
+    run = folder / table / row
+    run.mkdir(parents=True)
+    data = {"stage": "full", "table": table, "table_row": row, "num_views": 36, **metrics}
+    (run / "metrics.json").write_text(json.dumps(data))
+
+
+def test_tables_task_prints_paper_numbers_and_checks_orderings(tmp_path, isolated_env):
+    runs = tmp_path / "runs"
+    _fake_row(runs, "ablation", "baseline", iou=0.40, fdo=0.21)
+    _fake_row(runs, "ablation", "rootfinder", iou=0.45, fdo=0.20)
+    _fake_row(runs, "ablation", "fiberender", iou=0.47, fdo=0.22)  # breaks the paper's IoU order
+    _fake_row(runs, "ablation", "full", iou=0.50, fdo=0.19)
+    (runs / "unlabelled").mkdir()
+    (runs / "unlabelled/metrics.json").write_text(json.dumps({"stage": "roots", "nde@0.04": 1.0}))
+    out = tmp_path / "docs/results.md"
+    header = tmp_path / "header.md"
+    header.write_text("# Results\n\nMade by a test.\n")
+    res = run_cli(["tables", f"dir={runs}", f"out={out}", f"header={header}"], env=isolated_env, cwd=tmp_path)
+    assert res.returncode == 0, res.stderr
+    text = out.read_text()
+    assert text.startswith("# Results") and "Ablation study" in text
+    assert "| Baseline + RootFinder | 0.45 | 0.844 | 0.2 | 0.2655 |" in text
+    assert "- ✗ iou: Full (0.5) > Baseline + RootFinder (0.45) > Baseline + FiberEnder (0.47)" in text
+    assert "Views per row: 36." in text and not list(tmp_path.glob("outputs"))  # no run folder
+
+
+def test_tables_task_without_rows_is_a_one_line_error(tmp_path, isolated_env):
+    (tmp_path / "empty").mkdir()
+    res = run_cli(["tables", f"dir={tmp_path / 'empty'}"], env=isolated_env, cwd=tmp_path)
+    assert res.returncode == 2 and "no metrics.json of a table row" in res.stderr
+    assert len(res.stderr.strip().splitlines()) == 1
+
+
+def _evaluate_args(tiny_dataset, run_dir, *extra):
+    return ["evaluate", "stage=full", f"data.root={tiny_dataset}", "max_views=3", "render_views=3",
+            "pipeline/roots=random", "pipeline/orienter=oracle", "pipeline/ender=mean_length",
+            f"hydra.run.dir={run_dir}", *extra]
+
+
+def test_resume_skips_finished_runs_and_same_seed_gives_same_metrics(tiny_dataset, isolated_env, tmp_path):
+    env = {**isolated_env, "OMP_NUM_THREADS": "1"}
+    first = run_cli(_evaluate_args(tiny_dataset, tmp_path / "a"), env=env, cwd=tmp_path)
+    assert first.returncode == 0, first.stderr[-2000:]
+    stamp = (tmp_path / "a/metrics.json").stat().st_mtime_ns
+    again = run_cli(_evaluate_args(tiny_dataset, tmp_path / "a"), env=env, cwd=tmp_path)
+    assert again.returncode == 0 and "already complete" in again.stdout
+    assert (tmp_path / "a/metrics.json").stat().st_mtime_ns == stamp  # not rewritten
+    other = run_cli(_evaluate_args(tiny_dataset, tmp_path / "b"), env=env, cwd=tmp_path)
+    assert other.returncode == 0
+    assert _metrics(tmp_path / "a/metrics.json") == _metrics(tmp_path / "b/metrics.json")
+    changed = run_cli(_evaluate_args(tiny_dataset, tmp_path / "a", "seed=3"), env=env, cwd=tmp_path)
+    assert changed.returncode == 0 and "already complete" not in changed.stdout  # another config: recomputed
+    assert _metrics(tmp_path / "a/metrics.json")["iou"] != _metrics(tmp_path / "b/metrics.json")["iou"]
+
+
+def test_killed_run_restarted_gives_the_uninterrupted_metrics(tiny_dataset, isolated_env, tmp_path):
+    env = {**isolated_env, "OMP_NUM_THREADS": "1"}
+    whole = run_cli(_evaluate_args(tiny_dataset, tmp_path / "whole"), env=env, cwd=tmp_path)
+    assert whole.returncode == 0, whole.stderr[-2000:]
+    run = tmp_path / "killed"
+    proc = subprocess.Popen([sys.executable, "-m", "ems_lightning", *_evaluate_args(tiny_dataset, run)],
+                            env=env, cwd=tmp_path, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    deadline = time.time() + 240
+    while not list((run / "renders").glob("*.png")) and time.time() < deadline and proc.poll() is None:
+        time.sleep(0.05)
+    assert proc.poll() is None, "the run finished before it could be interrupted"
+    proc.send_signal(signal.SIGKILL)  # halfway: after its first view, before its metrics
+    proc.wait()
+    assert not (run / "metrics.json").exists() and not list(run.glob(".metrics.json*"))
+    restarted = run_cli(_evaluate_args(tiny_dataset, run), env=env, cwd=tmp_path)
+    assert restarted.returncode == 0, restarted.stderr[-2000:]
+    assert _metrics(run / "metrics.json") == _metrics(tmp_path / "whole/metrics.json")
+    assert len(list((run / "tensorboard").glob("events.out.tfevents*"))) == 1  # the killed run's log was cleared
+
+
+def test_checkpoint_of_another_module_stops_before_any_work(tiny_dataset, isolated_env, tmp_path):
+    fake = tmp_path / "rootfinder.ckpt"
+    torch.save({"state_dict": {}, "ems_module_type": "rootfinder"}, fake)
+    res = run_cli(["evaluate", "stage=orientation", f"data.root={tiny_dataset}", f"ckpt.oripredictor={fake}"],
+                  env=isolated_env, cwd=tmp_path)
+    assert res.returncode == 2
+    assert res.stderr.strip() == (
+        f"ems_lightning: error: pipeline/orienter=learned needs a oripredictor checkpoint; {fake} is a rootfinder "
+        "checkpoint"
+    )
+    assert not (tmp_path / "outputs").exists()
+    nope = run_cli(["evaluate", "row=length_nope", f"data.root={tiny_dataset}", f"ckpt.oripredictor={fake}",
+                    f"ckpt.fiberender_nope={fake}"], env=isolated_env, cwd=tmp_path)
+    assert nope.returncode == 2 and "needs a oripredictor checkpoint" in nope.stderr
+
+
+@pytest.mark.parametrize("launcher", ["joblib"])
+def test_multirun_with_the_parallel_launcher(tiny_dataset, isolated_env, tmp_path, launcher):
+    pytest.importorskip("hydra_plugins.hydra_joblib_launcher")
+    res = run_cli(["evaluate", "-m", "stage=roots", "pipeline/roots=random", f"data.root={tiny_dataset}",
+                   "max_views=1", "seed=0,1", f"launcher={launcher}", f"hydra.sweep.dir={tmp_path / 'sweep'}"],
+                  env={**isolated_env, "OMP_NUM_THREADS": "1"}, cwd=tmp_path)
+    assert res.returncode == 0, res.stderr[-2000:]
+    found = sorted((tmp_path / "sweep").glob("*/metrics.json"))
+    assert len(found) == 2
+    seeds = [json.loads(p.read_text())["dcd@0.04"] for p in found]
+    assert seeds[0] != seeds[1]
