@@ -50,7 +50,8 @@ def test_plugins_json_lists_registries(isolated_env):
     res = run_cli(["plugins", "format=json"], env=isolated_env)
     assert res.returncode == 0, res.stderr
     table = json.loads(res.stdout)
-    assert set(table) == {"roots", "orienters", "enders", "modules", "datasets", "orientation_filters"}
+    assert set(table) == {"roots", "orienters", "enders", "modules", "datasets", "orientation_filters",
+                                   "face_detectors", "brow_regions", "brow_maskers"}
     assert "gabor" in table["orientation_filters"] and "synth" in table["datasets"]
 
 

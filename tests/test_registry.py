@@ -41,4 +41,5 @@ def test_unknown_name_lists_known_and_closest():
 
 
 def test_named_registries_exist():
-    assert set(ALL_REGISTRIES) == {"roots", "orienters", "enders", "modules", "datasets", "orientation_filters"}
+    assert set(ALL_REGISTRIES) == {"roots", "orienters", "enders", "modules", "datasets", "orientation_filters",
+                                   "face_detectors", "brow_regions", "brow_maskers"}

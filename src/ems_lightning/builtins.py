@@ -5,6 +5,11 @@ from .data import (
     generate,  # noqa: F401  datasets: synth
 )
 from .modules import rootfinder  # noqa: F401  modules: rootfinder
+from .prepare import (
+    detect,  # noqa: F401, E402  face_detectors: haar
+    mask,  # noqa: F401, E402  brow_maskers: darkness
+    region,  # noqa: F401, E402  brow_regions: eye_similarity
+)
 from .strategies import (
     enders,  # noqa: F401, E402  enders: max_steps, lengths
     mean_direction,  # noqa: F401, E402  orienters: mean_direction

@@ -12,7 +12,13 @@ registry             what an entry is
 ``modules``          a ``LightningModule`` subclass built with ``cls(**module_params)``
 ``datasets``         a dataset generator / reader selected by ``data.name``
 ``orientation_filters`` ``cls(**params)``; ``obj(gray (B,1,H,W)) -> OrientationField``
+``face_detectors``   ``cls(**params)``; ``obj(image, source) -> FaceDetection`` (photo preparation)
+``brow_regions``     ``cls(**params)``; ``obj(image, detection, source) -> BrowRegion`` (canonical crop)
+``brow_maskers``     ``cls(**params)``; ``obj(crop (H,W), source, eyes=None) -> BrowMask`` (fiber mask)
 ==================== ====================================================================
+
+The three photo-preparation registries (:mod:`ems_lightning.prepare`) are collected in
+:data:`PREPARE_REGISTRIES`; :data:`ALL_REGISTRIES` holds all nine.
 
 Entries from third-party packages arrive through the ``ems_lightning.plugins``
 entry-point group (see :mod:`ems_lightning.plugins`) or the config list
@@ -142,6 +148,13 @@ MODULES = Registry("modules")
 DATASETS = Registry("datasets")
 ORIENTATION_FILTERS = Registry("orientation_filters")
 
+FACE_DETECTORS = Registry("face_detectors")
+BROW_REGIONS = Registry("brow_regions")
+BROW_MASKERS = Registry("brow_maskers")
+
+PREPARE_REGISTRIES: dict[str, Registry] = {r.name: r for r in (FACE_DETECTORS, BROW_REGIONS, BROW_MASKERS)}
+"""The photo-preparation stages (see :mod:`ems_lightning.prepare`)."""
 ALL_REGISTRIES: dict[str, Registry] = {
-    r.name: r for r in (ROOTS, ORIENTERS, ENDERS, MODULES, DATASETS, ORIENTATION_FILTERS)
+    **{r.name: r for r in (ROOTS, ORIENTERS, ENDERS, MODULES, DATASETS, ORIENTATION_FILTERS)},
+    **PREPARE_REGISTRIES,
 }

@@ -48,6 +48,30 @@ def _draw(fibers: PaddedFibers, camera: Camera) -> np.ndarray:
     return img
 
 
+def render_viewpoints(fibers: PaddedFibers, width: int = 480, height: int = 200) -> np.ndarray:
+    """RGB ``(3·height, width, 3)``: ``fibers`` from the three viewpoints (front, 35° to either side)."""
+    pts = fibers.points.detach().cpu().double().numpy()
+    valid = fibers.valid.cpu().numpy()
+    target = pts[valid].mean(0) if valid.any() else np.zeros(3)
+    return np.concatenate([_draw(fibers, cam) for cam in _cameras(target, width, height)], 0)
+
+
+def overlay_fibers(fibers: PaddedFibers, camera: Camera, image: np.ndarray) -> np.ndarray:
+    """RGB ``(H, W, 3)``: ``fibers`` projected with ``camera`` over ``image`` (grey ``(H, W)`` in [0, 1])."""
+    base = np.clip(np.rint(np.asarray(image, dtype=np.float64) * 255.0), 0, 255).astype(np.uint8)
+    canvas = cv2.cvtColor(base, cv2.COLOR_GRAY2RGB) if base.ndim == 2 else base.copy()
+    pts = fibers.points.detach().cpu().double().numpy()
+    counts = fibers.counts.cpu().numpy()
+    if not len(counts):
+        return canvas
+    uv, depth = project(pts.reshape(-1, 3), camera.P)
+    uv = uv.reshape(pts.shape[0], pts.shape[1], 2)
+    ok = np.isfinite(uv).all(-1) & (depth.reshape(pts.shape[:2]) > 0)
+    lines = [np.round(uv[i, :c] * 4).astype(np.int32) for i, c in enumerate(counts) if c >= 2 and ok[i, :c].all()]
+    cv2.polylines(canvas, lines, False, (255, 80, 0), 1, cv2.LINE_AA, shift=2)
+    return canvas
+
+
 def render_comparison(
     pred: PaddedFibers, gt: PaddedFibers, out: str | Path, width: int = 480, height: int = 200
 ) -> np.ndarray:

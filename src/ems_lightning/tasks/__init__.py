@@ -61,9 +61,10 @@ TASKS: dict[str, TaskSpec] = {
         ),
         TaskSpec(
             "reconstruct",
-            "reconstruct a 3D eyebrow from a portrait (input=photo.jpg out=DIR)",
-            None,
-            pending="it arrives with the real-portrait issue (it needs the trained pipeline)",
+            "reconstruct a 3D eyebrow from a portrait or a folder of them (input=photo.jpg out=DIR)",
+            "ems_lightning.tasks.reconstruct:run_reconstruct",
+            "reconstruct",
+            "ems_lightning.tasks.reconstruct:validate_reconstruct",
         ),
     )
 }

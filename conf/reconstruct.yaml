@@ -1,0 +1,30 @@
+# Reconstruct a 3D eyebrow from a portrait (or every image of a folder). Example:
+#   python -m ems_lightning reconstruct input=photo.jpg out=DIR
+# Writes DIR/eyebrow.{hair,ply,obj,npz,usd}, DIR/preview.png, DIR/info.json and DIR/prepared/
+# (crop, mask, orientation map, region). A folder input writes DIR/<image name>/ per image.
+defaults:
+  - paths: default
+  - hydra: quiet
+  - prepare: default
+  - pipeline/roots: density_count
+  - pipeline/orienter: learned
+  - pipeline/ender: rnn
+  - _self_
+
+task_name: reconstruct
+input: ???            # an image file or a folder of images
+out: ???              # the output folder (must not exist unless overwrite=true)
+overwrite: false
+formats: auto         # auto (every available) | a list of hair, ply, obj, npz, usd
+seed: 0
+fiber_thickness: 0.0015   # world units (face width 2) in .hair/.usd
+# null-free by default: the bundled weights (weights/manifest.json); give a path to use your own.
+ckpt:
+  rootfinder: ${ems_weights:rootfinder}
+  oripredictor: ${ems_weights:oripredictor}
+  fiberender: ${ems_weights:fiberender}
+synthesis:
+  step_length: 0.014
+  theta_deg: 30.0
+  max_steps: 64
+plugins: []

@@ -1,0 +1,114 @@
+"""Fiber exporters: HAIR, PLY, OBJ, NPZ and (with the optional ``usd`` extra) USD.
+
+Every file holds the valid points of each fiber, root first, in the project's world frame as they
+are: right-handed, +y up, +z out of the face, face width 2 (no axis or unit conversion). Each
+writer writes atomically (a complete file or none). :func:`export_fibers` writes one fiber set in
+several formats, as ``<out_dir>/<stem><suffix>``.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable
+from pathlib import Path
+
+import numpy as np
+
+from ..errors import ConfigError
+from ..geometry.fibers import PaddedFibers
+from ._common import DEFAULT_THICKNESS, fiber_arrays
+from .hair import read_hair, write_hair
+from .npz import RESERVED_KEYS, read_npz, write_npz
+from .polylines import write_obj, write_ply
+from .usd import INSTALL_HINT, usd_available, write_usd
+
+FORMATS = ("hair", "ply", "obj", "npz", "usd")
+"""Every format name, in writing order."""
+
+SUFFIXES = {"hair": ".hair", "ply": ".ply", "obj": ".obj", "npz": ".npz", "usd": ".usd"}
+
+__all__ = [
+    "DEFAULT_THICKNESS",
+    "FORMATS",
+    "SUFFIXES",
+    "available_formats",
+    "export_fibers",
+    "read_hair",
+    "read_npz",
+    "usd_available",
+    "write_hair",
+    "write_npz",
+    "write_obj",
+    "write_ply",
+    "write_usd",
+]
+
+
+def available_formats() -> tuple[str, ...]:
+    """The formats this environment can write: all of :data:`FORMATS`, less ``usd`` without ``pxr``."""
+    return tuple(f for f in FORMATS if f != "usd" or usd_available())
+
+
+def _resolve_formats(formats: str | Iterable[str]) -> tuple[str, ...]:
+    if isinstance(formats, str):
+        if formats == "auto":
+            return available_formats()
+        formats = [part.strip() for part in formats.split(",")]
+    chosen = [str(f).strip().lower() for f in formats]
+    for name in chosen:
+        if name not in FORMATS:
+            raise ConfigError(f"unknown export format {name!r}; valid formats: {', '.join(FORMATS)} (or 'auto')")
+    if not chosen:
+        raise ConfigError(f"no export format given; valid formats: {', '.join(FORMATS)} (or 'auto')")
+    if "usd" in chosen and not usd_available():
+        raise ConfigError(f"export format 'usd' needs pxr; {INSTALL_HINT}")
+    return tuple(dict.fromkeys(chosen))
+
+
+def _per_fiber_meta(fibers, n: int) -> dict:
+    out = {}
+    for key, value in (getattr(fibers, "meta", None) or {}).items():
+        arr = np.asarray(value.detach().cpu().numpy() if hasattr(value, "detach") else value)
+        if isinstance(key, str) and key.isidentifier() and key not in RESERVED_KEYS and arr.ndim >= 1 \
+                and arr.shape[0] == n and arr.dtype.kind in "biuf":
+            out[key] = arr
+    return out
+
+
+def export_fibers(
+    fibers: PaddedFibers,
+    out_dir: str | Path,
+    stem: str = "eyebrow",
+    formats: str | Iterable[str] = "auto",
+    thickness: float = DEFAULT_THICKNESS,
+) -> dict[str, Path]:
+    """Write ``fibers`` to ``<out_dir>/<stem>.<suffix>`` in each of ``formats``; return ``{format: path}``.
+
+    Args:
+        fibers: the fibers (a :class:`PaddedFibers`, or anything with ``points`` and ``counts``).
+        out_dir: folder to write into (created if missing).
+        stem: file name without suffix.
+        formats: ``"auto"`` (every available format: usd only when ``pxr`` is installed), one name,
+            a comma-separated string or a sequence of names from :data:`FORMATS`.
+        thickness: fiber diameter in world units for HAIR (header default) and USD (curve width).
+
+    The npz also stores each per-fiber entry of ``fibers.meta`` (a numeric or bool ``(n, ...)``
+    array or tensor, e.g. the synthesis' ``stopped_nonfinite`` flags) under its own key.
+
+    Raises:
+        ConfigError: an unknown format (the message lists the valid ones), usd asked for without
+            ``pxr``, a bad stem, or invalid fibers; checked before any file is written.
+    """
+    chosen = _resolve_formats(formats)
+    if not stem or Path(stem).name != stem:
+        raise ConfigError(f"export stem must be a plain file name, got {stem!r}")
+    out_dir = Path(out_dir)
+    points, counts = fiber_arrays(out_dir / stem, fibers)
+    writers = {
+        "hair": lambda p: write_hair(p, points, counts, thickness=thickness),
+        "ply": lambda p: write_ply(p, points, counts),
+        "obj": lambda p: write_obj(p, points, counts),
+        "npz": lambda p: write_npz(p, points, counts, **_per_fiber_meta(fibers, len(counts))),
+        "usd": lambda p: write_usd(p, points, counts, width=thickness),
+    }
+    out_dir.mkdir(parents=True, exist_ok=True)
+    return {name: writers[name](out_dir / f"{stem}{SUFFIXES[name]}") for name in chosen}

@@ -1,0 +1,136 @@
+"""Reading portraits and converting them to the grey level the model sees.
+
+Every image of the preparation path is a float32 array with values in [0, 1]:
+
+* grey ``(H, W)``, or
+* RGB ``(H, W, 3)`` in **RGB** channel order (not OpenCV's BGR).
+
+Pixel (u, v): u = column to the right, v = row *down*; pixel centres on integers (see
+:mod:`ems_lightning.geometry`).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from ..errors import DataError
+
+MIN_IMAGE_SIDE = 64
+"""Smallest accepted width and height in pixels: below this a face is at most a few dozen
+pixels wide and the Haar cascades (24x24 px face windows, 20x20 px eye windows inside the
+face) cannot find the eyes."""
+
+_GREY_WEIGHTS = np.array([0.299, 0.587, 0.114], dtype=np.float32)  # ITU-R BT.601 (cv2.COLOR_RGB2GRAY)
+
+
+def _to_unit_float(image: np.ndarray, source: str) -> np.ndarray:
+    """Integer or float pixels → float32 in [0, 1] (uint8 /255, uint16 /65535, floats clipped)."""
+    if image.dtype == np.uint8:
+        return image.astype(np.float32) / np.float32(255.0)
+    if image.dtype == np.uint16:
+        return image.astype(np.float32) / np.float32(65535.0)
+    if image.dtype == np.bool_:
+        return image.astype(np.float32)
+    if np.issubdtype(image.dtype, np.integer):  # int8/int16/int32 (rare: some TIFFs)
+        info = np.iinfo(image.dtype)
+        return ((image.astype(np.float64) - info.min) / (info.max - info.min)).astype(np.float32)
+    if np.issubdtype(image.dtype, np.floating):
+        image = image.astype(np.float32)
+        if not np.all(np.isfinite(image)):
+            raise DataError(f"{source}: image contains NaN or infinite values")
+        return np.clip(image, 0.0, 1.0)
+    raise DataError(f"{source}: unsupported pixel type {image.dtype}")
+
+
+def as_float_image(image: np.ndarray, source: str = "image") -> np.ndarray:
+    """Normalise an in-memory image to the preparation convention.
+
+    Args:
+        image: ``(H, W)``, ``(H, W, 1)``, ``(H, W, 3)`` RGB or ``(H, W, 4)`` RGBA; uint8, uint16,
+            bool or float (floats are taken to be in [0, 1] and clipped).
+        source: name used in error messages.
+
+    Returns:
+        float32 grey ``(H, W)`` or RGB ``(H, W, 3)`` in [0, 1]; RGBA is composited over white.
+
+    Raises:
+        DataError: on another shape, an empty image or non-finite values.
+    """
+    image = np.asarray(image)
+    if image.ndim == 3 and image.shape[2] == 1:
+        image = image[..., 0]
+    if image.ndim not in (2, 3) or (image.ndim == 3 and image.shape[2] not in (3, 4)):
+        raise DataError(f"{source}: expected an (H, W), (H, W, 3) or (H, W, 4) image, got shape {image.shape}")
+    if image.size == 0:
+        raise DataError(f"{source}: empty image")
+    out = _to_unit_float(image, source)
+    if out.ndim == 3 and out.shape[2] == 4:
+        alpha = out[..., 3:4]
+        out = out[..., :3] * alpha + (1.0 - alpha)  # straight alpha over a white background
+    return np.ascontiguousarray(out, dtype=np.float32)
+
+
+def to_gray(image: np.ndarray) -> np.ndarray:
+    """Grey level ``(H, W)`` float32 in [0, 1] of a grey or RGB image (BT.601 weights, as OpenCV)."""
+    image = as_float_image(image)
+    if image.ndim == 2:
+        return image
+    return np.ascontiguousarray(image @ _GREY_WEIGHTS, dtype=np.float32)
+
+
+def to_gray_u8(image: np.ndarray) -> np.ndarray:
+    """``to_gray`` scaled to uint8 ``(H, W)`` (what the OpenCV cascades expect)."""
+    return np.clip(np.rint(to_gray(image) * 255.0), 0, 255).astype(np.uint8)
+
+
+def load_image(path: str | Path, min_side: int = MIN_IMAGE_SIDE) -> np.ndarray:
+    """Read a portrait from disk.
+
+    Decoded with ``cv2.imread``. Images without alpha are decoded with
+    ``IMREAD_ANYDEPTH | IMREAD_ANYCOLOR``, so 16-bit depth and single-channel files are kept
+    *and* a JPEG's EXIF orientation is applied (``IMREAD_UNCHANGED`` would ignore it); images
+    with an alpha channel keep the ``IMREAD_UNCHANGED`` decode and are composited over white.
+
+    Args:
+        path: image file (any format OpenCV decodes: PNG, JPEG, TIFF, BMP, WebP, ...).
+        min_side: smallest accepted width and height, pixels.
+
+    Returns:
+        float32 in [0, 1]: grey ``(H, W)`` for single-channel files, else RGB ``(H, W, 3)``
+        (RGB order). 8-bit values are divided by 255, 16-bit values by 65535.
+
+    Raises:
+        DataError: ``"<path>: file not found"``, ``"<path>: empty file (0 bytes), not an image"``,
+            ``"<path>: not an image (cannot decode)"``, ``"<path>: empty image"`` or
+            ``"<path>: image too small (WxH px, need at least NxN)"``.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise DataError(f"{path}: file not found")
+    if path.stat().st_size == 0:
+        raise DataError(f"{path}: empty file (0 bytes), not an image")
+    raw = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+    if raw is None:
+        raise DataError(f"{path}: not an image (cannot decode)")
+    if raw.size == 0:
+        raise DataError(f"{path}: empty image")
+    has_alpha = raw.ndim == 3 and raw.shape[2] == 4
+    if not has_alpha:
+        oriented = cv2.imread(str(path), cv2.IMREAD_ANYDEPTH | cv2.IMREAD_ANYCOLOR)
+        if oriented is not None and oriented.size:
+            raw = oriented
+    h, w = raw.shape[:2]
+    if min(h, w) < min_side:
+        raise DataError(f"{path}: image too small ({w}x{h} px, need at least {min_side}x{min_side})")
+    if raw.ndim == 3 and raw.shape[2] == 1:
+        raw = raw[..., 0]
+    if raw.ndim == 3:
+        code = cv2.COLOR_BGRA2RGBA if raw.shape[2] == 4 else cv2.COLOR_BGR2RGB
+        raw = cv2.cvtColor(raw, code)
+    return as_float_image(raw, source=str(path))
+
+
+__all__ = ["MIN_IMAGE_SIDE", "as_float_image", "load_image", "to_gray", "to_gray_u8"]

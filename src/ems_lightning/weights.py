@@ -1,0 +1,128 @@
+"""The default weights: slim, weights-only checkpoints of the three EMS networks.
+
+``weights/`` (the repository's top-level folder; ``ems_lightning/weights`` in a wheel;
+``EMS_LIGHTNING_WEIGHTS_DIR`` overrides both) holds ``rootfinder.ckpt``, ``oripredictor.ckpt`` and
+``fiberender.ckpt`` plus ``manifest.json`` with each file's SHA-256, size, source checkpoint, and the
+command and commit that trained them. The files are Lightning-style dicts of tensors and plain
+containers only (``state_dict``, ``hyper_parameters``, the module type key), so
+:func:`~ems_lightning.modules.checkpoints.load_module_checkpoint` reads them with
+``torch.load(weights_only=True)``; no optimizer state, no pickled objects.
+
+``reconstruct`` uses them for every ``ckpt.*`` left null (``${ems_weights:<name>}`` in its config).
+:func:`slim_checkpoint` writes them from training checkpoints (``tools/export_weights.py``).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+from pathlib import Path
+
+import torch
+
+from .errors import DataError
+from .modules.checkpoints import MODULE_TYPE_KEY
+from .utils.atomic import atomic_path, write_json_atomic
+
+WEIGHT_NAMES = ("rootfinder", "oripredictor", "fiberender")
+"""The bundled networks, by ``ckpt.*`` key."""
+
+# hyper-parameters that name training-time files (not needed, and not present, where the weights go)
+_TRAINING_ONLY = {"init_from": None, "pseudo_oripredictor": None}
+
+_PACKAGE_DIR = Path(__file__).resolve().parent
+
+
+def weights_dir() -> Path:
+    """The folder of the default weights (may not exist in a checkout without them)."""
+    env = os.environ.get("EMS_LIGHTNING_WEIGHTS_DIR")
+    if env:
+        return Path(env)
+    for cand in (_PACKAGE_DIR / "weights", _PACKAGE_DIR.parent.parent / "weights"):
+        if (cand / "manifest.json").is_file():
+            return cand
+    return _PACKAGE_DIR.parent.parent / "weights"
+
+
+def sha256_file(path: str | Path) -> str:
+    digest = hashlib.sha256()
+    with open(path, "rb") as fh:
+        for block in iter(lambda: fh.read(1 << 20), b""):
+            digest.update(block)
+    return digest.hexdigest()
+
+
+def load_manifest(folder: str | Path | None = None) -> dict:
+    folder = Path(folder) if folder is not None else weights_dir()
+    path = folder / "manifest.json"
+    if not path.is_file():
+        raise DataError(f"{path}: no default weights here (give ckpt.rootfinder/oripredictor/fiberender)")
+    try:
+        return json.loads(path.read_text())
+    except ValueError as err:
+        raise DataError(f"{path}: unreadable manifest ({err})") from None
+
+
+def default_weight(name: str, verify: bool = True) -> str:
+    """Path of the bundled weights of ``name`` (one of :data:`WEIGHT_NAMES`), checked against the manifest.
+
+    Raises:
+        DataError: no bundled weights, an unknown name, or a file whose SHA-256 differs from the manifest.
+    """
+    folder = weights_dir()
+    manifest = load_manifest(folder)
+    entry = manifest.get("files", {}).get(name)
+    if entry is None:
+        raise DataError(f"{folder / 'manifest.json'}: no default weights for '{name}'")
+    path = folder / entry["file"]
+    if not path.is_file():
+        raise DataError(f"{path}: default weights missing (listed in {folder / 'manifest.json'})")
+    if verify and sha256_file(path) != entry["sha256"]:
+        raise DataError(f"{path}: SHA-256 differs from {folder / 'manifest.json'} (corrupt or replaced weights)")
+    return str(path)
+
+
+def slim_checkpoint(source: str | Path, dest: str | Path) -> dict:
+    """Write the weights-only part of a training checkpoint ``source`` to ``dest`` (atomically).
+
+    Keeps ``state_dict``, ``hyper_parameters`` (training-time file paths set to None, ``labels`` to ``gt``:
+    they only matter while fitting) and the module type key; drops optimizer and loop state.
+    Returns the manifest entry ``{file, sha256, bytes, module_type, source, epoch}``.
+    """
+    source = Path(source)
+    try:
+        ckpt = torch.load(source, map_location="cpu", weights_only=True)
+    except Exception as err:  # pickle errors, truncated files, refused globals
+        raise DataError(f"{source}: cannot load checkpoint safely ({str(err).splitlines()[0]})") from None
+    if not isinstance(ckpt, dict) or "state_dict" not in ckpt or MODULE_TYPE_KEY not in ckpt:
+        raise DataError(f"{source}: not a checkpoint of this project")
+    hparams = dict(ckpt.get("hyper_parameters") or {})
+    for key, value in _TRAINING_ONLY.items():
+        if key in hparams:
+            hparams[key] = value
+    if hparams.get("labels") == "pseudo":
+        hparams["labels"] = "gt"
+    slim = {
+        "state_dict": {k: v.detach().clone().contiguous() for k, v in ckpt["state_dict"].items()},
+        "hyper_parameters": hparams,
+        MODULE_TYPE_KEY: ckpt[MODULE_TYPE_KEY],
+        "epoch": ckpt.get("epoch"),
+    }
+    dest = Path(dest)
+    with atomic_path(dest) as tmp:
+        torch.save(slim, tmp)
+    return {
+        "file": dest.name,
+        "sha256": sha256_file(dest),
+        "bytes": dest.stat().st_size,
+        "module_type": ckpt[MODULE_TYPE_KEY],
+        "source": str(source),
+        "epoch": ckpt.get("epoch"),
+    }
+
+
+def write_manifest(folder: str | Path, files: dict, provenance: dict) -> Path:
+    path = Path(folder) / "manifest.json"
+    write_json_atomic(path, {"files": files, **provenance})
+    return path

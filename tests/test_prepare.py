@@ -1,0 +1,273 @@
+"""Photo preparation (ems_lightning.prepare): detection, region rule, mask, orientation, image loading."""
+
+from __future__ import annotations
+
+import math
+
+import cv2
+import numpy as np
+import pytest
+import skimage.data
+import torch
+
+from ems_lightning.data.dataset import EyebrowViews
+from ems_lightning.errors import ConfigError, DataError, RegistryError
+from ems_lightning.geometry.camera import project
+from ems_lightning.prepare import (
+    Preparation,
+    load_image,
+    load_prepare_config,
+    template_eye_points,
+)
+from ems_lightning.prepare.detect import HaarFaceDetector
+from ems_lightning.prepare.mask import DarknessBrowMasker
+from ems_lightning.prepare.region import EyeSimilarityRegion, apply_affine, canonical_frontal_camera
+from ems_lightning.registry import BROW_MASKERS, BROW_REGIONS, FACE_DETECTORS, PREPARE_REGISTRIES
+
+# Mean mask IoU against the rendered masks measured on the conftest tiny dataset (seed 7): 0.76
+# (per view 0.67-0.84); on the default dataset 0.82 (train) / 0.82 (test), tools/measure_prep_mask.py.
+TINY_MEAN_IOU = 0.70
+TINY_MIN_IOU = 0.55
+
+
+@pytest.fixture(scope="module")
+def astronaut() -> np.ndarray:
+    return skimage.data.astronaut()  # (512, 512, 3) uint8 RGB
+
+
+@pytest.fixture(scope="module")
+def prep() -> Preparation:
+    return Preparation.from_config(load_prepare_config("default"))
+
+
+@pytest.fixture(scope="module")
+def prepared(prep, astronaut):
+    return prep.prepare(astronaut, "astronaut")
+
+
+def test_registries_hold_the_stages():
+    assert "haar" in FACE_DETECTORS and "eye_similarity" in BROW_REGIONS and "darkness" in BROW_MASKERS
+    assert set(PREPARE_REGISTRIES) == {"face_detectors", "brow_regions", "brow_maskers"}
+
+
+def test_astronaut_face_and_eyes_are_found_in_plausible_places(prepared):
+    det = prepared.detection
+    x, y, w, h = det.face
+    assert det.eyes_from == "cascade" and det.num_faces == 1
+    assert 60 < w < 160 and 0.8 < w / h < 1.25  # the face is ~95 px wide in the 512 px photo
+    assert det.left_eye[0] < det.right_eye[0]
+    for u, v in det.eyes:
+        assert x < u < x + w and y < v < y + h / 2  # inside the box, upper half
+    assert det.left_eye[0] < x + w / 2 < det.right_eye[0]
+    assert 0.3 * w < det.interocular < 0.65 * w
+    d = det.right_eye - det.left_eye
+    assert abs(math.degrees(math.atan2(d[1], d[0]))) < 10
+
+
+def test_crop_has_the_configured_size_and_camera(prepared):
+    assert prepared.crop.shape == (160, 384) and prepared.crop.dtype == np.float32
+    assert 0.0 <= prepared.crop.min() and prepared.crop.max() <= 1.0
+    assert (prepared.camera.width, prepared.camera.height) == (384, 160)
+    small = EyeSimilarityRegion(crop_width=192, crop_height=80)(prepared.photo, prepared.detection)
+    assert small.crop.shape == (80, 192) and (small.camera.width, small.camera.height) == (192, 80)
+
+
+@pytest.mark.parametrize("size", [(384, 160), (192, 80), (500, 200)])
+def test_warp_is_consistent_with_the_camera_and_the_template_eyes(prepared, size):
+    det = prepared.detection
+    rule = EyeSimilarityRegion(crop_width=size[0], crop_height=size[1])
+    region = rule(prepared.photo, det)
+    sim, photo_to_crop, crop_to_photo = rule.affines(det.eyes)
+    _, _, canon_eyes = canonical_frontal_camera()
+    # the similarity maps the canonical eye pixels onto the detected eyes
+    np.testing.assert_allclose(apply_affine(sim, canon_eyes), det.eyes, atol=1e-6)
+    assert abs(sim[0, 0] - sim[1, 1]) < 1e-12 and abs(sim[0, 1] + sim[1, 0]) < 1e-12  # a similarity
+    # the template eyes projected with the returned camera land where the detected eyes warp to
+    uv, depth = project(template_eye_points(region.head), region.camera.P)
+    assert (depth > 0).all()
+    np.testing.assert_allclose(uv, apply_affine(region.photo_to_crop, det.eyes), atol=1e-6)
+    np.testing.assert_allclose(uv, region.eyes_crop, atol=1e-6)
+    # inverse pair and polygon = the crop rectangle in the photo
+    np.testing.assert_allclose(apply_affine(region.crop_to_photo, apply_affine(region.photo_to_crop, det.eyes)),
+                               det.eyes, atol=1e-9)
+    w, h = size
+    corners = np.array([[-0.5, -0.5], [w - 0.5, -0.5], [w - 0.5, h - 0.5], [-0.5, h - 0.5]])
+    np.testing.assert_allclose(apply_affine(region.crop_to_photo, corners), region.polygon, atol=1e-6)
+    np.testing.assert_allclose(region.photo_to_crop, photo_to_crop)
+    np.testing.assert_allclose(region.crop_to_photo, crop_to_photo)
+
+
+def test_crop_samples_the_photo_where_the_affine_says(prepared):
+    """A bright dot drawn in the photo appears at photo_to_crop(dot) in the crop."""
+    region = prepared.region
+    photo = np.full((512, 512), 0.5, np.float32)
+    dot = region.polygon.mean(0)  # the region centre, photo pixels
+    cv2.circle(photo, (int(round(dot[0])), int(round(dot[1]))), 3, 1.0, -1)
+    rule = EyeSimilarityRegion(antialias=False)
+    crop = rule(photo, prepared.detection).crop
+    target = apply_affine(region.photo_to_crop, np.round(dot))
+    v, u = np.unravel_index(np.argmax(cv2.GaussianBlur(crop, (0, 0), 3.0)), crop.shape)
+    assert np.hypot(u - target[0], v - target[1]) < 1.5
+
+
+def test_rotated_photo_gives_a_level_crop(astronaut, prep):
+    h, w = astronaut.shape[:2]
+    rot = cv2.getRotationMatrix2D((w / 2, h / 2), 12.0, 1.0)  # counter-clockwise on screen
+    turned = cv2.warpAffine(astronaut, rot, (w, h), borderMode=cv2.BORDER_REFLECT)
+    det = prep.detector(turned, "turned")
+    d = det.right_eye - det.left_eye
+    angle = math.degrees(math.atan2(d[1], d[0]))
+    base = prep.detector(astronaut, "astronaut")
+    d0 = base.right_eye - base.left_eye
+    assert abs((angle - math.degrees(math.atan2(d0[1], d0[0]))) - (-12.0)) < 4.0
+
+
+def test_astronaut_mask_is_two_brows_above_the_eyes(prepared):
+    mask = prepared.mask
+    assert mask.shape == (160, 384) and mask.dtype == bool
+    assert 0.005 < mask.mean() < 0.08
+    v, u = np.nonzero(mask)
+    eye_v = prepared.region.eyes_crop[:, 1].min()
+    assert v.max() < eye_v and v.min() >= 0.2 * 160  # upper band, above the eyes
+    n, lab, stats, _ = cv2.connectedComponentsWithStats(mask.astype(np.uint8))
+    big = stats[1:, cv2.CC_STAT_AREA] >= 200
+    centres = stats[1:, cv2.CC_STAT_LEFT][big] + stats[1:, cv2.CC_STAT_WIDTH][big] / 2
+    assert (centres < 192).any() and (centres > 192).any()  # one brow on each side
+
+
+def test_orientation_map_is_the_masked_double_angle(prepared, prep):
+    o = prepared.orientation
+    assert isinstance(o, torch.Tensor) and o.shape == (3, 160, 384) and o.dtype == torch.float32
+    m = torch.from_numpy(prepared.mask.astype(np.float32))
+    assert torch.equal(o[0], m)
+    torch.testing.assert_close(o[1] ** 2 + o[2] ** 2, m, atol=1e-5, rtol=0)
+    assert prep.orientation.filter.refine_passes == 3
+    # astronaut's brows are nearly horizontal: mean double-angle vector points to θ ≈ 0
+    c, s = o[1][m > 0].mean(), o[2][m > 0].mean()
+    assert c > 0.4 and abs(0.5 * math.degrees(math.atan2(s, c))) < 20
+
+
+def test_save_writes_the_images(prepared, tmp_path):
+    written = prepared.save(tmp_path / "out")
+    for name in ("crop", "mask", "orientation", "region"):
+        img = cv2.imread(str(written[name]), cv2.IMREAD_UNCHANGED)
+        assert img is not None
+    assert cv2.imread(str(written["crop"]), 0).shape == (160, 384)
+    assert cv2.imread(str(written["region"])).shape == (512, 512, 3)
+    assert not list((tmp_path / "out").glob(".*"))  # no temporary files left behind
+    assert set(prepared.timings) >= {"detect", "region", "mask", "orientation", "total"}
+
+
+def test_mask_matches_the_rendered_masks_of_synthetic_photos(tiny_dataset):
+    masker = DarknessBrowMasker(**load_prepare_config()["mask"]["params"])
+    eyes = project(template_eye_points(), EyeSimilarityRegion().camera().P)[0]
+    ious = []
+    for split in ("train", "val", "test"):
+        for item in EyebrowViews(tiny_dataset, split, load_photo=True):
+            pred = masker(item["photo"][0].numpy(), item["model"], eyes=eyes).mask
+            truth = item["mask"][0].numpy() > 0.5
+            ious.append((pred & truth).sum() / (pred | truth).sum())
+    assert np.mean(ious) > TINY_MEAN_IOU and min(ious) > TINY_MIN_IOU, ious
+
+
+def test_blank_image_has_no_face(prep):
+    with pytest.raises(DataError, match="no face found in blank.png"):
+        prep.prepare(np.full((300, 400), 0.6, np.float32), "blank.png")
+
+
+def test_blanked_brows_raise_no_eyebrow(prep, astronaut, prepared):
+    """Inpaint the crop's brow band (above the eye ellipses) in the photo: face and eyes stay, fibers go."""
+    h, w = astronaut.shape[:2]
+    band = np.zeros((160, 384), np.uint8)
+    band[int(0.15 * 160): int(0.62 * 160), int(0.05 * 384): int(0.95 * 384)] = 1
+    in_photo = cv2.warpAffine(band, prepared.region.photo_to_crop, (w, h),
+                              flags=cv2.INTER_NEAREST | cv2.WARP_INVERSE_MAP)
+    painted = cv2.inpaint(np.ascontiguousarray(astronaut), in_photo, 5, cv2.INPAINT_TELEA)
+    det = prep.detector(painted, "painted")
+    assert np.abs(det.eyes - prepared.detection.eyes).max() < 6
+    with pytest.raises(DataError, match="no eyebrow fibers visible in the brow region of painted"):
+        prep.prepare(painted, "painted")
+
+
+def test_eye_fallback_and_no_eyes_error(astronaut):
+    no_eyes = HaarFaceDetector(eye_fallback=False)
+    no_eyes.eye_candidates = lambda grey, face: np.zeros((0, 4))
+    with pytest.raises(DataError, match="no eyes found in the face of astro"):
+        no_eyes(astronaut, "astro")
+    fallback = HaarFaceDetector()
+    fallback.eye_candidates = lambda grey, face: np.zeros((0, 4))
+    det = fallback(astronaut, "astro")
+    real = HaarFaceDetector()(astronaut, "astro")
+    assert det.eyes_from == "face_box"
+    assert np.abs(det.eyes - real.eyes).max() < 0.08 * det.face[2]
+
+
+def test_load_image_grey_and_16bit(tmp_path):
+    grey = (np.arange(80 * 100) % 256).astype(np.uint8).reshape(80, 100)
+    cv2.imwrite(str(tmp_path / "g.png"), grey)
+    out = load_image(tmp_path / "g.png")
+    assert out.shape == (80, 100) and out.dtype == np.float32
+    np.testing.assert_allclose(out, grey / 255.0, atol=1e-7)
+
+    deep = (np.arange(70 * 90 * 3) * 37 % 65536).astype(np.uint16).reshape(70, 90, 3)
+    cv2.imwrite(str(tmp_path / "d.png"), deep)  # BGR on disk
+    out = load_image(tmp_path / "d.png")
+    assert out.shape == (70, 90, 3) and out.dtype == np.float32
+    np.testing.assert_allclose(out, deep[..., ::-1] / 65535.0, atol=1e-7)  # RGB order, full 16-bit scale
+
+    rgba = np.zeros((64, 64, 4), np.uint8)
+    rgba[..., 2] = 255  # red in BGRA
+    rgba[:, :32, 3] = 255  # left half opaque, right half transparent
+    cv2.imwrite(str(tmp_path / "a.png"), rgba)
+    out = load_image(tmp_path / "a.png")
+    np.testing.assert_allclose(out[0, 0], [1, 0, 0])
+    np.testing.assert_allclose(out[0, 63], [1, 1, 1])  # composited over white
+
+
+def test_load_image_rejects_bad_files(tmp_path):
+    text = tmp_path / "notes.txt"
+    text.write_text("not an image\n")
+    empty = tmp_path / "empty.png"
+    empty.write_bytes(b"")
+    tiny = tmp_path / "tiny.png"
+    cv2.imwrite(str(tiny), np.zeros((1, 1), np.uint8))
+    for path, message in ((text, "not an image"), (empty, "empty file"), (tiny, r"too small \(1x1 px"),
+                          (tmp_path / "missing.png", "file not found")):
+        with pytest.raises(DataError, match=message) as err:
+            load_image(path)
+        assert str(path) in str(err.value) and "\n" not in str(err.value)
+
+
+def test_config_errors():
+    with pytest.raises(ConfigError, match="unknown stage"):
+        Preparation.from_config({"detectr": {"name": "haar"}})
+    with pytest.raises(RegistryError, match="unknown brow_maskers 'darknes'.*did you mean 'darkness'"):
+        Preparation.from_config({"mask": {"name": "darknes"}})
+    with pytest.raises(ConfigError, match="prepare.mask.params.threshold"):
+        Preparation.from_config({"mask": {"name": "darkness", "params": {"threshold": "median"}}})
+    with pytest.raises(ConfigError, match="prepare.detector.params"):
+        Preparation.from_config({"detector": {"name": "haar", "params": {"no_such_key": 1}}})
+
+
+def test_load_image_applies_exif_orientation(tmp_path):
+    from PIL import Image
+
+    img = np.zeros((100, 200, 3), np.uint8)
+    img[:, :100] = 255
+    pil = Image.fromarray(img)
+    exif = pil.getexif()
+    exif[0x0112] = 6  # "rotate 90° clockwise to display"
+    pil.save(tmp_path / "phone.jpg", exif=exif)
+    assert load_image(tmp_path / "phone.jpg").shape == (200, 100, 3)
+
+
+def test_prepare_config_composes_as_a_hydra_group():
+    from hydra import compose, initialize_config_dir
+
+    from ems_lightning.config_paths import config_dir
+
+    with initialize_config_dir(str(config_dir()), version_base="1.3"):
+        cfg = compose("train", overrides=["+prepare=default", "module=custom", "module.name=x"])
+    prep = Preparation.from_config(cfg.prepare)
+    assert prep.config["orientation"] == {"name": "gabor", "params": {"refine_passes": 3}}
+    assert (prep.region.crop_width, prep.region.crop_height) == (384, 160)

@@ -1,0 +1,196 @@
+"""``reconstruct``: a real portrait → fibers on disk, with the bundled default weights."""
+
+import json
+
+import cv2
+import numpy as np
+import pytest
+import skimage.data
+import torch
+import trimesh
+
+from conftest import run_cli
+from ems_lightning.export.hair import read_hair
+from ems_lightning.export.npz import read_npz
+from ems_lightning.geometry.camera import Camera, project
+from ems_lightning.prepare import Preparation
+from ems_lightning.weights import WEIGHT_NAMES, default_weight, load_manifest, sha256_file, weights_dir
+
+pytestmark = pytest.mark.skipif(not (weights_dir() / "manifest.json").is_file(), reason="no bundled weights")
+
+
+def _env(isolated_env):
+    return {**isolated_env, "OMP_NUM_THREADS": "1"}
+
+
+def _write(path, image_rgb_or_grey):
+    img = image_rgb_or_grey
+    if img.ndim == 3:
+        img = cv2.cvtColor(img, cv2.COLOR_RGB2BGR)
+    assert cv2.imwrite(str(path), img)
+    return path
+
+
+@pytest.fixture(scope="module")
+def astronaut_run(tmp_path_factory):
+    import os
+
+    from conftest import REPO
+
+    tmp = tmp_path_factory.mktemp("astronaut")
+    photo = _write(tmp / "astronaut.png", skimage.data.astronaut())
+    env = dict(os.environ, OMP_NUM_THREADS="1", EMS_LIGHTNING_CACHE=str(tmp / "cache"),
+               PYTHONPATH=str(REPO / "src"))
+    out = tmp / "out"
+    res = run_cli(["reconstruct", f"input={photo}", f"out={out}"], env=env, cwd=tmp)
+    return res, out
+
+
+def test_astronaut_reconstructs_fibers_inside_the_brow_region(astronaut_run):
+    res, out = astronaut_run
+    assert res.returncode == 0, res.stderr[-3000:]
+    info = json.loads((out / "info.json").read_text())
+    assert info["num_fibers"] >= 100 and info["pipeline"] == {
+        "roots": "density_count", "orienter": "learned", "ender": "rnn"}
+    assert all(str(weights_dir()) in p for p in info["checkpoints"].values())  # the bundled weights
+    points, counts, _ = read_npz(out / "eyebrow.npz")
+    assert len(counts) == info["num_fibers"]
+    valid = np.arange(points.shape[1])[None] < counts[:, None]
+    prepared = json.loads((out / "prepared/prepared.json").read_text())
+    camera = Camera.from_json(prepared["camera"])
+    uv, depth = project(points[valid].astype(np.float64), camera.P)
+    assert (depth > 0).all()
+    inside_crop = (uv[:, 0] >= -0.5) & (uv[:, 0] <= camera.width - 0.5) & (uv[:, 1] >= -0.5)
+    inside_crop &= uv[:, 1] <= camera.height - 0.5
+    assert inside_crop.all() and info["inside_region_fraction"] == 1.0
+    # the same points in photo pixels lie in the detected brow region (the crop's quadrilateral)
+    to_photo = np.asarray(prepared["crop_to_photo"])
+    in_photo = uv @ to_photo[:, :2].T + to_photo[:, 2]
+    polygon = np.asarray(prepared["polygon"], np.float32)
+    dist = np.array([cv2.pointPolygonTest(polygon, (float(x), float(y)), True) for x, y in in_photo[::25]])
+    assert (dist >= -0.5).all()
+
+
+def test_astronaut_exports_reload(astronaut_run):
+    res, out = astronaut_run
+    assert res.returncode == 0, res.stderr[-3000:]
+    points, counts, _ = read_npz(out / "eyebrow.npz")
+    total = int(counts.sum())
+    hair_points, hair_counts, _ = read_hair(out / "eyebrow.hair")
+    assert np.array_equal(hair_counts, counts)
+    valid = np.arange(points.shape[1])[None] < counts[:, None]
+    assert np.array_equal(hair_points[valid], points[valid])
+    ply = trimesh.load(out / "eyebrow.ply", process=False)
+    assert len(ply.vertices) == total and np.allclose(ply.vertices, points[valid])
+    obj = trimesh.load(out / "eyebrow.obj", process=False)
+    assert len(obj.vertices) == total
+    assert sum(1 for line in (out / "eyebrow.obj").read_text().splitlines() if line[:2] in ("l ", "p ")) == len(counts)
+    preview = cv2.imread(str(out / "preview.png"))
+    assert preview.shape == (800, 480, 3)
+    for name in ("crop", "mask", "orientation", "region"):
+        assert cv2.imread(str(out / "prepared" / f"{name}.png")) is not None
+    info = json.loads((out / "info.json").read_text())
+    assert info["seconds"]["total"] > 0 and "eyebrow.hair" in info["files"]
+
+
+def _bad(tmp_path, isolated_env, photo, needle):
+    out = tmp_path / "out"
+    res = run_cli(["reconstruct", f"input={photo}", f"out={out}"], env=_env(isolated_env), cwd=tmp_path)
+    assert res.returncode == 2, res.stderr[-2000:]
+    lines = res.stderr.strip().splitlines()
+    assert len(lines) == 1 and needle in lines[0], lines
+    assert not out.exists() and not list(tmp_path.glob(".out*"))  # nothing half-written
+
+
+def test_not_an_image_empty_and_tiny_files_are_one_line_errors(tmp_path, isolated_env):
+    text = tmp_path / "notes.png"
+    text.write_text("not a picture")
+    _bad(tmp_path, isolated_env, text, f"{text}: not an image")
+    empty = tmp_path / "empty.jpg"
+    empty.write_bytes(b"")
+    _bad(tmp_path, isolated_env, empty, f"{empty}: empty file")
+    tiny = _write(tmp_path / "tiny.png", np.zeros((1, 1), np.uint8))
+    _bad(tmp_path, isolated_env, tiny, f"{tiny}: image too small (1x1 px")
+
+
+def test_no_face_and_hidden_eyebrows_are_one_line_errors(tmp_path, isolated_env):
+    blank = _write(tmp_path / "wall.png", np.full((300, 400, 3), 150, np.uint8))
+    _bad(tmp_path, isolated_env, blank, f"no face found in {blank}")
+    photo = skimage.data.astronaut()
+    prepared = Preparation.from_config().prepare(photo, "astronaut")
+    band = np.zeros((160, 384), np.uint8)
+    band[int(0.15 * 160): int(0.62 * 160), int(0.05 * 384): int(0.95 * 384)] = 1
+    h, w = photo.shape[:2]
+    in_photo = cv2.warpAffine(band, prepared.region.photo_to_crop, (w, h),
+                              flags=cv2.INTER_NEAREST | cv2.WARP_INVERSE_MAP)
+    painted = _write(tmp_path / "no_brows.png", cv2.inpaint(np.ascontiguousarray(photo), in_photo, 5,
+                                                              cv2.INPAINT_TELEA))
+    _bad(tmp_path, isolated_env, painted, f"no eyebrow fibers visible in the brow region of {painted}")
+
+
+def test_grey_and_16bit_photos_are_handled(tmp_path, isolated_env):
+    grey = cv2.cvtColor(skimage.data.astronaut(), cv2.COLOR_RGB2GRAY)
+    folder = tmp_path / "photos"
+    folder.mkdir()
+    _write(folder / "grey.png", grey)
+    _write(folder / "deep.png", skimage.data.astronaut().astype(np.uint16) * 257)
+    (folder / "readme.txt").write_text("not an image suffix: ignored")
+    out = tmp_path / "out"
+    res = run_cli(["reconstruct", f"input={folder}", f"out={out}", "formats=[npz]"], env=_env(isolated_env),
+                  cwd=tmp_path)
+    assert res.returncode == 0, res.stderr[-2000:]
+    for name in ("grey", "deep"):
+        info = json.loads((out / name / "info.json").read_text())
+        assert info["num_fibers"] >= 100 and info["files"] == ["eyebrow.npz"]
+    summary = json.loads((out / "summary.json").read_text())
+    assert len(summary["done"]) == 2 and summary["failed"] == []
+
+
+def test_folder_with_a_bad_image_writes_the_good_ones_and_exits_2(tmp_path, isolated_env):
+    folder = tmp_path / "photos"
+    folder.mkdir()
+    _write(folder / "a_astronaut.jpg", skimage.data.astronaut())
+    _write(folder / "b_wall.png", np.full((200, 200), 90, np.uint8))
+    out = tmp_path / "out"
+    res = run_cli(["reconstruct", f"input={folder}", f"out={out}", "formats=[hair]"], env=_env(isolated_env),
+                  cwd=tmp_path)
+    assert res.returncode == 2
+    assert res.stderr.strip().splitlines()[-1].startswith("ems_lightning: error: 1 of 2 images failed")
+    assert (out / "a_astronaut/eyebrow.hair").is_file() and not (out / "b_wall").exists()
+
+
+def test_existing_output_and_unknown_format_stop_before_any_work(tmp_path, isolated_env):
+    photo = _write(tmp_path / "p.png", skimage.data.astronaut())
+    (tmp_path / "taken").mkdir()
+    res = run_cli(["reconstruct", f"input={photo}", f"out={tmp_path / 'taken'}"], env=_env(isolated_env),
+                  cwd=tmp_path)
+    assert res.returncode == 2 and "already exists (overwrite=true replaces it)" in res.stderr
+    res = run_cli(["reconstruct", f"input={photo}", f"out={tmp_path / 'o'}", "formats=[gltf]"],
+                  env=_env(isolated_env), cwd=tmp_path)
+    assert res.returncode == 2 and "unknown export format 'gltf'" in res.stderr and not (tmp_path / "o").exists()
+
+
+def test_bundled_weights_are_small_verified_and_weights_only(tmp_path, monkeypatch):
+    manifest = load_manifest()
+    assert set(manifest["files"]) == set(WEIGHT_NAMES) and manifest["commit"] and manifest["command"]
+    total = 0
+    for name, entry in manifest["files"].items():
+        path = default_weight(name)
+        assert sha256_file(path) == entry["sha256"]
+        total += (weights_dir() / entry["file"]).stat().st_size
+        ckpt = torch.load(path, map_location="cpu", weights_only=True)  # tensors and plain containers only
+        assert ckpt["ems_module_type"] == entry["module_type"] and "optimizer_states" not in ckpt
+    assert total <= 30 * 1024 * 1024
+    # a replaced file is refused
+    import shutil
+
+    copy = tmp_path / "weights"
+    shutil.copytree(weights_dir(), copy)
+    data = bytearray((copy / "rootfinder.ckpt").read_bytes())
+    data[-1] ^= 0xFF
+    (copy / "rootfinder.ckpt").write_bytes(bytes(data))
+    monkeypatch.setenv("EMS_LIGHTNING_WEIGHTS_DIR", str(copy))
+    from ems_lightning.errors import DataError
+
+    with pytest.raises(DataError, match="SHA-256 differs"):
+        default_weight("rootfinder")

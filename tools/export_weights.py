@@ -1,0 +1,62 @@
+"""Write the default weights (``weights/``) from the checkpoints of a reproduction.
+
+    python tools/export_weights.py outputs/reproduce/cpu [--to weights] [--command "tools/reproduce.sh cpu"]
+
+Takes ``<run>/train/{rootfinder,oripredictor,fiberender}/checkpoints/best.ckpt``, keeps their weights and
+hyper-parameters only (:func:`ems_lightning.weights.slim_checkpoint`) and writes ``manifest.json`` with
+each file's SHA-256 and the command and commit that trained them (read from ``<run>/header.md`` when
+present). Refuses to write more than 30 MB in all.
+"""
+
+from __future__ import annotations
+
+import argparse
+import re
+import subprocess
+import sys
+from pathlib import Path
+
+from ems_lightning.weights import WEIGHT_NAMES, slim_checkpoint, write_manifest
+
+LIMIT_BYTES = 30 * 1024 * 1024
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("run", type=Path, help="a reproduction folder (tools/reproduce.sh's OUT)")
+    parser.add_argument("--to", type=Path, default=Path("weights"))
+    parser.add_argument("--command", default=None, help="the training command (default: from header.md)")
+    args = parser.parse_args()
+    header = args.run / "header.md"
+    text = header.read_text() if header.is_file() else ""
+    made_by = re.search(r"Made by `([^`]*)` at commit\s+`([0-9a-f]+)`", text)
+    command = args.command or (made_by.group(1) if made_by else "unknown")
+    commit = made_by.group(2) if made_by else subprocess.run(
+        ["git", "rev-parse", "HEAD"], capture_output=True, text=True).stdout.strip()
+    args.to.mkdir(parents=True, exist_ok=True)
+    files = {}
+    for name in WEIGHT_NAMES:
+        src = args.run / "train" / name / "checkpoints" / "best.ckpt"
+        if not src.is_file():
+            print(f"export_weights: error: {src}: checkpoint not found", file=sys.stderr)
+            return 2
+        files[name] = slim_checkpoint(src, args.to / f"{name}.ckpt")
+        files[name]["source"] = str(src)
+    total = sum(f["bytes"] for f in files.values())
+    if total > LIMIT_BYTES:
+        for f in files.values():
+            (args.to / f["file"]).unlink(missing_ok=True)
+        print(f"export_weights: error: {total / 2**20:.1f} MB exceeds the 30 MB limit", file=sys.stderr)
+        return 2
+    provenance = {"command": command, "commit": commit, "total_bytes": total,
+                  "note": "FiberEnder trained with pseudo-labels from the OriPredictor above (labels reset to gt "
+                          "in the hyper-parameters: training-only)."}
+    path = write_manifest(args.to, files, provenance)
+    for name, f in files.items():
+        print(f"{name}: {f['file']} {f['bytes'] / 2**20:.2f} MB sha256 {f['sha256'][:16]}… (epoch {f['epoch']})")
+    print(f"total {total / 2**20:.2f} MB -> {path}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
