@@ -7,7 +7,7 @@ TORCH_SPEC ?= torch==2.13.0
 PY := $(VENV)/bin/python
 PYTEST_ARGS ?=
 
-.PHONY: venv demo test test-slow lint bench clean
+.PHONY: venv demo test test-slow lint bench reproduce clean
 
 $(VENV)/.installed: pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -25,6 +25,10 @@ demo: venv
 ## test: the whole (non-slow) test suite; CI runs exactly this.
 test: venv
 	$(PY) -m pytest -q $(PYTEST_ARGS)
+
+## reproduce: train the three networks and rerun every table of the paper (cpu preset) -> docs/results.md
+reproduce: venv
+	PYTHON=$(PY) tools/reproduce.sh cpu
 
 test-slow: venv
 	$(PY) -m pytest -q -m slow $(PYTEST_ARGS)

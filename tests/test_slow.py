@@ -47,3 +47,30 @@ def test_wheel_carries_the_configs(tmp_path):
     res = subprocess.run([sys.executable, "-m", "ems_lightning", "plugins", "format=json"], env=env, cwd=tmp_path,
                          capture_output=True, text=True)
     assert res.returncode == 0 and '"gabor"' in res.stdout, res.stderr
+    assert "ems_lightning/weights/manifest.json" in names  # reconstruct's default weights travel with the wheel
+    probe = "import ems_lightning.weights as w; print(w.default_weight('fiberender'))"
+    out = subprocess.run([sys.executable, "-c", probe], env=env, cwd=tmp_path, capture_output=True, text=True)
+    assert out.stdout.strip().startswith(str(target / "ems_lightning" / "weights")), out.stderr
+
+
+def test_reproduce_script_runs_every_stage_end_to_end(tmp_path):
+    """tools/reproduce.sh smoke: a few batches of each network, one view per table row, results markdown."""
+    import os
+
+    out = tmp_path / "repro"
+    env = dict(os.environ, OMP_NUM_THREADS="1", PYTHON=sys.executable, EMS_LIGHTNING_CACHE=str(tmp_path / "cache"),
+               PYTHONPATH=str(REPO / "src"))
+    res = subprocess.run(["bash", str(REPO / "tools/reproduce.sh"), "smoke", str(out), "data.num_identities=4",
+                          "data.val_identities=1", "data.test_identities=1"],
+                         env=env, cwd=tmp_path, capture_output=True, text=True, timeout=1500)
+    assert res.returncode == 0, res.stderr[-3000:]
+    text = (out / "results.md").read_text()
+    for title in ("Localization of fiber roots", "Determination of fiber length", "Comparison with related",
+                  "Ablation study"):
+        assert title in text
+    stages = [line.split("\t")[0] for line in (out / "timings.tsv").read_text().splitlines()]
+    assert stages[-4:] == ["table_roots", "table_length", "table_comparison", "table_ablation"]
+    again = subprocess.run(["bash", str(REPO / "tools/reproduce.sh"), "smoke", str(out), "data.num_identities=4",
+                            "data.val_identities=1", "data.test_identities=1"],
+                           env=env, cwd=tmp_path, capture_output=True, text=True, timeout=600)
+    assert again.returncode == 0 and "not retrained" in again.stdout and "already complete" in again.stdout

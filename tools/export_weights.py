@@ -41,14 +41,14 @@ def main() -> int:
             print(f"export_weights: error: {src}: checkpoint not found", file=sys.stderr)
             return 2
         files[name] = slim_checkpoint(src, args.to / f"{name}.ckpt")
-        files[name]["source"] = str(src)
+        files[name]["source"] = str(src.relative_to(args.run))  # inside the reproduction folder
     total = sum(f["bytes"] for f in files.values())
     if total > LIMIT_BYTES:
         for f in files.values():
             (args.to / f["file"]).unlink(missing_ok=True)
         print(f"export_weights: error: {total / 2**20:.1f} MB exceeds the 30 MB limit", file=sys.stderr)
         return 2
-    provenance = {"command": command, "commit": commit, "total_bytes": total,
+    provenance = {"command": command, "commit": commit, "total_bytes": total, "reproduction_folder": str(args.run),
                   "note": "FiberEnder trained with pseudo-labels from the OriPredictor above (labels reset to gt "
                           "in the hyper-parameters: training-only)."}
     path = write_manifest(args.to, files, provenance)

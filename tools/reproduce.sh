@@ -3,7 +3,7 @@
 # (its encoder initialised from the OriPredictor checkpoint, trained on pseudo-labels grown by it)
 # and its two ablated variants, run the four table sweeps and write the results markdown.
 #
-#   tools/reproduce.sh cpu  [OUT]   # CPU default sizes; about an hour on 2 cores -> docs/results.md
+#   tools/reproduce.sh cpu  [OUT]   # CPU default sizes on 2 cores -> docs/results.md and weights/
 #   tools/reproduce.sh paper [OUT]  # the paper's sizes and schedules, for one GPU -> docs/results_paper.md
 #   tools/reproduce.sh smoke [OUT]  # a few batches and views of everything (checks the script) -> OUT/results.md
 #
@@ -19,6 +19,8 @@ PRESET=${1:-cpu}
 OUT=${2:-outputs/reproduce/$PRESET}
 shift $(( $# > 2 ? 2 : $# ))
 EXTRA=("$@")
+DATA_EXTRA=()  # the data.* overrides also go to the dataset stage
+for arg in ${EXTRA[@]+"${EXTRA[@]}"}; do if [[ "$arg" == data.* ]]; then DATA_EXTRA+=("$arg"); fi; done
 if [[ -x .venv/bin/python && -z "${PYTHON:-}" ]]; then PYTHON=.venv/bin/python; fi
 PYTHON=${PYTHON:-python}
 EMS=("$PYTHON" -m ems_lightning)
@@ -92,7 +94,7 @@ train() {  # train NAME OVERRIDES... : one network into OUT/train/NAME, skipped 
   touch "$dir/DONE"
 }
 
-stage dataset "${EMS[@]}" synth "${COMMON[0]}"
+stage dataset "${EMS[@]}" synth "${COMMON[0]}" ${DATA_EXTRA[@]+"${DATA_EXTRA[@]}"}
 train rootfinder "${RF[@]}"
 train oripredictor "${ORI[@]}"
 ORI_CKPT="$OUT/train/oripredictor/checkpoints/best.ckpt"
@@ -142,3 +144,6 @@ HEADER="$OUT/header.md"
   echo
 } > "$HEADER"
 "${EMS[@]}" tables dir="$OUT/tables/$PRESET" header="$HEADER" out="$RESULTS"
+if [[ "$PRESET" == cpu ]]; then  # the default weights of `reconstruct` (weights/, with their manifest)
+  "$PYTHON" tools/export_weights.py "$OUT" --to weights
+fi

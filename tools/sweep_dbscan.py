@@ -8,7 +8,10 @@ ratio of the DBSCAN count to the number of ground-truth roots in view, next to t
 density integral gives (``density_count``).
 
 Usage:
-    .venv/bin/python tools/sweep_dbscan.py [--views 6] [--split val] [--checkpoint PATH]
+    .venv/bin/python tools/sweep_dbscan.py [--views 6] [--split val] [--checkpoint PATH] [OVERRIDE ...]
+
+OVERRIDE: Hydra overrides of the dataset, e.g. ``data=synth_paper data.num_identities=3
+data.val_identities=1 data.test_identities=1`` (the paper's 1500x600 resolution, 3 identities).
 """
 
 from __future__ import annotations
@@ -39,10 +42,11 @@ def main() -> None:
     parser.add_argument("--views", type=int, default=6)
     parser.add_argument("--split", default="val")
     parser.add_argument("--checkpoint", default=None)
+    parser.add_argument("overrides", nargs="*", help="Hydra overrides of the evaluate config (data=...)")
     args = parser.parse_args()
     warnings.simplefilter("ignore", RuntimeWarning)
     with initialize_config_dir(config_dir=str(config_dir()), version_base=None):
-        cfg = compose("evaluate")
+        cfg = compose("evaluate", overrides=args.overrides)
     dm = EyebrowDataModule.from_config(cfg.data)
     dm.prepare_data()
     views = EyebrowViews(dm.dataset_dir, args.split, load_photo=False)

@@ -15,6 +15,7 @@ containers only (``state_dict``, ``hyper_parameters``, the module type key), so
 from __future__ import annotations
 
 import hashlib
+import io
 import json
 import os
 from pathlib import Path
@@ -110,8 +111,10 @@ def slim_checkpoint(source: str | Path, dest: str | Path) -> dict:
         "epoch": ckpt.get("epoch"),
     }
     dest = Path(dest)
+    buffer = io.BytesIO()  # not the temporary's path: torch.save names the archive after its file
+    torch.save(slim, buffer)
     with atomic_path(dest) as tmp:
-        torch.save(slim, tmp)
+        tmp.write_bytes(buffer.getvalue())
     return {
         "file": dest.name,
         "sha256": sha256_file(dest),
