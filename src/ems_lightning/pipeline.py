@@ -38,7 +38,9 @@ class Eyebrow:
         fibers: grown fibers, ``points (n, T, 3)`` root first (world units), ``counts (n,)``.
         roots_uv: ``(n, 2)`` 2D origin of each root in the view (pixels).
         info: per-eyebrow metadata: the stage names, the root strategy's info (count source),
-            ``num_fibers``, ``num_stopped_nonfinite`` and ``seconds`` per stage.
+            ``num_fibers``, ``num_roots_removed`` (fibers an ender with ``drop_at_root`` stopped at their
+            root, e.g. ``mesh_cut`` with ``remove_outside_roots``: removed), ``num_stopped_nonfinite`` and
+            ``seconds`` per stage.
         fiber_meta: per-fiber ``(n,)`` arrays: ``steps`` (length level), ``stopped_nonfinite``.
     """
 
