@@ -10,7 +10,7 @@ from conftest import run_cli
 def test_help_lists_every_task(isolated_env):
     res = run_cli(["--help"], env=isolated_env)
     assert res.returncode == 0
-    for task in ("train", "evaluate", "reconstruct", "synth", "plugins"):
+    for task in ("train", "evaluate", "reconstruct", "synth", "plugins", "tables"):
         assert f"  {task} " in res.stdout
 
 
@@ -20,7 +20,9 @@ def test_help_lists_every_task(isolated_env):
         (["trian"], "unknown task 'trian'"),
         (["evaluate", "stage=bogus"], "stage must be one of ['roots', 'orientation', 'length', 'full'], got 'bogus'"),
         (["evaluate", "pipeline/roots=nope"], "config option 'pipeline/roots/nope' does not exist"),
-        (["reconstruct", "input=x.jpg"], "task 'reconstruct' is not available yet"),
+        (["reconstruct", "input=x.jpg", "out=o"], "input=x.jpg: no such file or folder"),
+        (["reconstruct", "input=x.jpg"], "missing value for out (give out=...)"),
+        (["tables"], "missing value for dir (give dir=...)"),
         (["synth", "data.no_such_key=1"], "data.no_such_key"),
         (["train", "module=nope"], "config option 'module/nope' does not exist"),
         (["train", "trainer=tpu", "module=custom", "module.name=x"], "trainer/tpu"),

@@ -128,6 +128,9 @@ def compose_config(spec: TaskSpec, overrides: list[str]):
             HydraConfig.instance().set_config(cfg)
             task_cfg = OmegaConf.masked_copy(cfg, [k for k in cfg if k != "hydra"])
             OmegaConf.resolve(task_cfg)
+            missing = sorted(OmegaConf.missing_keys(task_cfg))
+            if missing:
+                raise ValueError(f"missing value for {', '.join(missing)} (give {missing[0]}=...)")
     except Exception as err:  # hydra and omegaconf raise several types
         fail(_one_line_hydra_error(err))
     finally:
