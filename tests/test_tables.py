@@ -49,7 +49,12 @@ def test_every_table_row_composes_and_names_its_pipeline():
         nope = compose("evaluate", overrides=["row=length_nope", "ckpt.fiberender_nope=/x.ckpt"])
         assert nope.pipeline.ender.params.checkpoint == "/x.ckpt"
         assert nope.pipeline.ender.params.module_type == "fiberender_nope"
-        for launcher in ("joblib", "slurm"):
+        import importlib.util
+
+        plugins = {"joblib": "hydra_plugins.hydra_joblib_launcher", "slurm": "hydra_plugins.hydra_submitit_launcher"}
+        for launcher, plugin in plugins.items():  # slurm is an optional extra ([slurm]), not in [dev]
+            if importlib.util.find_spec(plugin) is None:
+                continue
             cfg = compose("evaluate", overrides=[f"launcher={launcher}"], return_hydra_config=True)
             assert "launcher" in cfg.hydra.launcher._target_.lower()
 
