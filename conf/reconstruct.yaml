@@ -18,7 +18,7 @@ overwrite: false
 formats: auto         # auto (every available) | a list of hair, ply, obj, npz, usd
 seed: 0
 fiber_thickness: 0.0015   # world units (face width 2) in .hair/.usd
-# null-free by default: the bundled weights (weights/manifest.json); give a path to use your own.
+# Default: the bundled weights (weights/manifest.json, SHA-256 checked); give a path to use your own.
 ckpt:
   rootfinder: ${ems_weights:rootfinder}
   oripredictor: ${ems_weights:oripredictor}
