@@ -144,6 +144,7 @@ HEADER="$OUT/header.md"
   echo
 } > "$HEADER"
 "${EMS[@]}" tables dir="$OUT/tables/$PRESET" header="$HEADER" out="$RESULTS"
+rm -f "$TIMINGS.new"
 if [[ "$PRESET" == cpu ]]; then  # the default weights of `reconstruct` (weights/, with their manifest)
   "$PYTHON" tools/export_weights.py "$OUT" --to weights
 fi
