@@ -192,3 +192,38 @@ def test_mask_exit_behind_camera_threshold_and_errors():
         grow(roots, plus_x, MaskExitEnder(), context={"camera": cam})
     with pytest.raises(ConfigError, match="pipeline.ender.max_steps"):
         MaskExitEnder(max_steps=-1)
+
+
+def test_mesh_cut_removes_fibers_rooted_outside_the_mesh():
+    """remove_outside_roots (the scalp-SVR row): roots outside the ground-truth volume give no fiber."""
+    from ems_lightning.geometry.head import procedural_head
+    from ems_lightning.pipeline import EyebrowPipeline
+
+    head = procedural_head()
+    gt_roots, _ = head.sample_brow_region(40, seed=1)
+    direction = np.array([1.0, 0.2, 0.0]) / np.linalg.norm([1.0, 0.2, 0.0])
+    steps = np.arange(20)[None, :, None] * (0.06 / 19)
+    gt = torch.as_tensor(gt_roots[:, None] + steps * direction, dtype=torch.float64)  # 40 straight fibers
+    cam = Camera.from_look_at([0, 0.35, 4.95], [0, 0.35, 0.95], 731.4, 384, 160)
+    ender = MeshCutEnder(remove_outside_roots=True)
+    inside_root = torch.as_tensor(gt_roots[:1], dtype=torch.float64)
+    far_root = inside_root + torch.tensor([[0.5, 0.0, 0.0]], dtype=torch.float64)
+    ender.start(torch.cat([inside_root, far_root]), {"gt_fibers": gt})
+    stop = ender.should_stop(torch.cat([inside_root, far_root]), torch.zeros(2, 3, dtype=torch.float64), 0,
+                             torch.ones(2, dtype=torch.bool))
+    assert stop.tolist() == [False, True]
+    pipe = EyebrowPipeline(
+        roots={"name": "dense_uniform", "params": {"num_roots": 2000}},
+        orienter={"name": "mean_direction", "params": {"direction": direction.tolist()}},
+        ender={"name": "mesh_cut", "params": {"remove_outside_roots": True}},
+    )
+    eyebrow = pipe.reconstruct(torch.zeros(3, 160, 384), cam, head, gt_fibers=gt)
+    kept = eyebrow.fibers
+    assert 0 < len(kept) < 2000 and eyebrow.info["num_roots_removed"] == 2000 - len(kept)
+    assert ender.inside(kept.points[:, 0].numpy()).all() and len(eyebrow.roots_uv) == len(kept)
+    keep_all = EyebrowPipeline(
+        roots={"name": "dense_uniform", "params": {"num_roots": 2000}},
+        orienter={"name": "mean_direction", "params": {"direction": direction.tolist()}},
+        ender={"name": "mesh_cut", "params": {}},
+    ).reconstruct(torch.zeros(3, 160, 384), cam, head, gt_fibers=gt)
+    assert len(keep_all.fibers) == 2000 and keep_all.info["num_roots_removed"] == 0
