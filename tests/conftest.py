@@ -8,7 +8,10 @@ import sys
 from pathlib import Path
 
 import pytest
+import torch
 
+from ems_lightning.data.datamodule import EyebrowDataModule
+from ems_lightning.data.dataset import collate_views
 from ems_lightning.data.generate import generate_dataset
 from ems_lightning.data.synth_config import SynthConfig
 
@@ -44,3 +47,20 @@ def run_cli(args: list[str], env: dict | None = None, cwd: Path | None = None, t
         [sys.executable, "-m", "ems_lightning", *args],
         capture_output=True, text=True, env=env, cwd=cwd, timeout=timeout,
     )
+
+
+@pytest.fixture()
+def one_thread():
+    """Two-thread OpenMP on a shared 2-core machine can be 50x slower than one thread."""
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(before)
+
+
+@pytest.fixture(scope="module")
+def batch(tiny_dataset):
+    """Two training views of the tiny dataset (no augmentation) collated into one batch."""
+    dm = EyebrowDataModule(root=str(tiny_dataset), batch_size=2, augment={"enabled": False})
+    dm.setup("fit")
+    return collate_views([dm.datasets["train"][0], dm.datasets["train"][4]])

@@ -8,8 +8,6 @@ import pytest
 import torch
 
 from conftest import run_cli
-from ems_lightning.data.datamodule import EyebrowDataModule
-from ems_lightning.data.dataset import collate_views
 from ems_lightning.errors import ConfigError, DataError
 from ems_lightning.geometry.camera import Camera
 from ems_lightning.geometry.fibers import STEP_LENGTH, fiber_lengths, length_levels
@@ -34,22 +32,6 @@ from ems_lightning.synthesis import grow
 TINY = {"depth": 2, "width": 16, "out_channels": 16, "num_groups": 4, "gru_hidden": 16, "gru_layers": 2}
 VARIANTS = [FiberEnderModule, FiberEnderNoPEModule, FiberEnderNoRecurrentModule]
 bce = torch.nn.functional.binary_cross_entropy_with_logits
-
-
-@pytest.fixture()
-def one_thread():
-    """Two-thread OpenMP on a shared 2-core machine can be 50x slower than one thread."""
-    before = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(before)
-
-
-@pytest.fixture(scope="module")
-def batch(tiny_dataset):
-    dm = EyebrowDataModule(root=str(tiny_dataset), batch_size=2, augment={"enabled": False})
-    dm.setup("fit")
-    return collate_views([dm.datasets["train"][0], dm.datasets["train"][4]])
 
 
 def _view(batch, b=0, n=None):

@@ -10,7 +10,6 @@ import torch.nn.functional as F
 
 from conftest import run_cli
 from ems_lightning.data.datamodule import EyebrowDataModule
-from ems_lightning.data.dataset import collate_views
 from ems_lightning.errors import ConfigError, DataError
 from ems_lightning.modules.checkpoints import load_module_checkpoint
 from ems_lightning.modules.oripredictor import (
@@ -22,22 +21,6 @@ from ems_lightning.modules.oripredictor import (
 from ems_lightning.nets.pixel_aligned import pixels_to_feature_coords, sample_pixel_aligned
 
 TINY = {"num_stacks": 2, "depth": 2, "width": 16, "out_channels": 16, "num_groups": 4, "mlp_channels": [37, 64, 3]}
-
-
-@pytest.fixture()
-def one_thread():
-    """Two-thread OpenMP on a shared 2-core machine can be 50x slower than one thread."""
-    before = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(before)
-
-
-@pytest.fixture(scope="module")
-def batch(tiny_dataset):
-    dm = EyebrowDataModule(root=str(tiny_dataset), batch_size=2, augment={"enabled": False})
-    dm.setup("fit")
-    return collate_views([dm.datasets["train"][0], dm.datasets["train"][4]])
 
 
 # --- pixel-aligned sampling ----------------------------------------------------------------------

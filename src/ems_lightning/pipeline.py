@@ -24,6 +24,7 @@ from omegaconf import OmegaConf
 from .geometry.camera import Camera
 from .geometry.fibers import STEP_LENGTH, PaddedFibers
 from .geometry.head import Head
+from .modules.checkpoints import check_stage_checkpoint
 from .registry import ENDERS, ORIENTERS, ROOTS
 from .strategies.orienters import OrientationView
 from .strategies.roots import RootView
@@ -50,10 +51,31 @@ class Eyebrow:
     fiber_meta: dict = field(default_factory=dict)
 
 
+STAGE_REGISTRIES = {"roots": ROOTS, "orienter": ORIENTERS, "ender": ENDERS}
+"""The pipeline's stages (``pipeline/<key>`` config groups) and the registries they are built from."""
+
+
 def _stage(spec) -> tuple[str, dict]:
     if OmegaConf.is_config(spec):
         spec = OmegaConf.to_container(spec, resolve=True)
     return str(spec["name"]), dict(spec.get("params") or {})
+
+
+def build_stage(key: str, spec):
+    """One stage (``key`` in :data:`STAGE_REGISTRIES`) from its ``{"name", "params"}`` spec."""
+    name, params = _stage(spec)
+    return STAGE_REGISTRIES[key].get(name)(**params)
+
+
+def check_stage_checkpoints(pipeline_cfg, keys=tuple(STAGE_REGISTRIES)) -> None:
+    """Check the checkpoint of each stage in ``keys`` against the module types it accepts (before any work).
+
+    Raises:
+        DataError: see :func:`~ems_lightning.modules.checkpoints.check_stage_checkpoint`.
+    """
+    for key in keys:
+        name, params = _stage(pipeline_cfg[key])
+        check_stage_checkpoint(STAGE_REGISTRIES[key].get(name), f"pipeline/{key}={name}", params)
 
 
 class EyebrowPipeline:
@@ -67,23 +89,20 @@ class EyebrowPipeline:
     def __init__(
         self, roots, orienter, ender, step_length: float = STEP_LENGTH, theta_deg: float = 30.0, max_steps: int = 64
     ) -> None:
-        self.names = {}
-        built = {}
-        for key, registry, spec in (
-            ("roots", ROOTS, roots),
-            ("orienter", ORIENTERS, orienter),
-            ("ender", ENDERS, ender),
-        ):
-            name, params = _stage(spec)
-            self.names[key] = name
-            built[key] = registry.get(name)(**params)
-        self.roots, self.orienter, self.ender = built["roots"], built["orienter"], built["ender"]
+        specs = {"roots": roots, "orienter": orienter, "ender": ender}
+        self.names = {key: _stage(spec)[0] for key, spec in specs.items()}
+        self.roots, self.orienter, self.ender = (build_stage(key, spec) for key, spec in specs.items())
         self.synthesis = {"step_length": float(step_length), "theta_deg": float(theta_deg), "max_steps": int(max_steps)}
 
     @classmethod
     def from_config(cls, pipeline_cfg, synthesis_cfg=None) -> EyebrowPipeline:
         syn = dict(OmegaConf.to_container(synthesis_cfg, resolve=True)) if synthesis_cfg is not None else {}
         return cls(pipeline_cfg.roots, pipeline_cfg.orienter, pipeline_cfg.ender, **syn)
+
+    @property
+    def needs_fit(self) -> bool:
+        """Whether a stage has a ``fit`` (training-split statistics, e.g. ``mean_length``)."""
+        return any(callable(getattr(stage, "fit", None)) for stage in (self.roots, self.orienter, self.ender))
 
     def fit(self, train_views) -> None:
         """Fit every stage that has a ``fit`` (training-split statistics) on ``train_views``."""

@@ -23,7 +23,7 @@ from pathlib import Path
 import torch
 
 from .errors import DataError
-from .modules.checkpoints import MODULE_TYPE_KEY
+from .modules.checkpoints import MODULE_TYPE_KEY, read_checkpoint
 from .utils.atomic import atomic_path, write_json_atomic
 
 WEIGHT_NAMES = ("rootfinder", "oripredictor", "fiberender")
@@ -92,11 +92,8 @@ def slim_checkpoint(source: str | Path, dest: str | Path) -> dict:
     Returns the manifest entry ``{file, sha256, bytes, module_type, source, epoch}``.
     """
     source = Path(source)
-    try:
-        ckpt = torch.load(source, map_location="cpu", weights_only=True)
-    except Exception as err:  # pickle errors, truncated files, refused globals
-        raise DataError(f"{source}: cannot load checkpoint safely ({str(err).splitlines()[0]})") from None
-    if not isinstance(ckpt, dict) or "state_dict" not in ckpt or MODULE_TYPE_KEY not in ckpt:
+    ckpt = read_checkpoint(source)
+    if MODULE_TYPE_KEY not in ckpt:
         raise DataError(f"{source}: not a checkpoint of this project")
     hparams = dict(ckpt.get("hyper_parameters") or {})
     for key, value in _TRAINING_ONLY.items():

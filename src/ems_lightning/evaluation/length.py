@@ -19,11 +19,10 @@ from __future__ import annotations
 import time
 
 import torch
-from omegaconf import OmegaConf
 
 from ..geometry.fibers import fiber_lengths, length_levels, resample_arclength
 from ..metrics import eyebrow_iou, fdo, mle, steps_from_counts
-from ..registry import ENDERS
+from ..pipeline import build_stage
 from ..strategies.orienters import OrientationView
 from ..synthesis import grow
 from . import orientation
@@ -37,8 +36,7 @@ def metric_keys(cfg) -> list[str]:
 
 
 def build(cfg, datamodule):
-    params = OmegaConf.to_container(cfg.pipeline.ender.get("params") or {}, resolve=True)
-    ender = ENDERS.get(cfg.pipeline.ender.name)(**params)
+    ender = build_stage("ender", cfg.pipeline.ender)
     fit_on_training_split(ender, datamodule)
     return orientation.build(cfg, datamodule), ender
 

@@ -20,12 +20,12 @@ from __future__ import annotations
 import time
 
 import torch
-from omegaconf import OmegaConf
 
 from ..geometry.fibers import fiber_lengths, length_levels, resample_arclength
 from ..metrics import fdo, orientation_l2
 from ..modules.oripredictor import fiber_segment_midpoints
-from ..registry import ENDERS, ORIENTERS
+from ..pipeline import build_stage
+from ..registry import ENDERS
 from ..strategies.orienters import OrientationView
 from ..synthesis import grow
 from .views import EvalView, fit_on_training_split
@@ -38,8 +38,7 @@ def metric_keys(cfg) -> list[str]:
 
 
 def build(cfg, datamodule):
-    params = OmegaConf.to_container(cfg.pipeline.orienter.get("params") or {}, resolve=True)
-    orienter = ORIENTERS.get(cfg.pipeline.orienter.name)(**params)
+    orienter = build_stage("orienter", cfg.pipeline.orienter)
     fit_on_training_split(orienter, datamodule)
     return orienter
 

@@ -30,21 +30,27 @@ def _cameras(target: np.ndarray, width: int, height: int) -> list[Camera]:
     return cams
 
 
-def _draw(fibers: PaddedFibers, camera: Camera) -> np.ndarray:
-    img = np.full((camera.height, camera.width, 3), 255, np.uint8)
+def _polylines(fibers: PaddedFibers, camera: Camera) -> tuple[list[np.ndarray], np.ndarray]:
+    """The drawable fibers as OpenCV polylines (pixels × 4: 2 fractional bits) and their point counts.
+
+    A fiber is drawable when it has ≥ 2 points, all finite and in front of the camera.
+    """
     pts = fibers.points.detach().cpu().double().numpy()
     counts = fibers.counts.cpu().numpy()
     uv, depth = project(pts.reshape(-1, 3), camera.P)
     uv = uv.reshape(pts.shape[0], pts.shape[1], 2)
-    ok_all = np.isfinite(uv).all(-1) & (depth.reshape(pts.shape[:2]) > 0)
+    ok = np.isfinite(uv).all(-1) & (depth.reshape(pts.shape[:2]) > 0)
+    keep = [i for i, c in enumerate(counts) if c >= 2 and ok[i, :c].all()]
+    return [np.round(uv[i, : counts[i]] * 4).astype(np.int32) for i in keep], counts[keep]
+
+
+def _draw(fibers: PaddedFibers, camera: Camera) -> np.ndarray:
+    img = np.full((camera.height, camera.width, 3), 255, np.uint8)
+    lines, counts = _polylines(fibers, camera)
     top = max(int(counts.max()) if len(counts) else 1, 2)
-    for i in np.argsort(-counts):  # long fibers first, short ones on top
-        c = int(counts[i])
-        if c < 2 or not ok_all[i, :c].all():
-            continue
-        shade = int(200 - 170 * min(1.0, (c - 1) / (top - 1)))
-        line = np.round(uv[i, :c] * 4).astype(np.int32)  # 2 fractional bits
-        cv2.polylines(img, [line], False, (shade, shade // 2, 40), 1, cv2.LINE_AA, shift=2)
+    for i in np.argsort(-counts, kind="stable"):  # long fibers first, short ones on top
+        shade = int(200 - 170 * min(1.0, (int(counts[i]) - 1) / (top - 1)))
+        cv2.polylines(img, [lines[i]], False, (shade, shade // 2, 40), 1, cv2.LINE_AA, shift=2)
     return img
 
 
@@ -60,15 +66,9 @@ def overlay_fibers(fibers: PaddedFibers, camera: Camera, image: np.ndarray) -> n
     """RGB ``(H, W, 3)``: ``fibers`` projected with ``camera`` over ``image`` (grey ``(H, W)`` in [0, 1])."""
     base = np.clip(np.rint(np.asarray(image, dtype=np.float64) * 255.0), 0, 255).astype(np.uint8)
     canvas = cv2.cvtColor(base, cv2.COLOR_GRAY2RGB) if base.ndim == 2 else base.copy()
-    pts = fibers.points.detach().cpu().double().numpy()
-    counts = fibers.counts.cpu().numpy()
-    if not len(counts):
-        return canvas
-    uv, depth = project(pts.reshape(-1, 3), camera.P)
-    uv = uv.reshape(pts.shape[0], pts.shape[1], 2)
-    ok = np.isfinite(uv).all(-1) & (depth.reshape(pts.shape[:2]) > 0)
-    lines = [np.round(uv[i, :c] * 4).astype(np.int32) for i, c in enumerate(counts) if c >= 2 and ok[i, :c].all()]
-    cv2.polylines(canvas, lines, False, (255, 80, 0), 1, cv2.LINE_AA, shift=2)
+    lines, _ = _polylines(fibers, camera)
+    if lines:
+        cv2.polylines(canvas, lines, False, (255, 80, 0), 1, cv2.LINE_AA, shift=2)
     return canvas
 
 

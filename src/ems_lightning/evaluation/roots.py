@@ -9,10 +9,8 @@ from __future__ import annotations
 import time
 import warnings
 
-from omegaconf import OmegaConf
-
 from ..metrics import root_metrics
-from ..registry import ROOTS
+from ..pipeline import build_stage
 from ..strategies.roots import RootView
 from .views import EvalView, fit_on_training_split
 
@@ -22,8 +20,7 @@ def metric_keys(cfg) -> list[str]:
 
 
 def build(cfg, datamodule):
-    params = OmegaConf.to_container(cfg.pipeline.roots.get("params") or {}, resolve=True)
-    strategy = ROOTS.get(cfg.pipeline.roots.name)(**params)
+    strategy = build_stage("roots", cfg.pipeline.roots)
     fit_on_training_split(strategy, datamodule)
     return strategy
 

@@ -34,6 +34,7 @@ __all__ = [
     "export_fibers",
     "read_hair",
     "read_npz",
+    "resolve_formats",
     "usd_available",
     "write_hair",
     "write_npz",
@@ -48,7 +49,12 @@ def available_formats() -> tuple[str, ...]:
     return tuple(f for f in FORMATS if f != "usd" or usd_available())
 
 
-def _resolve_formats(formats: str | Iterable[str]) -> tuple[str, ...]:
+def resolve_formats(formats: str | Iterable[str]) -> tuple[str, ...]:
+    """``"auto"`` (every available format), one name, ``"a,b"`` or a sequence → validated format names.
+
+    Raises:
+        ConfigError: an unknown format (naming the valid ones), or ``usd`` without ``pxr``.
+    """
     if isinstance(formats, str):
         if formats == "auto":
             return available_formats()
@@ -98,7 +104,7 @@ def export_fibers(
         ConfigError: an unknown format (the message lists the valid ones), usd asked for without
             ``pxr``, a bad stem, or invalid fibers; checked before any file is written.
     """
-    chosen = _resolve_formats(formats)
+    chosen = resolve_formats(formats)
     if not stem or Path(stem).name != stem:
         raise ConfigError(f"export stem must be a plain file name, got {stem!r}")
     out_dir = Path(out_dir)

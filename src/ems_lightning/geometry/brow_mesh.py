@@ -49,6 +49,7 @@ import trimesh
 from scipy import ndimage
 from scipy.spatial import cKDTree
 
+from ..utils.checks import positive_finite
 from .fibers import as_fiber_arrays, to_numpy
 
 __all__ = [
@@ -79,16 +80,6 @@ _CHUNK_PAIRS = 4_000_000
 # ------------------------------------------------------------------------------------------- inputs
 
 
-def _positive(value: Any, name: str) -> float:
-    try:
-        v = float(value)
-    except (TypeError, ValueError):
-        raise ValueError(f"{name} must be a positive finite number, got {value!r}") from None
-    if not (math.isfinite(v) and v > 0.0):
-        raise ValueError(f"{name} must be a positive finite number, got {value!r}")
-    return v
-
-
 
 
 # ------------------------------------------------------------------------------------------ particles
@@ -110,7 +101,7 @@ def fibers_to_particles(fibers: Any, spacing: float = DEFAULT_GRID_SPACING / 2, 
         ValueError: bad fibers/counts or a non-positive ``spacing``.
     """
     pts, cnt = as_fiber_arrays(fibers, counts)
-    h = _positive(spacing, "spacing")
+    h = positive_finite(spacing, "spacing")
     n, t, _ = pts.shape
     if n == 0:
         return np.zeros((0, 3))
@@ -146,12 +137,12 @@ class ParticleField:
             raise ValueError("particles contains non-finite (NaN or inf) coordinates")
         r = np.asarray(to_numpy(particle_radius), dtype=np.float64)
         if r.ndim == 0:
-            _positive(r, "particle_radius")
+            positive_finite(r, "particle_radius")
             r = np.full(len(p), float(r))
         elif r.shape != (len(p),) or not (np.isfinite(r).all() and (r > 0).all()):
             raise ValueError(f"particle_radius must be a positive number or ({len(p)},) positive radii")
         self.particles, self.radii = p, r
-        self.kernel_radius = _positive(kernel_radius, "kernel_radius")
+        self.kernel_radius = positive_finite(kernel_radius, "kernel_radius")
         self.far = self.kernel_radius
         self.tree = cKDTree(p) if len(p) else None
 
@@ -210,7 +201,7 @@ class VoxelGrid:
             raise ValueError(f"shape must be 3 integers >= 1, got {self.shape!r}")
         object.__setattr__(self, "origin", o)
         object.__setattr__(self, "shape", s)
-        object.__setattr__(self, "spacing", _positive(self.spacing, "spacing"))
+        object.__setattr__(self, "spacing", positive_finite(self.spacing, "spacing"))
 
     @classmethod
     def from_bounds(cls, lo: Any, hi: Any, spacing: float = DEFAULT_GRID_SPACING, margin: float = 0.0) -> VoxelGrid:
@@ -221,7 +212,7 @@ class VoxelGrid:
             spacing: grid spacing ``h`` (> 0).
             margin: extra space on every side (≥ 0).
         """
-        h = _positive(spacing, "spacing")
+        h = positive_finite(spacing, "spacing")
         m = float(margin)
         if not (math.isfinite(m) and m >= 0):
             raise ValueError(f"margin must be a finite number >= 0, got {margin!r}")
@@ -282,8 +273,8 @@ def shared_grid(*particle_sets: np.ndarray, spacing: float = DEFAULT_GRID_SPACIN
         return None
     lo = np.min([p.min(0) for p in sets], axis=0)
     hi = np.max([p.max(0) for p in sets], axis=0)
-    h = _positive(spacing, "grid_spacing")
-    return VoxelGrid.from_bounds(lo, hi, h, margin=_positive(kernel_radius, "kernel_radius") + 2 * h)
+    h = positive_finite(spacing, "grid_spacing")
+    return VoxelGrid.from_bounds(lo, hi, h, margin=positive_finite(kernel_radius, "kernel_radius") + 2 * h)
 
 
 # ---------------------------------------------------------------------------------------------- field
@@ -361,14 +352,14 @@ def brow_mesh(fibers: Any, counts: Any = None, *, grid_spacing: float = DEFAULT_
         A :class:`trimesh.Trimesh` (world units, outward faces, watertight); an empty mesh (no vertices, no
         faces) when there are no fibers or no grid point is inside.
     """
-    h = grid.spacing if grid is not None else _positive(grid_spacing, "grid_spacing")
+    h = grid.spacing if grid is not None else positive_finite(grid_spacing, "grid_spacing")
     particles = fibers_to_particles(fibers, h / 2 if particle_spacing is None else particle_spacing, counts)
     if grid is None:
         grid = shared_grid(particles, spacing=h, kernel_radius=kernel_radius)
     if grid is None:
         return trimesh.Trimesh(np.zeros((0, 3)), np.zeros((0, 3), dtype=np.int64), process=False)
     phi = implicit_field(particles, grid, particle_radius, kernel_radius)
-    return mesh_from_field(phi, grid, far=_positive(kernel_radius, "kernel_radius"))
+    return mesh_from_field(phi, grid, far=positive_finite(kernel_radius, "kernel_radius"))
 
 
 def mesh_from_field(phi: np.ndarray, grid: VoxelGrid, far: float = DEFAULT_KERNEL_RADIUS) -> trimesh.Trimesh:

@@ -41,12 +41,12 @@ from ..geometry.brow_mesh import (
     DEFAULT_GRID_SPACING,
     DEFAULT_KERNEL_RADIUS,
     DEFAULT_PARTICLE_RADIUS,
-    _positive,
     fibers_to_particles,
     implicit_field,
     shared_grid,
 )
 from ..geometry.fibers import as_fiber_arrays
+from ..utils.checks import positive_finite
 
 __all__ = ["eyebrow_iou"]
 
@@ -80,10 +80,10 @@ def eyebrow_iou(
     Raises:
         ValueError: malformed fibers or counts (naming ``pred_fibers``/``gt_fibers``), or a non-positive parameter.
     """
-    h = _positive(grid_spacing, "grid_spacing")
-    R = _positive(kernel_radius, "kernel_radius")
-    r = _positive(particle_radius, "particle_radius")
-    spacing = h / 2 if particle_spacing is None else _positive(particle_spacing, "particle_spacing")
+    h = positive_finite(grid_spacing, "grid_spacing")
+    R = positive_finite(kernel_radius, "kernel_radius")
+    r = positive_finite(particle_radius, "particle_radius")
+    spacing = h / 2 if particle_spacing is None else positive_finite(particle_spacing, "particle_spacing")
     pred = as_fiber_arrays(pred_fibers, pred_counts, "pred_fibers")
     gt = as_fiber_arrays(gt_fibers, gt_counts, "gt_fibers")
     n_pred, n_gt = len(pred[0]), len(gt[0])

@@ -27,12 +27,12 @@ non-finite or mismatched inputs raise :class:`ValueError` naming the argument.
 
 from __future__ import annotations
 
-import math
 from typing import Any
 
 import numpy as np
 
 from ..geometry.fibers import STEP_LENGTH, to_numpy
+from ..utils.checks import positive_finite
 
 __all__ = ["length_errors", "mle", "steps_from_counts"]
 
@@ -55,16 +55,6 @@ def _as_int_array(values: Any, name: str, minimum: int) -> np.ndarray:
     if len(a) and int(a.min()) < minimum:
         raise ValueError(f"{name} must be >= {minimum}, got min {int(a.min())}")
     return a
-
-
-def _step_length(step_length: Any) -> float:
-    try:
-        s = float(step_length)
-    except (TypeError, ValueError):
-        raise ValueError(f"step_length must be a positive finite number, got {step_length!r}") from None
-    if not (math.isfinite(s) and s > 0):
-        raise ValueError(f"step_length must be a positive finite number, got {step_length!r}")
-    return s
 
 
 def steps_from_counts(counts: Any) -> np.ndarray:
@@ -96,7 +86,7 @@ def length_errors(pred_steps: Any, gt_steps: Any, step_length: float = STEP_LENG
     Raises:
         ValueError: malformed or mismatched inputs (naming ``pred_steps``/``gt_steps``), or a bad ``step_length``.
     """
-    s = _step_length(step_length)
+    s = positive_finite(step_length, "step_length")
     pred = _as_int_array(pred_steps, "pred_steps", 0)
     gt = _as_int_array(gt_steps, "gt_steps", 0)
     if len(pred) != len(gt):

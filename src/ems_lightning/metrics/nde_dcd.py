@@ -24,13 +24,14 @@ non-finite coordinates and non-positive or non-finite radii also raise :class:`V
 
 from __future__ import annotations
 
-import math
 import sys
 from collections.abc import Iterable
 from typing import Any
 
 import numpy as np
 from scipy.spatial import cKDTree
+
+from ..utils.checks import positive_finite
 
 __all__ = ["DEFAULT_RADII", "directed_nde_dcd", "neighbour_density", "nde_dcd", "root_metrics"]
 
@@ -55,16 +56,6 @@ def _as_points(points: Any, name: str, *, allow_empty: bool = False) -> np.ndarr
     if not np.isfinite(arr).all():
         raise ValueError(f"{name} contains non-finite (NaN or inf) coordinates")
     return arr
-
-
-def _check_radius(radius: Any, name: str = "radius") -> float:
-    try:
-        r = float(radius)
-    except (TypeError, ValueError):
-        raise ValueError(f"{name} must be a positive finite number, got {radius!r}") from None
-    if not (math.isfinite(r) and r > 0.0):
-        raise ValueError(f"{name} must be a positive finite number, got {radius!r}")
-    return r
 
 
 def _check_tree(tree: cKDTree | None, points: np.ndarray, name: str) -> cKDTree:
@@ -120,7 +111,7 @@ def neighbour_density(
         ValueError: bad shape, non-finite coordinates, bad radius, or a ``tree`` of another size.
     """
     pts = _as_points(points, "points", allow_empty=True)
-    r = _check_radius(radius)
+    r = positive_finite(radius, "radius")
     if len(pts) == 0:
         return np.zeros(0, dtype=np.int64)
     tree = _check_tree(tree, pts, "tree")
@@ -157,7 +148,7 @@ def directed_nde_dcd(
     """
     src = _as_points(source, "source")
     tgt = _as_points(target, "target")
-    r = _check_radius(radius)
+    r = positive_finite(radius, "radius")
     src_tree = _check_tree(source_tree, src, "source_tree")
     tgt_tree = _check_tree(target_tree, tgt, "target_tree")
     nn_dist, nn_idx = _nearest(tgt_tree, src, workers)
@@ -208,7 +199,7 @@ def nde_dcd(pred: Any, gt: Any, radius: float, *, workers: int = 1) -> dict[str,
     """
     p = _as_points(pred, "pred")
     g = _as_points(gt, "gt")
-    r = _check_radius(radius)
+    r = positive_finite(radius, "radius")
     return _bidirectional(p, g, [r], workers)[0]
 
 
@@ -233,7 +224,7 @@ def root_metrics(
     """
     p = _as_points(pred, "pred")
     g = _as_points(gt, "gt")
-    rs = [_check_radius(r, "radii") for r in radii]
+    rs = [positive_finite(r, "radii") for r in radii]
     if not rs:
         raise ValueError("radii must contain at least one radius")
     keys = [f"{r:g}" for r in rs]

@@ -13,8 +13,8 @@ MODULE_TYPE_KEY = "ems_module_type"
 """Checkpoint key naming the ``modules`` registry entry that wrote it."""
 
 
-def checkpoint_module_type(path: str | Path) -> str | None:
-    """The ``modules`` registry name stored in a checkpoint (memory-mapped, weights-only read).
+def read_checkpoint(path: str | Path, mmap: bool = False) -> dict:
+    """A Lightning checkpoint as a dict, read with ``torch.load(weights_only=True)`` (no code runs).
 
     Raises:
         DataError: missing or unreadable file, or not a Lightning checkpoint.
@@ -23,12 +23,17 @@ def checkpoint_module_type(path: str | Path) -> str | None:
     if not path.is_file():
         raise DataError(f"{path}: checkpoint not found")
     try:
-        ckpt = torch.load(path, map_location="cpu", weights_only=True, mmap=True)
+        ckpt = torch.load(path, map_location="cpu", weights_only=True, mmap=mmap)
     except Exception as err:  # pickle errors, truncated files, refused globals
         raise DataError(f"{path}: cannot load checkpoint safely ({str(err).splitlines()[0]})") from None
     if not isinstance(ckpt, dict) or "state_dict" not in ckpt:
         raise DataError(f"{path}: not a Lightning checkpoint")
-    return ckpt.get(MODULE_TYPE_KEY)
+    return ckpt
+
+
+def checkpoint_module_type(path: str | Path) -> str | None:
+    """The ``modules`` registry name stored in a checkpoint (memory-mapped, weights-only read)."""
+    return read_checkpoint(path, mmap=True).get(MODULE_TYPE_KEY)
 
 
 def check_stage_checkpoint(strategy, label: str, params) -> None:
@@ -66,15 +71,7 @@ def load_module_checkpoint(path: str | Path, expected: str):
     Raises:
         DataError: missing/unreadable file, or a checkpoint of another module type.
     """
-    path = Path(path)
-    if not path.is_file():
-        raise DataError(f"{path}: checkpoint not found")
-    try:
-        ckpt = torch.load(path, map_location="cpu", weights_only=True)
-    except Exception as err:  # pickle errors, truncated files, refused globals
-        raise DataError(f"{path}: cannot load checkpoint safely ({str(err).splitlines()[0]})") from None
-    if not isinstance(ckpt, dict) or "state_dict" not in ckpt:
-        raise DataError(f"{path}: not a Lightning checkpoint")
+    ckpt = read_checkpoint(path)
     hparams = dict(ckpt.get("hyper_parameters") or {})
     kind = ckpt.get(MODULE_TYPE_KEY)
     if kind != expected:

@@ -23,7 +23,7 @@ import torch
 
 from ..errors import ConfigError, DataError
 from ..modules import fiberender as _fiberender  # noqa: F401  (registers modules: fiberender, *_nope, *_norecurrent)
-from ..modules.checkpoints import MODULE_TYPE_KEY, load_module_checkpoint
+from ..modules.checkpoints import checkpoint_module_type, load_module_checkpoint
 from ..modules.fiberender import FIBERENDER_TYPES, FiberEnderModule
 from ..registry import ENDERS
 from .enders import Ender
@@ -33,13 +33,7 @@ __all__ = ["RNNEnder", "load_fiberender"]
 
 def load_fiberender(path: str | Path) -> FiberEnderModule:
     """Load a checkpoint of any FiberEnder variant (weights only; its type key decides the class)."""
-    path = Path(path)
-    if not path.is_file():
-        raise DataError(f"{path}: checkpoint not found")
-    try:
-        kind = torch.load(path, map_location="cpu", weights_only=True, mmap=True).get(MODULE_TYPE_KEY)
-    except Exception as err:
-        raise DataError(f"{path}: cannot load checkpoint safely ({str(err).splitlines()[0]})") from None
+    kind = checkpoint_module_type(path)
     if kind not in FIBERENDER_TYPES:
         raise DataError(f"{path}: is a {kind or 'unknown'} checkpoint, expected one of {', '.join(FIBERENDER_TYPES)}")
     return load_module_checkpoint(path, kind)

@@ -38,12 +38,13 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import ConfigError
-from ..modules.checkpoints import check_stage_checkpoint
 from ..plugins import load_config_plugins
-from ..registry import ENDERS, ORIENTERS, ROOTS
 from ..utils.atomic import atomic_path, write_json_atomic
 
 STAGES = ("roots", "orientation", "length", "full")
+STAGE_KEYS = {"roots": ("roots",), "orientation": ("orienter",), "length": ("orienter", "ender"),
+              "full": ("roots", "orienter", "ender")}
+"""The pipeline stages each evaluate stage builds."""
 
 
 def validate_evaluate(cfg) -> None:
@@ -54,24 +55,11 @@ def validate_evaluate(cfg) -> None:
     if not cfg.radii or any(float(r) <= 0 for r in cfg.radii):
         raise ConfigError(f"radii must be positive, got {list(cfg.radii)}")
     from ..data.datamodule import EyebrowDataModule
+    from ..pipeline import check_stage_checkpoints
 
     EyebrowDataModule.from_config(cfg.data)
     load_config_plugins(cfg.get("plugins"))
-    for key, registry in stage_registries(cfg.stage):
-        spec = cfg.pipeline[key]
-        check_stage_checkpoint(registry.get(spec.name), f"pipeline/{key}={spec.name}", (spec.get("params") or {}))
-
-
-def stage_registries(stage: str) -> list[tuple[str, object]]:
-    """The ``(pipeline key, registry)`` pairs a stage builds."""
-    pairs = []
-    if stage in ("roots", "full"):
-        pairs.append(("roots", ROOTS))
-    if stage in ("orientation", "length", "full"):
-        pairs.append(("orienter", ORIENTERS))
-    if stage in ("length", "full"):
-        pairs.append(("ender", ENDERS))
-    return pairs
+    check_stage_checkpoints(cfg.pipeline, STAGE_KEYS[cfg.stage])
 
 
 def config_sha256(cfg) -> str:

@@ -28,9 +28,7 @@ import numpy as np
 import torch
 
 from ..errors import ConfigError, DataError, EMSUserError
-from ..modules.checkpoints import check_stage_checkpoint
 from ..plugins import load_config_plugins
-from ..registry import ENDERS, ORIENTERS, ROOTS
 
 IMAGE_SUFFIXES = (".jpg", ".jpeg", ".png", ".bmp", ".tif", ".tiff", ".webp", ".jp2", ".pgm", ".ppm")
 
@@ -50,15 +48,16 @@ def list_inputs(path: Path) -> list[Path]:
 def _formats(cfg):
     from omegaconf import OmegaConf
 
-    from ..export import _resolve_formats
+    from ..export import resolve_formats
 
     value = cfg.get("formats", "auto")
     if OmegaConf.is_config(value):
         value = list(OmegaConf.to_container(value, resolve=True))
-    return _resolve_formats(value)
+    return resolve_formats(value)
 
 
 def validate_reconstruct(cfg) -> None:
+    from ..pipeline import check_stage_checkpoints
     from ..prepare import Preparation
 
     list_inputs(Path(str(cfg.input)))
@@ -68,9 +67,7 @@ def validate_reconstruct(cfg) -> None:
     _formats(cfg)
     load_config_plugins(cfg.get("plugins"))
     Preparation.from_config(cfg.prepare)
-    for key, registry in (("roots", ROOTS), ("orienter", ORIENTERS), ("ender", ENDERS)):
-        spec = cfg.pipeline[key]
-        check_stage_checkpoint(registry.get(spec.name), f"pipeline/{key}={spec.name}", spec.get("params") or {})
+    check_stage_checkpoints(cfg.pipeline)
 
 
 def inside_fraction(points: torch.Tensor, counts: torch.Tensor, camera) -> float:
@@ -156,7 +153,7 @@ def run_reconstruct(cfg) -> dict:
     formats = _formats(cfg)
     prep = Preparation.from_config(cfg.prepare)
     pipe = EyebrowPipeline.from_config(cfg.pipeline, cfg.synthesis)
-    if any(callable(getattr(s, "fit", None)) for s in (pipe.roots, pipe.orienter, pipe.ender)):
+    if pipe.needs_fit:
         raise ConfigError("reconstruct: the selected pipeline stages need fitting on a dataset (e.g. mean_length); "
                           "choose stages that run from an image alone (e.g. pipeline/ender=rnn)")
     if single:

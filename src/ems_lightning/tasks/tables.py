@@ -93,12 +93,11 @@ def render_table(name: str, spec: dict, runs: dict[tuple[str, str], RowRun], dig
     known = dict(spec.get("rows") or {})
     present = [row for (table, row) in runs if table == name]
     order = [r for r in known if r in present] + sorted(r for r in present if r not in known)
+    with_paper = {col for info in known.values() for col in (info.get("paper") or {})}
     head = ["Method"]
     for col in columns:
         arrow = {"higher": " ↑", "lower": " ↓"}.get(better.get(col, ""), "")
-        head += [f"{col}{arrow}", "paper"] if any(col in (known.get(r, {}).get("paper") or {}) for r in known) else [
-            f"{col}{arrow}"
-        ]
+        head += [f"{col}{arrow}", "paper"] if col in with_paper else [f"{col}{arrow}"]
     lines = [f"### {spec.get('title', name)}", "", "| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for row in order:
         info = known.get(row, {})
@@ -107,7 +106,7 @@ def render_table(name: str, spec: dict, runs: dict[tuple[str, str], RowRun], dig
         cells = [str(info.get("label", row))]
         for col in columns:
             cells.append(_fmt(metrics.get(col), digits))
-            if any(col in (known.get(r, {}).get("paper") or {}) for r in known):
+            if col in with_paper:
                 cells.append(_fmt(paper.get(col), digits))
         lines.append("| " + " | ".join(cells) + " |")
     checks = []
