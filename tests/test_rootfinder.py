@@ -11,9 +11,10 @@ import torch
 from conftest import run_cli
 from ems_lightning.data.datamodule import EyebrowDataModule
 from ems_lightning.data.density import density_map
-from ems_lightning.errors import DataError
+from ems_lightning.errors import ConfigError, DataError
 from ems_lightning.modules.checkpoints import load_module_checkpoint
 from ems_lightning.modules.rootfinder import RootFinderModule
+from ems_lightning.registry import ROOTS
 from ems_lightning.strategies.root_extraction import count_from_integral, dbscan_count, extract_roots_2d
 
 
@@ -85,6 +86,25 @@ def test_density_to_roots_on_separated_roots():
         d = np.linalg.norm(found[:, None] - roots[None], axis=-1).min(1)
         assert d.max() < 0.5
     assert dbscan_count(np.zeros((0, 2))) == 0
+
+
+@pytest.mark.parametrize(("power", "expected"), [(1.0, 2.0), (2.0, 4.0)])
+def test_kmeans_centres_follow_density_to_the_power_half_of_their_weights(power, expected):
+    # Two equal halves, density 4:1. A 2D K-Means quantiser puts centres at density ∝ w^(1/2) (Gersho),
+    # so density weights (power 1) split the roots 2:1 and squared weights (power 2) split them 4:1.
+    dens = np.full((40, 80), 0.05)
+    dens[:, :40] = 0.2
+    roots, info = extract_roots_2d(dens, threshold=0.01, count="integral", weight_power=power)
+    assert info["count"] == 400
+    left = int((roots[:, 0] < 39.5).sum())
+    assert left / (len(roots) - left) == pytest.approx(expected, rel=0.15)
+
+
+def test_negative_weight_power_is_an_error():
+    with pytest.raises(ValueError, match="weight_power"):
+        extract_roots_2d(np.full((10, 10), 0.5), count="integral", weight_power=-1.0)
+    with pytest.raises(ConfigError, match="pipeline.roots.weight_power"):
+        ROOTS.get("density_count")(module=torch.nn.Identity(), weight_power=float("nan"))
 
 
 def test_all_zero_density_gives_zero_roots_and_a_warning():

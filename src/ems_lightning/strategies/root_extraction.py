@@ -38,7 +38,7 @@ def count_from_integral(density: np.ndarray) -> int:
 
 
 def kmeans_centres(pixels: np.ndarray, weights: np.ndarray, k: int, seed: int = 0) -> np.ndarray:
-    """``k`` density-weighted K-Means centres (k, 2) of the responding pixels."""
+    """``k`` weighted K-Means centres (k, 2) of the responding pixels (M, 2), weights (M,)."""
     k = int(min(k, len(pixels)))
     if k <= 0:
         return np.zeros((0, 2))
@@ -54,6 +54,7 @@ def extract_roots_2d(
     eps: float = 1.5,
     min_samples: int = 2,
     seed: int = 0,
+    weight_power: float = 2.0,
 ) -> tuple[np.ndarray, dict]:
     """2D roots (n, 2) in pixels (u, v) from a density map (H, W).
 
@@ -63,6 +64,8 @@ def extract_roots_2d(
         count: ``"dbscan"`` (the paper) or ``"integral"`` (``round(Σ density)``).
         eps, min_samples: DBSCAN settings (pixels).
         seed: K-Means seed.
+        weight_power: K-Means weighs each responding pixel by ``density ** weight_power`` (see the
+            module docstring: 2 makes the centres follow the density).
 
     Returns:
         ``(roots_uv, info)`` with ``info = {"count_source": ..., "count": n, "responding": M}``.
@@ -78,6 +81,8 @@ def extract_roots_2d(
     if k == 0 or len(pixels) == 0:
         warnings.warn("density map has no responding pixels: zero roots", RuntimeWarning, stacklevel=2)
         return np.zeros((0, 2)), info
-    roots = kmeans_centres(pixels, weights, k, seed)
+    if not (np.isfinite(weight_power) and weight_power >= 0):
+        raise ValueError(f"weight_power must be a finite number >= 0, got {weight_power!r}")
+    roots = kmeans_centres(pixels, weights**weight_power, k, seed)
     info["count"] = int(len(roots))
     return roots, info

@@ -8,6 +8,7 @@ with ``view`` a :class:`RootView`. Every 2D strategy lifts its pixels onto the b
 name           roots
 ============== ======================================================================
 density        the paper: RootFinder density → DBSCAN count → K-Means centres → lift
+               (pixels weighted by density ** ``weight_power``, see ``root_extraction``)
 density_count  beyond the paper: the count is ``round(Σ density)`` instead of DBSCAN's
                (both density strategies first zero the density outside the fiber mask
                dilated by ``mask_dilate_px``; an empty mask gives zero roots + a warning)
@@ -127,19 +128,23 @@ class DensityRoots(_Lifting):
     count = "dbscan"
 
     def __init__(self, checkpoint: str | None = None, threshold: float = 0.01, eps: float = 1.5,
-                 min_samples: int = 2, mask_dilate_px: int = 2, lift_samples: int = 50_000, seed: int = 0,
-                 module=None) -> None:
+                 min_samples: int = 2, mask_dilate_px: int = 2, weight_power: float = 2.0,
+                 lift_samples: int = 50_000, seed: int = 0, module=None) -> None:
         super().__init__(lift_samples, seed)
         self.model = _DensityModel(checkpoint, module)
         self.threshold, self.eps, self.min_samples = float(threshold), float(eps), int(min_samples)
         self.mask_dilate_px = int(mask_dilate_px)
+        if isinstance(weight_power, bool) or not (np.isfinite(float(weight_power)) and float(weight_power) >= 0):
+            raise ConfigError(f"pipeline.roots.weight_power must be a finite number >= 0, got {weight_power!r}")
+        self.weight_power = float(weight_power)
 
     def __call__(self, view: RootView) -> RootResult:
         if _warn_empty_mask(view):
             return RootResult(np.zeros((0, 3)), np.zeros((0, 2)), {"count_source": self.count, "count": 0})
         mask = view.orientation[0].cpu().numpy() > 0.5
         density = mask_gate(self.model.density(view.orientation), mask, self.mask_dilate_px)
-        uv, info = extract_roots_2d(density, self.threshold, self.count, self.eps, self.min_samples, self.seed)
+        uv, info = extract_roots_2d(density, self.threshold, self.count, self.eps, self.min_samples, self.seed,
+                                    self.weight_power)
         return RootResult(self.lift(view.head, uv, view.camera), uv, info)
 
 
