@@ -8,6 +8,7 @@ task_name: tables
 dir: ???          # a folder (or a list [a,b]) searched recursively for metrics.json of table rows
 out: null         # write the markdown here (atomically); null = print it only
 header: null      # a markdown file put first (e.g. the reproduction's command, commit and timings)
+footer: null      # a markdown file put last (e.g. hand-written notes on the orderings that fail)
 digits: 4         # significant digits of the measured values
 
 # The paper's tables: the columns (metric keys of metrics.json), the rows in print order with their

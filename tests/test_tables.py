@@ -86,10 +86,13 @@ def test_tables_task_prints_paper_numbers_and_checks_orderings(tmp_path, isolate
     out = tmp_path / "docs/results.md"
     header = tmp_path / "header.md"
     header.write_text("# Results\n\nMade by a test.\n")
-    res = run_cli(["tables", f"dir={runs}", f"out={out}", f"header={header}"], env=isolated_env, cwd=tmp_path)
+    footer = tmp_path / "why.md"
+    footer.write_text("## Why\n\nHand-written.\n")
+    res = run_cli(["tables", f"dir={runs}", f"out={out}", f"header={header}", f"footer={footer}"],
+                  env=isolated_env, cwd=tmp_path)
     assert res.returncode == 0, res.stderr
     text = out.read_text()
-    assert text.startswith("# Results") and "Ablation study" in text
+    assert text.startswith("# Results") and "Ablation study" in text and text.endswith("## Why\n\nHand-written.\n")
     assert "| Baseline + RootFinder | 0.45 | 0.844 | 0.2 | 0.2655 |" in text
     assert "- ✗ iou: Full (0.5) > Baseline + RootFinder (0.45) > Baseline + FiberEnder (0.47)" in text
     assert "Views per row: 36." in text and not list(tmp_path.glob("outputs"))  # no run folder

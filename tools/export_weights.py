@@ -4,8 +4,9 @@
 
 Takes ``<run>/train/{rootfinder,oripredictor,fiberender}/checkpoints/best.ckpt``, keeps their weights and
 hyper-parameters only (:func:`ems_lightning.weights.slim_checkpoint`) and writes ``manifest.json`` with
-each file's SHA-256 and the command and commit that trained them (read from ``<run>/header.md`` when
-present). Refuses to write more than 30 MB in all.
+each file's SHA-256, the commit that trained it (``<run>/train/<name>/DONE``, which ``reproduce.sh`` writes)
+and the command and commit of the reproduction (read from ``<run>/header.md`` when present). Refuses to write
+more than 30 MB in all.
 """
 
 from __future__ import annotations
@@ -42,6 +43,8 @@ def main() -> int:
             return 2
         files[name] = slim_checkpoint(src, args.to / f"{name}.ckpt")
         files[name]["source"] = str(src.relative_to(args.run))  # inside the reproduction folder
+        done = args.run / "train" / name / "DONE"
+        files[name]["trained_at_commit"] = (done.read_text().strip() if done.is_file() else "") or "unknown"
     total = sum(f["bytes"] for f in files.values())
     if total > LIMIT_BYTES:
         for f in files.values():

@@ -31,7 +31,7 @@ case "$PRESET" in
     EVAL=()
     RF=(module=rootfinder trainer.max_epochs=10)
     ORI=(module=oripredictor trainer.max_epochs=12)
-    FE_EPOCHS=6
+    FE_EPOCHS=9  # the full FiberEnder's val/mle_best was still falling at epoch 6 of 6
     FE_SUFFIX=""
     RESULTS=docs/results.md
     ;;
@@ -66,14 +66,18 @@ TIMINGS="$OUT/timings.tsv"
 : > "$TIMINGS.new"
 [[ -f "$TIMINGS" ]] && cp "$TIMINGS" "$TIMINGS.new"
 
-stage() {  # stage NAME COMMAND... : run and record its wall time (seconds)
+COMMIT="$(git rev-parse --short=12 HEAD 2>/dev/null || echo unknown)$(git diff --quiet HEAD 2>/dev/null || echo '+dirty')"
+
+stage() {  # stage NAME COMMAND... : run it; record its wall time (seconds) and the commit it ran at
   local name=$1; shift
   local start=$SECONDS
   echo "== $name: $*"
   "$@"
   local took=$(( SECONDS - start ))
-  grep -v "^$name	" "$TIMINGS.new" > "$TIMINGS.tmp" || true
-  printf '%s\t%s\n' "$name" "$took" >> "$TIMINGS.tmp"
+  # a stage run again replaces its line in place, so the table keeps the pipeline's order
+  awk -F'\t' -v OFS='\t' -v n="$name" -v t="$took" -v c="$COMMIT" \
+    '$1 == n { print n, t, c; done = 1; next } { print } END { if (!done) print n, t, c }' \
+    "$TIMINGS.new" > "$TIMINGS.tmp"
   mv "$TIMINGS.tmp" "$TIMINGS.new"
   cp "$TIMINGS.new" "$TIMINGS"
   echo "== $name: ${took} s"
@@ -91,7 +95,7 @@ train() {  # train NAME OVERRIDES... : one network into OUT/train/NAME, skipped 
     trainer.enable_progress_bar=false ${EXTRA[@]+"${EXTRA[@]}"}
   best=$(ls "$dir"/checkpoints/best-*.ckpt | tail -n 1)
   cp "$best" "$dir/checkpoints/best.ckpt"
-  touch "$dir/DONE"
+  echo "$COMMIT" > "$dir/DONE"  # the commit it was trained at (read by tools/export_weights.py)
 }
 
 stage dataset "${EMS[@]}" synth "${COMMON[0]}" ${DATA_EXTRA[@]+"${DATA_EXTRA[@]}"}
@@ -121,19 +125,19 @@ HEADER="$OUT/header.md"
   echo
   echo "Made by \`tools/reproduce.sh $PRESET $OUT${EXTRA[*]:+ ${EXTRA[*]}}\` at commit" \
        "\`$(git rev-parse HEAD 2>/dev/null || echo unknown)\`$(git diff --quiet HEAD 2>/dev/null || echo ' (with uncommitted changes)')" \
-       "on $(date -u +%Y-%m-%d)."
+       "on $(date -u +%Y-%m-%d). The script resumes: each stage below ran at the commit in its row."
   echo "Machine: $(nproc --all) CPU cores ($(grep -m1 'model name' /proc/cpuinfo 2>/dev/null | cut -d: -f2 | xargs || uname -m))," \
        "torch $("$PYTHON" -c 'import torch; print(torch.__version__)')," \
        "GPU: $("$PYTHON" -c 'import torch; print(torch.cuda.get_device_name(0) if torch.cuda.is_available() else "none")')."
   echo
-  echo "| stage | wall time |"
-  echo "|---|---|"
+  echo "| stage | wall time | commit |"
+  echo "|---|---|---|"
   total=0
-  while IFS=$'\t' read -r name secs; do
+  while IFS=$'\t' read -r name secs commit; do
     total=$(( total + secs ))
-    printf '| %s | %dm %02ds |\n' "$name" $(( secs / 60 )) $(( secs % 60 ))
+    printf '| %s | %dm %02ds | `%s` |\n' "$name" $(( secs / 60 )) $(( secs % 60 )) "${commit:-unknown}"
   done < "$TIMINGS"
-  printf '| **total** | **%dm %02ds** |\n' $(( total / 60 )) $(( total % 60 ))
+  printf '| **total** | **%dm %02ds** | |\n' $(( total / 60 )) $(( total % 60 ))
   echo
   echo "Checkpoints (SHA-256):"
   echo
@@ -143,7 +147,9 @@ HEADER="$OUT/header.md"
   done
   echo
 } > "$HEADER"
-"${EMS[@]}" tables dir="$OUT/tables/$PRESET" header="$HEADER" out="$RESULTS"
+FOOTER=()  # hand-written notes on the orderings that fail, appended when present
+if [[ -f "docs/results_${PRESET}_notes.md" ]]; then FOOTER=(footer="docs/results_${PRESET}_notes.md"); fi
+"${EMS[@]}" tables dir="$OUT/tables/$PRESET" header="$HEADER" out="$RESULTS" ${FOOTER[@]+"${FOOTER[@]}"}
 rm -f "$TIMINGS.new"
 if [[ "$PRESET" == cpu ]]; then  # the default weights of `reconstruct` (weights/, with their manifest)
   "$PYTHON" tools/export_weights.py "$OUT" --to weights

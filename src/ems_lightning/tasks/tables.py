@@ -132,16 +132,24 @@ def render_table(name: str, spec: dict, runs: dict[tuple[str, str], RowRun], dig
     return "\n".join(lines) + "\n", checks
 
 
+def _markdown_file(cfg, key: str) -> str | None:
+    """The text of the ``header`` / ``footer`` file, if one is given (a missing file is a DataError)."""
+    if not cfg.get(key):
+        return None
+    path = Path(str(cfg[key]))
+    if not path.is_file():
+        raise DataError(f"{path}: {key} file not found")
+    return path.read_text().rstrip() + "\n"
+
+
 def build_markdown(cfg) -> tuple[str, list[dict], list[str]]:
     tables = OmegaConf.to_container(cfg.tables, resolve=True)
     runs, notes = collect_runs(_dirs(cfg.dir))
     digits = int(cfg.get("digits", 4))
     parts, checks = [], []
-    if cfg.get("header"):
-        header = Path(str(cfg.header))
-        if not header.is_file():
-            raise DataError(f"{header}: header file not found")
-        parts.append(header.read_text().rstrip() + "\n")
+    header, footer = _markdown_file(cfg, "header"), _markdown_file(cfg, "footer")
+    if header:
+        parts.append(header)
     names = [t for t in tables if any(table == t for table, _ in runs)]
     names += sorted({table for table, _ in runs if table not in tables})
     for name in names:
@@ -150,6 +158,8 @@ def build_markdown(cfg) -> tuple[str, list[dict], list[str]]:
         checks += table_checks
     if notes:
         parts.append("Notes:\n\n" + "\n".join(f"- {n}" for n in notes) + "\n")
+    if footer:
+        parts.append(footer)
     return "\n".join(parts), checks, notes
 
 
