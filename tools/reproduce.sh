@@ -31,7 +31,7 @@ case "$PRESET" in
     EVAL=()
     RF=(module=rootfinder trainer.max_epochs=10)
     ORI=(module=oripredictor trainer.max_epochs=12)
-    FE_EPOCHS=9  # the full FiberEnder's val/mle_best was still falling at epoch 6 of 6
+    FE_EPOCHS=8  # the full FiberEnder's val/mle_best was still falling at epoch 6 of 6 (9 would pass 90 min)
     FE_SUFFIX=""
     RESULTS=docs/results.md
     ;;
