@@ -68,9 +68,15 @@ def test_reproduce_script_runs_every_stage_end_to_end(tmp_path):
     for title in ("Localization of fiber roots", "Determination of fiber length", "Comparison with related",
                   "Ablation study"):
         assert title in text
-    stages = [line.split("\t")[0] for line in (out / "timings.tsv").read_text().splitlines()]
+    lines = [line.split("\t") for line in (out / "timings.tsv").read_text().splitlines()]
+    stages = [line[0] for line in lines]
+    assert stages[0] == "dataset"
     assert stages[-4:] == ["table_roots", "table_length", "table_comparison", "table_ablation"]
+    commit = subprocess.run(["git", "rev-parse", "--short=12", "HEAD"], cwd=REPO, capture_output=True, text=True)
+    assert all(len(line) == 3 and line[2].startswith(commit.stdout.strip()) for line in lines)  # the commit column
+    assert (out / "train/rootfinder/DONE").read_text().strip() == lines[1][2]
     again = subprocess.run(["bash", str(REPO / "tools/reproduce.sh"), "smoke", str(out), "data.num_identities=4",
                             "data.val_identities=1", "data.test_identities=1"],
                            env=env, cwd=tmp_path, capture_output=True, text=True, timeout=600)
     assert again.returncode == 0 and "not retrained" in again.stdout and "already complete" in again.stdout
+    assert [line.split("\t")[0] for line in (out / "timings.tsv").read_text().splitlines()] == stages  # order kept

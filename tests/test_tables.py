@@ -174,3 +174,21 @@ def test_multirun_with_the_parallel_launcher(tiny_dataset, isolated_env, tmp_pat
     assert len(found) == 2
     seeds = [json.loads(p.read_text())["dcd@0.04"] for p in found]
     assert seeds[0] != seeds[1]
+
+
+def test_a_checkpoint_retrained_in_place_changes_the_run_identity(tmp_path):
+    from ems_lightning.tasks.evaluate import checkpoint_files, config_sha256
+
+    ckpt = tmp_path / "rootfinder.ckpt"
+    ckpt.write_bytes(b"first weights")
+    with initialize_config_dir(config_dir=str(config_dir()), version_base=None):
+        cfg = compose("evaluate", overrides=["pipeline/roots=density_count", f"ckpt.rootfinder={ckpt}",
+                                             f"paths.log_dir={tmp_path}"])
+    files = checkpoint_files(OmegaConf.to_container(cfg, resolve=True))
+    assert list(files) == [str(ckpt)] and len(files[str(ckpt)]) == 64  # from ckpt.* and the stage's checkpoint
+    first = config_sha256(cfg)
+    assert config_sha256(cfg) == first
+    ckpt.write_bytes(b"retrained weights")  # same path, same config text, other bytes
+    assert config_sha256(cfg) != first
+    ckpt.write_bytes(b"first weights")
+    assert config_sha256(cfg) == first

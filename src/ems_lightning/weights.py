@@ -14,7 +14,6 @@ containers only (``state_dict``, ``hyper_parameters``, the module type key), so
 
 from __future__ import annotations
 
-import hashlib
 import io
 import json
 import os
@@ -25,6 +24,7 @@ import torch
 from .errors import DataError
 from .modules.checkpoints import MODULE_TYPE_KEY, read_checkpoint
 from .utils.atomic import atomic_path, write_json_atomic
+from .utils.hashing import sha256_file
 
 WEIGHT_NAMES = ("rootfinder", "oripredictor", "fiberender")
 """The bundled networks, by ``ckpt.*`` key."""
@@ -44,14 +44,6 @@ def weights_dir() -> Path:
         if (cand / "manifest.json").is_file():
             return cand
     return _PACKAGE_DIR.parent.parent / "weights"
-
-
-def sha256_file(path: str | Path) -> str:
-    digest = hashlib.sha256()
-    with open(path, "rb") as fh:
-        for block in iter(lambda: fh.read(1 << 20), b""):
-            digest.update(block)
-    return digest.hexdigest()
 
 
 def load_manifest(folder: str | Path | None = None) -> dict:

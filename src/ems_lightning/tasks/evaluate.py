@@ -16,10 +16,11 @@ Stages (``stage=``), each in :mod:`ems_lightning.evaluation`:
 ``metrics.json`` last: a run killed halfway leaves no ``metrics.json``.
 
 **Resuming.** ``metrics.json`` also records ``config_sha256``, the hash of the run's resolved config
-(everything but ``resume`` and Hydra's own node). With ``resume=true`` (default) a run whose folder
-already holds a ``metrics.json`` with the same hash returns it without recomputing, so re-running an
-interrupted sweep in the same folder (the paper-table experiments use fixed folders) completes only the
-rows that have none. A folder with a ``metrics.json`` of another config is recomputed and overwritten.
+(everything but ``resume`` and Hydra's own node) and of the bytes of every checkpoint it names. With
+``resume=true`` (default) a run whose folder already holds a ``metrics.json`` with the same hash returns
+it without recomputing, so re-running an interrupted sweep in the same folder (the paper-table
+experiments use fixed folders) completes only the rows that have none. A folder with a ``metrics.json``
+of another config, or of a checkpoint since retrained at the same path, is recomputed and overwritten.
 
 **Checkpoints** named by the selected stages are checked (type key only, weights-only read) by the
 validator, before Hydra creates any folder or the dataset is touched.
@@ -40,6 +41,7 @@ import numpy as np
 from ..errors import ConfigError
 from ..plugins import load_config_plugins
 from ..utils.atomic import atomic_path, write_json_atomic
+from ..utils.hashing import sha256_file
 
 STAGES = ("roots", "orientation", "length", "full")
 STAGE_KEYS = {"roots": ("roots",), "orientation": ("orienter",), "length": ("orienter", "ender"),
@@ -62,14 +64,39 @@ def validate_evaluate(cfg) -> None:
     check_stage_checkpoints(cfg.pipeline, STAGE_KEYS[cfg.stage])
 
 
+def checkpoint_files(data) -> dict[str, str]:
+    """``{path: SHA-256 of its bytes}`` of every existing file a resolved config names as a checkpoint.
+
+    Checkpoints are the string values of ``ckpt.*`` and of any ``checkpoint`` key (the stage params).
+    """
+    paths: set[str] = set()
+
+    def walk(node, in_ckpt: bool = False) -> None:
+        if isinstance(node, dict):
+            for key, value in node.items():
+                if isinstance(value, str) and (in_ckpt or key == "checkpoint"):
+                    paths.add(value)
+                else:
+                    walk(value, in_ckpt or key == "ckpt")
+        elif isinstance(node, list):
+            for value in node:
+                walk(value, in_ckpt)
+
+    walk(data)
+    return {p: sha256_file(p) for p in sorted(paths) if Path(p).is_file()}
+
+
 def config_sha256(cfg) -> str:
-    """SHA-256 of the resolved task config without ``resume`` (the identity of a run's results)."""
+    """SHA-256 of the run's identity: the resolved task config without ``resume`` (and Hydra's node), plus
+    the SHA-256 of every checkpoint file it names (:func:`checkpoint_files`), so that a checkpoint retrained
+    in place is not mistaken for the one a stored ``metrics.json`` was computed with."""
     from omegaconf import OmegaConf
 
     data = OmegaConf.to_container(cfg, resolve=True)
     data.pop("resume", None)
     data.pop("hydra", None)
-    return hashlib.sha256(json.dumps(data, sort_keys=True, default=str).encode()).hexdigest()
+    identity = {"config": data, "checkpoint_sha256": checkpoint_files(data)}
+    return hashlib.sha256(json.dumps(identity, sort_keys=True, default=str).encode()).hexdigest()
 
 
 def _finished(out: Path, digest: str) -> dict | None:
