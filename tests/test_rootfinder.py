@@ -103,8 +103,9 @@ def test_kmeans_centres_follow_density_to_the_power_half_of_their_weights(power,
 def test_negative_weight_power_is_an_error():
     with pytest.raises(ValueError, match="weight_power"):
         extract_roots_2d(np.full((10, 10), 0.5), count="integral", weight_power=-1.0)
-    with pytest.raises(ConfigError, match="pipeline.roots.weight_power"):
-        ROOTS.get("density_count")(module=torch.nn.Identity(), weight_power=float("nan"))
+    for bad in (float("nan"), "two", True):
+        with pytest.raises(ConfigError, match="pipeline.roots.weight_power"):
+            ROOTS.get("density_count")(module=torch.nn.Identity(), weight_power=bad)
 
 
 def test_all_zero_density_gives_zero_roots_and_a_warning():

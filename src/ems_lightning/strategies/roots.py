@@ -134,7 +134,8 @@ class DensityRoots(_Lifting):
         self.model = _DensityModel(checkpoint, module)
         self.threshold, self.eps, self.min_samples = float(threshold), float(eps), int(min_samples)
         self.mask_dilate_px = int(mask_dilate_px)
-        if isinstance(weight_power, bool) or not (np.isfinite(float(weight_power)) and float(weight_power) >= 0):
+        if isinstance(weight_power, bool) or not isinstance(weight_power, (int, float)) \
+                or not (np.isfinite(weight_power) and weight_power >= 0):
             raise ConfigError(f"pipeline.roots.weight_power must be a finite number >= 0, got {weight_power!r}")
         self.weight_power = float(weight_power)
 
