@@ -212,18 +212,18 @@ def test_mesh_cut_removes_fibers_rooted_outside_the_mesh():
     stop = ender.should_stop(torch.cat([inside_root, far_root]), torch.zeros(2, 3, dtype=torch.float64), 0,
                              torch.ones(2, dtype=torch.bool))
     assert stop.tolist() == [False, True]
-    pipe = EyebrowPipeline(
-        roots={"name": "dense_uniform", "params": {"num_roots": 2000}},
-        orienter={"name": "mean_direction", "params": {"direction": direction.tolist()}},
-        ender={"name": "mesh_cut", "params": {"remove_outside_roots": True}},
-    )
-    eyebrow = pipe.reconstruct(torch.zeros(3, 160, 384), cam, head, gt_fibers=gt)
+
+    def reconstruct(**mesh_cut_params):
+        pipe = EyebrowPipeline(
+            roots={"name": "dense_uniform", "params": {"num_roots": 2000}},
+            orienter={"name": "mean_direction", "params": {"direction": direction.tolist()}},
+            ender={"name": "mesh_cut", "params": mesh_cut_params},
+        )
+        return pipe.reconstruct(torch.zeros(3, 160, 384), cam, head, gt_fibers=gt)
+
+    eyebrow = reconstruct(remove_outside_roots=True)
     kept = eyebrow.fibers
     assert 0 < len(kept) < 2000 and eyebrow.info["num_roots_removed"] == 2000 - len(kept)
     assert ender.inside(kept.points[:, 0].numpy()).all() and len(eyebrow.roots_uv) == len(kept)
-    keep_all = EyebrowPipeline(
-        roots={"name": "dense_uniform", "params": {"num_roots": 2000}},
-        orienter={"name": "mean_direction", "params": {"direction": direction.tolist()}},
-        ender={"name": "mesh_cut", "params": {}},
-    ).reconstruct(torch.zeros(3, 160, 384), cam, head, gt_fibers=gt)
+    keep_all = reconstruct()
     assert len(keep_all.fibers) == 2000 and keep_all.info["num_roots_removed"] == 0

@@ -74,7 +74,8 @@ def test_reproduce_script_runs_every_stage_end_to_end(tmp_path):
     assert stages[-4:] == ["table_roots", "table_length", "table_comparison", "table_ablation"]
     commit = subprocess.run(["git", "rev-parse", "--short=12", "HEAD"], cwd=REPO, capture_output=True, text=True)
     assert all(len(line) == 3 and line[2].startswith(commit.stdout.strip()) for line in lines)  # the commit column
-    assert (out / "train/rootfinder/DONE").read_text().strip() == lines[1][2]
+    commit_of = {line[0]: line[2] for line in lines}
+    assert (out / "train/rootfinder/DONE").read_text().strip() == commit_of["train_rootfinder"]
     again = subprocess.run(["bash", str(REPO / "tools/reproduce.sh"), "smoke", str(out), "data.num_identities=4",
                             "data.val_identities=1", "data.test_identities=1"],
                            env=env, cwd=tmp_path, capture_output=True, text=True, timeout=600)

@@ -77,11 +77,6 @@ _CHUNK_PAIRS = 4_000_000
 """Rough upper bound on (grid point, particle) pairs held at once by :meth:`ParticleField.phi`."""
 
 
-# ------------------------------------------------------------------------------------------- inputs
-
-
-
-
 # ------------------------------------------------------------------------------------------ particles
 def fibers_to_particles(fibers: Any, spacing: float = DEFAULT_GRID_SPACING / 2, counts: Any = None) -> np.ndarray:
     """Dense particles along fibers: all valid points plus points on each segment, at most ``spacing`` apart.

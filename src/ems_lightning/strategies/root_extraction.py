@@ -32,6 +32,18 @@ def dbscan_count(pixels: np.ndarray, eps: float = 1.5, min_samples: int = 2) -> 
     return int(len(set(labels.tolist()) - {-1}))
 
 
+def check_weight_power(weight_power) -> float:
+    """``weight_power`` as a float if it is a finite number ≥ 0 (booleans and strings are refused).
+
+    Raises:
+        ValueError: ``"weight_power must be a finite number >= 0, got …"``.
+    """
+    if isinstance(weight_power, bool) or not isinstance(weight_power, (int, float, np.integer, np.floating)) \
+            or not (np.isfinite(weight_power) and weight_power >= 0):
+        raise ValueError(f"weight_power must be a finite number >= 0, got {weight_power!r}")
+    return float(weight_power)
+
+
 def count_from_integral(density: np.ndarray) -> int:
     """``round(Σ density)``: the count a count-preserving density map implies."""
     return int(round(float(np.asarray(density, dtype=np.float64).clip(min=0).sum())))
@@ -81,8 +93,6 @@ def extract_roots_2d(
     if k == 0 or len(pixels) == 0:
         warnings.warn("density map has no responding pixels: zero roots", RuntimeWarning, stacklevel=2)
         return np.zeros((0, 2)), info
-    if not (np.isfinite(weight_power) and weight_power >= 0):
-        raise ValueError(f"weight_power must be a finite number >= 0, got {weight_power!r}")
-    roots = kmeans_centres(pixels, weights**weight_power, k, seed)
+    roots = kmeans_centres(pixels, weights ** check_weight_power(weight_power), k, seed)
     info["count"] = int(len(roots))
     return roots, info

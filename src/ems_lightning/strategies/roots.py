@@ -34,7 +34,7 @@ from ..geometry.head import Head
 from ..modules.checkpoints import load_module_checkpoint
 from ..registry import ROOTS
 from .lifting import RootLifter
-from .root_extraction import count_from_integral, extract_roots_2d
+from .root_extraction import check_weight_power, count_from_integral, extract_roots_2d
 
 
 @dataclass
@@ -134,10 +134,10 @@ class DensityRoots(_Lifting):
         self.model = _DensityModel(checkpoint, module)
         self.threshold, self.eps, self.min_samples = float(threshold), float(eps), int(min_samples)
         self.mask_dilate_px = int(mask_dilate_px)
-        if isinstance(weight_power, bool) or not isinstance(weight_power, (int, float)) \
-                or not (np.isfinite(weight_power) and weight_power >= 0):
-            raise ConfigError(f"pipeline.roots.weight_power must be a finite number >= 0, got {weight_power!r}")
-        self.weight_power = float(weight_power)
+        try:
+            self.weight_power = check_weight_power(weight_power)
+        except ValueError as err:
+            raise ConfigError(f"pipeline.roots.{err}") from None
 
     def __call__(self, view: RootView) -> RootResult:
         if _warn_empty_mask(view):
