@@ -1,0 +1,35 @@
+"""Measurement scripts under tools/ whose logic a table in the README rests on."""
+
+from __future__ import annotations
+
+import importlib.util
+from pathlib import Path
+
+import numpy as np
+
+TOOLS = Path(__file__).resolve().parents[1] / "tools"
+
+
+def _tool(name: str):
+    spec = importlib.util.spec_from_file_location(name, TOOLS / f"{name}.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def test_per_cluster_counts_follow_each_clusters_integral_and_skip_dbscan_noise():
+    per_cluster_roots = _tool("compare_cluster_counts").per_cluster_roots
+    density = np.zeros((20, 40))
+    density[2:5, 2:5] = 3 / 9        # cluster A: 9 pixels holding 3 roots
+    density[10:12, 30:32] = 2 / 4    # cluster B: 4 pixels holding 2 roots
+    density[17, 15] = 0.4            # one isolated pixel: DBSCAN noise at min_samples=2
+    roots = per_cluster_roots(density, threshold=0.01, eps=1.5, min_samples=2, weight_power=2.0, seed=0)
+    in_a = (roots[:, 0] >= 2) & (roots[:, 0] <= 4) & (roots[:, 1] >= 2) & (roots[:, 1] <= 4)
+    in_b = (roots[:, 0] >= 30) & (roots[:, 0] <= 31) & (roots[:, 1] >= 10) & (roots[:, 1] <= 11)
+    assert roots.shape == (5, 2)
+    assert in_a.sum() == 3 and in_b.sum() == 2
+
+
+def test_per_cluster_counts_of_an_empty_map_are_empty():
+    per_cluster_roots = _tool("compare_cluster_counts").per_cluster_roots
+    assert per_cluster_roots(np.zeros((8, 8)), 0.01, 1.5, 2, 2.0, 0).shape == (0, 2)

@@ -1,0 +1,101 @@
+"""Does DBSCAN help when each of its clusters gets the count its density integral implies?
+
+The paper counts roots as DBSCAN clusters, which fails here (see ``tools/sweep_dbscan.py``: the
+clusters are whole blobs of brow, not roots). A middle way keeps DBSCAN's job of finding the *valid*
+clusters (dropping its noise pixels) and gives cluster ``c`` the count ``round(∫_c density)``, with
+K-Means run inside each cluster. This script scores that reading against ``density_count`` (one
+global ``round(Σ density)`` and one K-Means over all responding pixels) on the same predicted,
+mask-gated density maps, with the same lifting and the same K-Means weights ``density ** weight_power``.
+
+It prints the mean DCD / NDE at φ = 0.04, 0.02, 0.01 against the ground-truth roots, the roots per
+view and the 2D extraction time per view. Run it on the validation split: the test split is for the
+tables.
+
+Usage:
+    .venv/bin/python tools/compare_cluster_counts.py [--views 12] [--split val] \
+        [--thresholds 0.005 0.01 0.02] [--eps 1.5] [--min-samples 2] ckpt.rootfinder=R [OVERRIDE ...]
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+import warnings
+
+import numpy as np
+from hydra import compose, initialize_config_dir
+from sklearn.cluster import DBSCAN
+
+from ems_lightning.config_paths import config_dir
+from ems_lightning.data.datamodule import EyebrowDataModule
+from ems_lightning.evaluation.views import iter_views
+from ems_lightning.metrics import root_metrics
+from ems_lightning.pipeline import build_stage
+from ems_lightning.strategies.root_extraction import extract_roots_2d, kmeans_centres, responding_pixels
+from ems_lightning.strategies.roots import mask_gate
+
+RADII = (0.04, 0.02, 0.01)
+
+
+def per_cluster_roots(density: np.ndarray, threshold: float, eps: float, min_samples: int,
+                      weight_power: float, seed: int) -> np.ndarray:
+    """2D roots (n, 2): per DBSCAN cluster of the responding pixels, ``round(∫ density)`` K-Means centres."""
+    pixels, weights = responding_pixels(density, threshold)
+    if len(pixels) == 0:
+        return np.zeros((0, 2))
+    labels = DBSCAN(eps=eps, min_samples=min_samples).fit(pixels).labels_
+    centres = []
+    for label in sorted(set(labels.tolist()) - {-1}):
+        inside = labels == label
+        k = int(round(float(weights[inside].sum())))
+        if k > 0:
+            centres.append(kmeans_centres(pixels[inside], weights[inside] ** weight_power, k, seed))
+    return np.concatenate(centres) if centres else np.zeros((0, 2))
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--views", type=int, default=12)
+    parser.add_argument("--split", default="val")
+    parser.add_argument("--thresholds", type=float, nargs="+", default=[0.005, 0.01, 0.02])
+    parser.add_argument("--eps", type=float, default=1.5)
+    parser.add_argument("--min-samples", type=int, default=2)
+    parser.add_argument("overrides", nargs="*", help="Hydra overrides of the evaluate config (ckpt.rootfinder=...)")
+    args = parser.parse_args()
+    warnings.simplefilter("ignore", RuntimeWarning)
+    with initialize_config_dir(config_dir=str(config_dir()), version_base=None):
+        cfg = compose("evaluate", overrides=["pipeline/roots=density_count", *args.overrides])
+    dm = EyebrowDataModule.from_config(cfg.data)
+    dm.prepare_data()
+    roots = build_stage("roots", cfg.pipeline.roots)
+    variants = {"density_count (global integral)": None}
+    variants.update({f"per-cluster integral, threshold {t:g}": t for t in args.thresholds})
+    rows: dict[str, list[dict]] = {name: [] for name in variants}
+    views = list(iter_views(dm, args.split, args.views))
+    for view in views:
+        mask = view.orientation[0].numpy() > 0.5
+        density = mask_gate(roots.model.density(view.orientation), mask, roots.mask_dilate_px)
+        gt = view.item["fibers"][:, 0].double().numpy()
+        for name, threshold in variants.items():
+            start = time.perf_counter()
+            if threshold is None:
+                uv = extract_roots_2d(density, roots.threshold, "integral", seed=roots.seed,
+                                      weight_power=roots.weight_power)[0]
+            else:
+                uv = per_cluster_roots(density, threshold, args.eps, args.min_samples, roots.weight_power, roots.seed)
+            seconds = time.perf_counter() - start
+            row = root_metrics(roots.lift(view.head, uv, view.camera), gt, RADII)
+            rows[name].append({**row, "roots": len(uv), "seconds": seconds})
+    keys = [f"{m}@{r:g}" for r in RADII for m in ("dcd", "nde")]
+    print(f"{len(views)} {args.split} views; DBSCAN eps={args.eps:g} min_samples={args.min_samples}, "
+          f"K-Means weights density^{roots.weight_power:g}")
+    print("| variant | " + " | ".join(keys) + " | roots/view | s/view (2D) |")
+    print("|---" * (len(keys) + 3) + "|")
+    for name, measured in rows.items():
+        mean = {k: float(np.mean([r[k] for r in measured])) for k in measured[0]}
+        print(f"| {name} | " + " | ".join(f"{mean[k]:.4g}" for k in keys)
+              + f" | {mean['roots']:.0f} | {mean['seconds']:.3f} |")
+
+
+if __name__ == "__main__":
+    main()
