@@ -312,7 +312,7 @@ def test_rnn_ender_loads_every_variant_from_a_checkpoint(tmp_path, batch, one_th
     ori = OriPredictorModule(num_stacks=1, depth=2, width=16, out_channels=16, num_groups=4, mlp_channels=[37, 8, 3])
     ori_path = _save(ori, tmp_path / "ori.ckpt")
     torch.save({**torch.load(ori_path, weights_only=True), MODULE_TYPE_KEY: "oripredictor"}, ori_path)
-    with pytest.raises(DataError, match="is a oripredictor checkpoint, expected one of fiberender"):
+    with pytest.raises(DataError, match="has module type oripredictor, expected one of fiberender"):
         RNNEnder(checkpoint=str(ori_path))
     with pytest.raises(ConfigError, match="ckpt.fiberender"):
         RNNEnder()

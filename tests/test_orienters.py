@@ -191,5 +191,5 @@ def test_learned_orienter_needs_a_checkpoint(tiny_checkpoint, tmp_path):
     torch.save(ckpt, other)
     from ems_lightning.errors import DataError
 
-    with pytest.raises(DataError, match="expected a oripredictor checkpoint"):
+    with pytest.raises(DataError, match="expected oripredictor"):
         ORIENTERS.get("learned")(checkpoint=str(other))

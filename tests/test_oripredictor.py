@@ -265,7 +265,7 @@ def test_checkpoint_round_trip(checkpoint, batch, one_thread):
 
 
 def test_oripredictor_checkpoint_is_not_a_rootfinder(checkpoint):
-    with pytest.raises(DataError, match="is a oripredictor checkpoint, expected a rootfinder checkpoint"):
+    with pytest.raises(DataError, match="has module type oripredictor, expected rootfinder"):
         load_module_checkpoint(checkpoint[0], "rootfinder")
 
 

@@ -54,7 +54,7 @@ def test_checkpoint_of_another_type_is_refused(trained_checkpoint, tmp_path):
     ckpt["ems_module_type"] = "fiberender"
     other = tmp_path / "other.ckpt"
     torch.save(ckpt, other)
-    with pytest.raises(DataError, match="is a fiberender checkpoint, expected a rootfinder checkpoint"):
+    with pytest.raises(DataError, match="has module type fiberender, expected rootfinder"):
         load_module_checkpoint(other, "rootfinder")
 
 

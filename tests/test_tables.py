@@ -154,13 +154,13 @@ def test_checkpoint_of_another_module_stops_before_any_work(tiny_dataset, isolat
                   env=isolated_env, cwd=tmp_path)
     assert res.returncode == 2
     assert res.stderr.strip() == (
-        f"ems_lightning: error: pipeline/orienter=learned needs a oripredictor checkpoint; {fake} is a rootfinder "
-        "checkpoint"
+        f"ems_lightning: error: pipeline/orienter=learned needs a checkpoint of module type oripredictor; {fake} has "
+        "module type rootfinder"
     )
     assert not (tmp_path / "outputs").exists()
     nope = run_cli(["evaluate", "row=length_nope", f"data.root={tiny_dataset}", f"ckpt.oripredictor={fake}",
                     f"ckpt.fiberender_nope={fake}"], env=isolated_env, cwd=tmp_path)
-    assert nope.returncode == 2 and "needs a oripredictor checkpoint" in nope.stderr
+    assert nope.returncode == 2 and "needs a checkpoint of module type oripredictor" in nope.stderr
 
 
 @pytest.mark.parametrize("launcher", ["joblib"])

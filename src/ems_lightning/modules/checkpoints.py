@@ -45,7 +45,7 @@ def check_stage_checkpoint(strategy, label: str, params) -> None:
     ``ckpt.*`` key it needs).
 
     Raises:
-        DataError: ``"<label> needs a rootfinder checkpoint; PATH is a oripredictor checkpoint"``.
+        DataError: ``"<label> needs a checkpoint of module type rootfinder; PATH has module type oripredictor"``.
     """
     accepted = tuple(getattr(strategy, "checkpoint_modules", ()) or ())
     if accepted and params.get("module_type"):
@@ -56,7 +56,8 @@ def check_stage_checkpoint(strategy, label: str, params) -> None:
     kind = checkpoint_module_type(path)
     if kind not in accepted:
         raise DataError(
-            f"{label} needs a {' or '.join(accepted)} checkpoint; {path} is a {kind or 'unknown'} checkpoint"
+            f"{label} needs a checkpoint of module type {' or '.join(accepted)}; {path} has module type "
+            f"{kind or 'unknown'}"
         )
 
 
@@ -75,7 +76,7 @@ def load_module_checkpoint(path: str | Path, expected: str):
     hparams = dict(ckpt.get("hyper_parameters") or {})
     kind = ckpt.get(MODULE_TYPE_KEY)
     if kind != expected:
-        raise DataError(f"{path}: is a {kind or 'unknown'} checkpoint, expected a {expected} checkpoint")
+        raise DataError(f"{path}: has module type {kind or 'unknown'}, expected {expected}")
     module = MODULES.get(expected)(**hparams)
     module.load_state_dict(ckpt["state_dict"])
     module.eval()

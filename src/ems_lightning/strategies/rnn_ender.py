@@ -35,7 +35,7 @@ def load_fiberender(path: str | Path) -> FiberEnderModule:
     """Load a checkpoint of any FiberEnder variant (weights only; its type key decides the class)."""
     kind = checkpoint_module_type(path)
     if kind not in FIBERENDER_TYPES:
-        raise DataError(f"{path}: is a {kind or 'unknown'} checkpoint, expected one of {', '.join(FIBERENDER_TYPES)}")
+        raise DataError(f"{path}: has module type {kind or 'unknown'}, expected one of {', '.join(FIBERENDER_TYPES)}")
     return load_module_checkpoint(path, kind)
 
 
