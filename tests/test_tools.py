@@ -33,3 +33,13 @@ def test_per_cluster_counts_follow_each_clusters_integral_and_skip_dbscan_noise(
 def test_per_cluster_counts_of_an_empty_map_are_empty():
     per_cluster_roots = _tool("compare_cluster_counts").per_cluster_roots
     assert per_cluster_roots(np.zeros((8, 8)), 0.01, 1.5, 2, 2.0, 0).shape == (0, 2)
+
+
+def test_tools_compose_the_evaluate_config_with_their_overrides_and_a_prepared_dataset(tiny_dataset):
+    from ems_lightning.evaluation.views import evaluate_config_and_data, iter_views
+
+    cfg, dm = evaluate_config_and_data([f"data.root={tiny_dataset}", "pipeline/roots=density_count"])
+    assert cfg.pipeline.roots.name == "density_count"
+    assert dm.dataset_dir == tiny_dataset
+    view = next(iter_views(dm, "val", 1))
+    assert view.orientation.shape[0] == 3 and view.item["fibers"].shape[1:] == (20, 3)

@@ -35,16 +35,10 @@ from ems_lightning.synthesis import grow
 
 
 def _dataset_fibers(n: int) -> np.ndarray:
-    from hydra import compose, initialize_config_dir
-
-    from ems_lightning.config_paths import config_dir
-    from ems_lightning.data.datamodule import EyebrowDataModule
     from ems_lightning.data.dataset import EyebrowViews
+    from ems_lightning.evaluation.views import evaluate_config_and_data
 
-    with initialize_config_dir(config_dir=str(config_dir()), version_base=None):
-        cfg = compose("evaluate")
-    dm = EyebrowDataModule.from_config(cfg.data)
-    dm.prepare_data()
+    _, dm = evaluate_config_and_data()
     views = EyebrowViews(dm.dataset_dir, "test", load_photo=False)
     return views.model_fibers(views.models[0])[:n]
 

@@ -23,11 +23,9 @@ import time
 import warnings
 
 import torch
-from hydra import compose, initialize_config_dir
 
-from ems_lightning.config_paths import config_dir
-from ems_lightning.data.datamodule import EyebrowDataModule
 from ems_lightning.data.dataset import EyebrowViews
+from ems_lightning.evaluation.views import evaluate_config_and_data
 from ems_lightning.geometry.camera import Camera
 from ems_lightning.geometry.head import Head
 from ems_lightning.modules.checkpoints import load_module_checkpoint
@@ -50,10 +48,7 @@ def main() -> None:
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
     warnings.simplefilter("ignore", RuntimeWarning)
-    with initialize_config_dir(config_dir=str(config_dir()), version_base=None):
-        cfg = compose("evaluate")
-    dm = EyebrowDataModule.from_config(cfg.data)
-    dm.prepare_data()
+    _, dm = evaluate_config_and_data()
     views = EyebrowViews(dm.dataset_dir, "test", load_photo=False)
     module = load_module_checkpoint(args.checkpoint, "rootfinder") if args.checkpoint else RootFinderModule().eval()
     times: dict[str, list[float]] = {}

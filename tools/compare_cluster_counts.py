@@ -13,7 +13,7 @@ tables.
 
 Usage:
     .venv/bin/python tools/compare_cluster_counts.py [--views 12] [--split val] \
-        [--thresholds 0.005 0.01 0.02] [--eps 1.5] [--min-samples 2] ckpt.rootfinder=R [OVERRIDE ...]
+        [--thresholds 0.005,0.01,0.02] [--eps 1.5] [--min-samples 2] ckpt.rootfinder=R [OVERRIDE ...]
 """
 
 from __future__ import annotations
@@ -23,18 +23,20 @@ import time
 import warnings
 
 import numpy as np
-from hydra import compose, initialize_config_dir
 from sklearn.cluster import DBSCAN
 
-from ems_lightning.config_paths import config_dir
-from ems_lightning.data.datamodule import EyebrowDataModule
-from ems_lightning.evaluation.views import iter_views
+from ems_lightning.evaluation.views import evaluate_config_and_data, iter_views
 from ems_lightning.metrics import root_metrics
 from ems_lightning.pipeline import build_stage
 from ems_lightning.strategies.root_extraction import extract_roots_2d, kmeans_centres, responding_pixels
 from ems_lightning.strategies.roots import mask_gate
 
 RADII = (0.04, 0.02, 0.01)
+
+
+def comma_floats(text: str) -> list[float]:
+    """``"0.005,0.01"`` → ``[0.005, 0.01]`` (comma-separated, so the option cannot swallow the overrides)."""
+    return [float(part) for part in text.split(",") if part.strip()]
 
 
 def per_cluster_roots(density: np.ndarray, threshold: float, eps: float, min_samples: int,
@@ -57,16 +59,14 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--views", type=int, default=12)
     parser.add_argument("--split", default="val")
-    parser.add_argument("--thresholds", type=float, nargs="+", default=[0.005, 0.01, 0.02])
+    parser.add_argument("--thresholds", type=comma_floats, default=[0.005, 0.01, 0.02],
+                        help="comma-separated responding-pixel thresholds")
     parser.add_argument("--eps", type=float, default=1.5)
     parser.add_argument("--min-samples", type=int, default=2)
     parser.add_argument("overrides", nargs="*", help="Hydra overrides of the evaluate config (ckpt.rootfinder=...)")
     args = parser.parse_args()
     warnings.simplefilter("ignore", RuntimeWarning)
-    with initialize_config_dir(config_dir=str(config_dir()), version_base=None):
-        cfg = compose("evaluate", overrides=["pipeline/roots=density_count", *args.overrides])
-    dm = EyebrowDataModule.from_config(cfg.data)
-    dm.prepare_data()
+    cfg, dm = evaluate_config_and_data(["pipeline/roots=density_count", *args.overrides])
     roots = build_stage("roots", cfg.pipeline.roots)
     variants = {"density_count (global integral)": None}
     variants.update({f"per-cluster integral, threshold {t:g}": t for t in args.thresholds})

@@ -23,11 +23,9 @@ import warnings
 
 import numpy as np
 import torch
-from hydra import compose, initialize_config_dir
 
-from ems_lightning.config_paths import config_dir
-from ems_lightning.data.datamodule import EyebrowDataModule
 from ems_lightning.data.dataset import EyebrowViews
+from ems_lightning.evaluation.views import evaluate_config_and_data
 from ems_lightning.modules.checkpoints import load_module_checkpoint
 from ems_lightning.strategies.root_extraction import count_from_integral, dbscan_count, responding_pixels
 from ems_lightning.strategies.roots import mask_gate
@@ -45,10 +43,7 @@ def main() -> None:
     parser.add_argument("overrides", nargs="*", help="Hydra overrides of the evaluate config (data=...)")
     args = parser.parse_args()
     warnings.simplefilter("ignore", RuntimeWarning)
-    with initialize_config_dir(config_dir=str(config_dir()), version_base=None):
-        cfg = compose("evaluate", overrides=args.overrides)
-    dm = EyebrowDataModule.from_config(cfg.data)
-    dm.prepare_data()
+    _, dm = evaluate_config_and_data(args.overrides)
     views = EyebrowViews(dm.dataset_dir, args.split, load_photo=False)
     module = load_module_checkpoint(args.checkpoint, "rootfinder") if args.checkpoint else None
     maps = {"ground truth": []}

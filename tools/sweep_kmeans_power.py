@@ -8,7 +8,7 @@ first ``--views`` views of a split and prints the mean IoU and the root metrics 
 the tables.
 
 Usage:
-    .venv/bin/python tools/sweep_kmeans_power.py [--views 12] [--split val] [--powers 0 1 1.5 2 2.5 3] \
+    .venv/bin/python tools/sweep_kmeans_power.py [--views 12] [--split val] [--powers 0,1,1.5,2,2.5,3] \
         ckpt.rootfinder=R ckpt.oripredictor=O ckpt.fiberender=F [OVERRIDE ...]
 
 OVERRIDE: Hydra overrides of the evaluate config (default pipeline: ``density_count`` roots,
@@ -22,30 +22,30 @@ import warnings
 
 import numpy as np
 import torch
-from hydra import compose, initialize_config_dir
 
-from ems_lightning.config_paths import config_dir
-from ems_lightning.data.datamodule import EyebrowDataModule
 from ems_lightning.data.dataset import EyebrowViews
-from ems_lightning.evaluation.views import iter_views
+from ems_lightning.evaluation.views import evaluate_config_and_data, iter_views
 from ems_lightning.metrics import eyebrow_iou, root_metrics
 from ems_lightning.pipeline import EyebrowPipeline
 
 RADII = (0.04, 0.02, 0.01)
 
 
+def comma_floats(text: str) -> list[float]:
+    """``"0,1,1.5"`` → ``[0.0, 1.0, 1.5]`` (comma-separated, so a list option cannot swallow the overrides)."""
+    return [float(part) for part in text.split(",") if part.strip()]
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--views", type=int, default=12)
     parser.add_argument("--split", default="val")
-    parser.add_argument("--powers", type=float, nargs="+", default=[0.0, 1.0, 1.5, 2.0, 2.5, 3.0])
+    parser.add_argument("--powers", type=comma_floats, default=[0.0, 1.0, 1.5, 2.0, 2.5, 3.0],
+                        help="comma-separated weight powers")
     parser.add_argument("overrides", nargs="*", help="Hydra overrides of the evaluate config (ckpt.*=..., data=...)")
     args = parser.parse_args()
     warnings.simplefilter("ignore", RuntimeWarning)
-    with initialize_config_dir(config_dir=str(config_dir()), version_base=None):
-        cfg = compose("evaluate", overrides=["pipeline/roots=density_count", *args.overrides])
-    dm = EyebrowDataModule.from_config(cfg.data)
-    dm.prepare_data()
+    cfg, dm = evaluate_config_and_data(["pipeline/roots=density_count", *args.overrides])
     pipe = EyebrowPipeline.from_config(cfg.pipeline, cfg.synthesis)
     pipe.fit(EyebrowViews(dm.dataset_dir, dm.splits["train"], load_photo=False))
     if not hasattr(pipe.roots, "weight_power"):

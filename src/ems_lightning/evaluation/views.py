@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from collections.abc import Iterator
+from collections.abc import Iterable, Iterator
 from dataclasses import dataclass
 
 import torch
@@ -60,3 +60,25 @@ def fit_on_training_split(strategy, datamodule) -> None:
     fit = getattr(strategy, "fit", None)
     if callable(fit):
         fit(EyebrowViews(datamodule.dataset_dir, datamodule.splits["train"], load_photo=False))
+
+
+def evaluate_config_and_data(overrides: Iterable[str] = ()):
+    """The ``evaluate`` config with Hydra ``overrides`` applied, and its dataset prepared (generated on first use).
+
+    For scripts and notebooks (the measurement tools under ``tools/``) that score strategies outside
+    the ``evaluate`` task.
+
+    Returns:
+        ``(cfg, datamodule)``: the composed ``DictConfig`` and a prepared
+        :class:`~ems_lightning.data.datamodule.EyebrowDataModule`.
+    """
+    from hydra import compose, initialize_config_dir
+
+    from ..config_paths import config_dir
+    from ..data.datamodule import EyebrowDataModule
+
+    with initialize_config_dir(config_dir=str(config_dir()), version_base=None):
+        cfg = compose("evaluate", overrides=list(overrides))
+    datamodule = EyebrowDataModule.from_config(cfg.data)
+    datamodule.prepare_data()
+    return cfg, datamodule
