@@ -1,4 +1,7 @@
-"""Iterate the views of a split with their head and camera, for evaluation."""
+"""Iterate the views of a split with their head and camera, for evaluation.
+
+:func:`evaluate_config_and_data` gives scripts (``tools/``) the ``evaluate`` config and its prepared dataset.
+"""
 
 from __future__ import annotations
 

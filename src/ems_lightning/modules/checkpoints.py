@@ -61,13 +61,13 @@ def check_stage_checkpoint(strategy, label: str, params) -> None:
         )
 
 
-def load_module_checkpoint(path: str | Path, expected: str):
+def load_module_checkpoint(path: str | Path, expected: str | tuple[str, ...]):
     """Rebuild a registered module from a Lightning checkpoint written by this project.
 
     The file is read with ``torch.load(weights_only=True)`` (tensors and plain containers
     only; unpickling arbitrary objects is refused), the module type is checked against
-    ``expected`` (a ``modules`` registry name), and the module is rebuilt from its saved
-    hyper-parameters and weights.
+    ``expected`` (a ``modules`` registry name, or a tuple of them, e.g. the FiberEnder variants), and
+    the module of the stored type is rebuilt from its saved hyper-parameters and weights.
 
     Raises:
         DataError: missing/unreadable file, or a checkpoint of another module type.
@@ -75,9 +75,11 @@ def load_module_checkpoint(path: str | Path, expected: str):
     ckpt = read_checkpoint(path)
     hparams = dict(ckpt.get("hyper_parameters") or {})
     kind = ckpt.get(MODULE_TYPE_KEY)
-    if kind != expected:
-        raise DataError(f"{path}: has module type {kind or 'unknown'}, expected {expected}")
-    module = MODULES.get(expected)(**hparams)
+    accepted = (expected,) if isinstance(expected, str) else tuple(expected)
+    if kind not in accepted:
+        wanted = accepted[0] if len(accepted) == 1 else f"one of {', '.join(accepted)}"
+        raise DataError(f"{path}: has module type {kind or 'unknown'}, expected {wanted}")
+    module = MODULES.get(kind)(**hparams)
     module.load_state_dict(ckpt["state_dict"])
     module.eval()
     return module

@@ -21,9 +21,9 @@ from typing import Any
 import numpy as np
 import torch
 
-from ..errors import ConfigError, DataError
+from ..errors import ConfigError
 from ..modules import fiberender as _fiberender  # noqa: F401  (registers modules: fiberender, *_nope, *_norecurrent)
-from ..modules.checkpoints import checkpoint_module_type, load_module_checkpoint
+from ..modules.checkpoints import load_module_checkpoint
 from ..modules.fiberender import FIBERENDER_TYPES, FiberEnderModule
 from ..registry import ENDERS
 from .enders import Ender
@@ -33,10 +33,7 @@ __all__ = ["RNNEnder", "load_fiberender"]
 
 def load_fiberender(path: str | Path) -> FiberEnderModule:
     """Load a checkpoint of any FiberEnder variant (weights only; its type key decides the class)."""
-    kind = checkpoint_module_type(path)
-    if kind not in FIBERENDER_TYPES:
-        raise DataError(f"{path}: has module type {kind or 'unknown'}, expected one of {', '.join(FIBERENDER_TYPES)}")
-    return load_module_checkpoint(path, kind)
+    return load_module_checkpoint(path, FIBERENDER_TYPES)
 
 
 @ENDERS.register("rnn")
