@@ -199,3 +199,20 @@ def test_validation_root_metrics_of_a_perfect_density(tiny_dataset):
     for r in ("0.04", "0.02", "0.01"):
         assert values[f"density_count/dcd@{r}"] > 0 and np.isfinite(values[f"density_count/nde@{r}"])
     assert values["density/num_roots"] >= 1
+
+
+def test_random_mask_points_lie_in_mask_pixels_and_repeat_with_the_seed():
+    from ems_lightning.strategies.roots import random_mask_points
+
+    mask = np.zeros((16, 24), bool)
+    mask[3:7, 5:9] = True
+    mask[12, 20] = True
+    points = random_mask_points(mask, 500, np.random.default_rng(3))
+    assert points.shape == (500, 2)
+    cols, rows = np.rint(points[:, 0]).astype(int), np.rint(points[:, 1]).astype(int)
+    assert mask[rows, cols].all()                           # every point falls in a mask pixel
+    assert np.abs(points - np.rint(points)).max() <= 0.5    # jittered within its pixel
+    assert len(set(zip(rows.tolist(), cols.tolist(), strict=True))) == 17  # all 17 mask pixels are drawn
+    np.testing.assert_array_equal(points, random_mask_points(mask, 500, np.random.default_rng(3)))
+    assert random_mask_points(mask, 0, np.random.default_rng(0)).shape == (0, 2)
+    assert random_mask_points(np.zeros((4, 4), bool), 5, np.random.default_rng(0)).shape == (0, 2)

@@ -43,3 +43,13 @@ def test_tools_compose_the_evaluate_config_with_their_overrides_and_a_prepared_d
     assert dm.dataset_dir == tiny_dataset
     view = next(iter_views(dm, "val", 1))
     assert view.orientation.shape[0] == 3 and view.item["fibers"].shape[1:] == (20, 3)
+
+
+def test_uniform_in_mask_is_flat_on_the_mask_and_keeps_the_integral():
+    uniform_in_mask = _tool("ablate_root_density").uniform_in_mask
+    mask = np.zeros((10, 12), bool)
+    mask[2:6, 3:8] = True                       # 20 pixels
+    density = uniform_in_mask(mask, 50.0)
+    assert np.isclose(density.sum(), 50.0)
+    assert np.allclose(density[mask], 2.5) and not density[~mask].any()
+    assert not uniform_in_mask(np.zeros((4, 4), bool), 7.0).any()

@@ -120,6 +120,19 @@ def mask_gate(density: np.ndarray, mask: np.ndarray, dilate_px: int) -> np.ndarr
     return density * keep
 
 
+def random_mask_points(mask: np.ndarray, count: int, rng: np.random.Generator) -> np.ndarray:
+    """``count`` uniform random 2D points (count, 2) as (u, v) in the pixels of ``mask`` (H, W, bool).
+
+    Each point is a uniformly drawn mask pixel centre jittered uniformly within its pixel; zero
+    points for ``count <= 0`` or an empty mask.
+    """
+    rows, cols = np.nonzero(mask)
+    if count <= 0 or len(rows) == 0:
+        return np.zeros((0, 2))
+    pick = rng.integers(0, len(rows), count)
+    return np.stack([cols[pick], rows[pick]], 1) + rng.uniform(-0.5, 0.5, (count, 2))
+
+
 @ROOTS.register("density")
 class DensityRoots(_Lifting):
     """The paper's RootFinder roots (see the module docstring)."""
@@ -184,13 +197,11 @@ class RandomRoots(_Lifting):
     def __call__(self, view: RootView) -> RootResult:
         if _warn_empty_mask(view):
             return RootResult(np.zeros((0, 3)), np.zeros((0, 2)), {"count_source": self.count_source, "count": 0})
-        rows, cols = np.nonzero(view.orientation[0].cpu().numpy() > 0.5)
         n = self._count(view)
         info = {"count_source": self.count_source, "count": int(n)}
         if n == 0:
             return RootResult(np.zeros((0, 3)), np.zeros((0, 2)), info)
-        pick = self.rng.integers(0, len(rows), n)
-        uv = np.stack([cols[pick], rows[pick]], 1) + self.rng.uniform(-0.5, 0.5, (n, 2))
+        uv = random_mask_points(view.orientation[0].cpu().numpy() > 0.5, n, self.rng)
         return RootResult(self.lift(view.head, uv, view.camera), uv, info)
 
 

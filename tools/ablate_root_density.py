@@ -1,0 +1,86 @@
+"""Where does ``density_count``'s gain over random roots come from: the network, or K-Means?
+
+``density_count`` places ``round(Σ density)`` K-Means centres on the density map and lifts them.
+Two things can make it beat uniform random roots: the RootFinder's density (where the roots are
+dense or sparse) and K-Means itself (its centres are evenly spaced, random samples clump). This
+script separates them by running the same extraction (threshold, K-Means weights
+``density ** weight_power``, seed) and the same lifting on four inputs per view:
+
+- ``predicted``: the RootFinder's mask-gated density, i.e. ``density_count`` itself;
+- ``uniform in mask``: a flat density over the fiber mask with the predicted integral. It keeps
+  K-Means' spacing and the count but drops everything the network says about *where*;
+- ``ground truth``: the ground-truth density, the best a RootFinder could predict (upper bound);
+- ``random in mask``: uniform random mask pixels, the predicted count (the paper's baseline).
+
+It prints the mean DCD / NDE at φ = 0.04, 0.02, 0.01 against the ground-truth roots, the roots per
+view, and the mean squared error of each map against the ground-truth density (none for the
+random roots, which have no map). Run it on the
+validation split: the test split is for the tables.
+
+Usage:
+    .venv/bin/python tools/ablate_root_density.py [--views 12] [--split val] ckpt.rootfinder=R [OVERRIDE ...]
+"""
+
+from __future__ import annotations
+
+import argparse
+import warnings
+
+import numpy as np
+
+from ems_lightning.evaluation.views import evaluate_config_and_data, iter_views
+from ems_lightning.metrics import root_metrics
+from ems_lightning.pipeline import build_stage
+from ems_lightning.strategies.root_extraction import count_from_integral, extract_roots_2d
+from ems_lightning.strategies.roots import mask_gate, random_mask_points
+
+RADII = (0.04, 0.02, 0.01)
+
+
+def uniform_in_mask(mask: np.ndarray, total: float) -> np.ndarray:
+    """A flat density (H, W) over ``mask`` (H, W, bool) that integrates to ``total`` (zeros for an empty mask)."""
+    area = int(mask.sum())
+    return mask * (float(total) / area) if area else np.zeros(mask.shape)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--views", type=int, default=12)
+    parser.add_argument("--split", default="val")
+    parser.add_argument("overrides", nargs="*", help="Hydra overrides of the evaluate config (ckpt.rootfinder=...)")
+    args = parser.parse_args()
+    warnings.simplefilter("ignore", RuntimeWarning)
+    cfg, dm = evaluate_config_and_data(["pipeline/roots=density_count", *args.overrides])
+    roots = build_stage("roots", cfg.pipeline.roots)
+    rng = np.random.default_rng(roots.seed)
+    names = ("predicted", "uniform in mask", "ground truth", "random in mask")
+    rows: dict[str, list[dict]] = {name: [] for name in names}
+    views = list(iter_views(dm, args.split, args.views))
+    for view in views:
+        mask = view.orientation[0].numpy() > 0.5
+        predicted = mask_gate(roots.model.density(view.orientation), mask, roots.mask_dilate_px)
+        truth = view.item["density"][0].numpy()
+        gt_roots = view.item["fibers"][:, 0].double().numpy()
+        maps = {"predicted": predicted, "uniform in mask": uniform_in_mask(mask, predicted.sum()),
+                "ground truth": truth}
+        for name, density in maps.items():
+            uv = extract_roots_2d(density, roots.threshold, "integral", seed=roots.seed,
+                                  weight_power=roots.weight_power)[0]
+            row = root_metrics(roots.lift(view.head, uv, view.camera), gt_roots, RADII)
+            rows[name].append({**row, "roots": len(uv), "mse": float(((density - truth) ** 2).mean())})
+        uv = random_mask_points(mask, count_from_integral(predicted), rng)
+        row = root_metrics(roots.lift(view.head, uv, view.camera), gt_roots, RADII)
+        rows["random in mask"].append({**row, "roots": len(uv), "mse": float("nan")})
+    keys = [f"{m}@{r:g}" for r in RADII for m in ("dcd", "nde")]
+    print(f"{len(views)} {args.split} views; threshold {roots.threshold:g}, "
+          f"K-Means weights density^{roots.weight_power:g}")
+    print("| input | " + " | ".join(keys) + " | roots/view | MSE vs ground-truth density |")
+    print("|---" * (len(keys) + 3) + "|")
+    for name, measured in rows.items():
+        mean = {k: float(np.mean([r[k] for r in measured])) for k in measured[0]}
+        print(f"| {name} | " + " | ".join(f"{mean[k]:.4g}" for k in keys)
+              + f" | {mean['roots']:.0f} | {'–' if np.isnan(mean['mse']) else format(mean['mse'], '.4g')} |")
+
+
+if __name__ == "__main__":
+    main()
