@@ -42,4 +42,7 @@ def test_rnn_ender_needs_a_checkpoint(tiny_dataset, isolated_env, tmp_path):
         env=isolated_env,
         cwd=tmp_path,
     )
-    assert res.returncode == 2 and "ckpt.fiberender" in res.stderr.strip().splitlines()[-1]
+    assert res.returncode == 2 and res.stderr.strip().splitlines()[-1] == (
+        "ems_lightning: error: pipeline/ender=rnn needs a checkpoint: give ckpt.fiberender=PATH"
+    )
+    assert not (tmp_path / "outputs").exists()

@@ -59,5 +59,7 @@ def test_per_view_csv(scores):
 
 def test_learned_orienter_needs_a_checkpoint(tiny_dataset, isolated_env, tmp_path):
     res = _evaluate(tiny_dataset, isolated_env, tmp_path, "pipeline/orienter=learned")
-    assert res.returncode == 2 and "ckpt.oripredictor" in res.stderr.strip().splitlines()[-1]
-    assert not list((tmp_path / "outputs").rglob("metrics.json"))
+    assert res.returncode == 2 and res.stderr.strip().splitlines()[-1] == (
+        "ems_lightning: error: pipeline/orienter=learned needs a checkpoint: give ckpt.oripredictor=PATH"
+    )
+    assert not (tmp_path / "outputs").exists()

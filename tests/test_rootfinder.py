@@ -126,10 +126,23 @@ def test_evaluate_roots_writes_metrics_and_csv(tiny_dataset, isolated_env, tmp_p
     assert len((run / "per_view.csv").read_text().strip().splitlines()) == 3  # header + 2 views
 
 
-def test_density_roots_need_a_checkpoint(tiny_dataset, isolated_env, tmp_path):
-    res = run_cli(["evaluate", "stage=roots", "pipeline/roots=density", f"data.root={tiny_dataset}"],
-                  env=isolated_env, cwd=tmp_path)
-    assert res.returncode == 2 and "ckpt.rootfinder" in res.stderr.strip().splitlines()[-1]
+def test_density_roots_need_a_checkpoint_before_any_work(isolated_env, tmp_path):
+    """The default (generated) dataset: the missing checkpoint stops the run before it is generated."""
+    res = run_cli(["evaluate", "stage=roots", "pipeline/roots=density"], env=isolated_env, cwd=tmp_path)
+    assert res.returncode == 2
+    assert res.stderr.strip().splitlines()[-1] == (
+        "ems_lightning: error: pipeline/roots=density needs a checkpoint: give ckpt.rootfinder=PATH"
+    )
+    assert not (tmp_path / "cache").exists() and not (tmp_path / "outputs").exists()
+
+
+def test_random_roots_need_a_checkpoint_only_for_the_density_count():
+    from ems_lightning.modules.checkpoints import check_stage_checkpoint
+    from ems_lightning.strategies.roots import RandomRoots
+
+    check_stage_checkpoint(RandomRoots, "pipeline/roots=random", {"count_source": "gt", "checkpoint": None})
+    with pytest.raises(ConfigError, match="give ckpt.rootfinder=PATH"):
+        check_stage_checkpoint(RandomRoots, "pipeline/roots=random", {"count_source": "density", "checkpoint": None})
 
 
 class _FixedDensity(torch.nn.Module):

@@ -6,7 +6,7 @@ from pathlib import Path
 
 import torch
 
-from ..errors import DataError
+from ..errors import ConfigError, DataError
 from ..registry import MODULES
 
 MODULE_TYPE_KEY = "ems_module_type"
@@ -41,18 +41,25 @@ def check_stage_checkpoint(strategy, label: str, params) -> None:
 
     ``strategy`` is a registered class; its ``checkpoint_modules`` (a tuple of ``modules`` registry
     names, absent for strategies without a network) lists the accepted types; a ``module_type``
-    parameter narrows them to one. A null checkpoint is left to the strategy (which says which
-    ``ckpt.*`` key it needs).
+    parameter narrows them to one. A strategy that reads its checkpoint only for some settings
+    says so with a ``checkpoint_required(params) -> bool`` classmethod (default: always).
 
     Raises:
+        ConfigError: a required checkpoint is null: ``"<label> needs a checkpoint: give ckpt.rootfinder=PATH"``
+            (the ``ckpt`` key is named after the first accepted module type, as in ``conf/pipeline/``).
         DataError: ``"<label> needs a checkpoint of module type rootfinder; PATH has module type oripredictor"``.
     """
     accepted = tuple(getattr(strategy, "checkpoint_modules", ()) or ())
     if accepted and params.get("module_type"):
         accepted = (str(params["module_type"]),)
-    path = params.get("checkpoint") if accepted else None
-    if not path:
+    if not accepted:
         return
+    required = getattr(strategy, "checkpoint_required", None)
+    if callable(required) and not required(params):
+        return
+    path = params.get("checkpoint")
+    if not path:
+        raise ConfigError(f"{label} needs a checkpoint: give ckpt.{accepted[0]}=PATH")
     kind = checkpoint_module_type(path)
     if kind not in accepted:
         raise DataError(

@@ -175,6 +175,11 @@ class RandomRoots(_Lifting):
 
     checkpoint_modules = ("rootfinder",)  # read only with count_source=density
 
+    @classmethod
+    def checkpoint_required(cls, params: dict) -> bool:
+        """Only ``count_source=density`` reads the RootFinder (see ``check_stage_checkpoint``)."""
+        return params.get("count_source", "gt") == "density"
+
     def __init__(self, count_source: str = "gt", fixed_count: int = 1000, checkpoint: str | None = None,
                  lift_samples: int = 50_000, seed: int = 0) -> None:
         super().__init__(lift_samples, seed)
