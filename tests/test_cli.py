@@ -35,6 +35,18 @@ def test_help_lists_every_task(isolated_env):
         (["train", "module=custom", "module.name=x", "data.augment.rotation_deg=-2"], "data.augment.rotation_deg"),
         (["train", "module=custom", "module.name=x", "data.name=nope"], "unknown datasets 'nope'"),
         (["plugins", "format=xml"], "format must be one of"),
+        (["evaluate", "max_views=abc"], "max_views (or null) must be an integer >= 1, got 'abc'"),
+        (["evaluate", "radii=[0.04,abc]"], "radii must be a finite number > 0, got 'abc'"),
+        (["evaluate", "seed=1.5"], "seed must be an integer, got 1.5"),
+        (["evaluate", "stage=length", "pipeline/orienter=oracle", "pipeline/ender=max_steps",
+          "synthesis.theta_deg=abc"],
+         "synthesis.theta_deg must be a finite number >= 0, got 'abc'"),
+        (["evaluate", "pipeline/roots=random", "data.density.k=0"], "data.density.k must be an integer >= 1, got 0"),
+        (["evaluate", "pipeline/roots=random", "data.density.sigma_max=0.5"],
+         "data.density.sigma_max must be >= sigma_min (1.5), got 0.5"),
+        (["evaluate", "pipeline/roots=random", "data.batch_size=abc"], "data.batch_size must be an integer >= 1"),
+        (["synth", "data.generation_workers=abc"], "data.generation_workers must be an integer >= 1, got 'abc'"),
+        (["tables", "dir=runs", "digits=abc"], "digits must be an integer >= 1, got 'abc'"),
         (["plugins", "plugins=[no_such_pkg_xyz]"], "plugins: cannot import 'no_such_pkg_xyz'"),
     ],
 )
@@ -71,17 +83,34 @@ def test_synth_cli_writes_a_dataset(isolated_env, tmp_path):
 
 
 def test_configs_compose_for_every_option():
-    """Every option of every config group composes (lightning-hydra-template style)."""
+    """Every option of the train and pipeline config groups composes and names a registered entry.
+
+    (The paper-table ``row``/``experiment`` options and the launchers: ``tests/test_tables.py``.)
+    """
     from hydra import compose, initialize_config_dir
 
+    import ems_lightning.builtins  # noqa: F401  (registers the built-in entries)
     from ems_lightning.config_paths import config_dir
+    from ems_lightning.registry import ENDERS, MODULES, ORIENTERS, ROOTS
 
     root = config_dir()
+    train_experiments = [p.stem for p in (root / "experiment").glob("*.yaml") if not p.stem.startswith("table_")]
     with initialize_config_dir(str(root), version_base="1.3"):
-        for group in ("data", "trainer", "logger", "callbacks", "experiment", "debug"):
+        for group in ("data", "trainer", "logger", "callbacks", "debug"):
             for option in sorted(p.stem for p in (root / group).glob("*.yaml")):
                 cfg = compose("train", overrides=[f"{group}={option}", "module=custom", "module.name=x"])
                 assert cfg.task_name == "train"
+        for option in sorted(train_experiments):
+            cfg = compose("train", overrides=[f"experiment={option}", "module=rootfinder"])
+            assert option in cfg.tags
+        for option in sorted(p.stem for p in (root / "module").glob("*.yaml")):
+            cfg = compose("train", overrides=[f"module={option}", "module.name=rootfinder"] if option == "custom"
+                          else [f"module={option}"])
+            assert MODULES.get(cfg.module.name) is not None, option
+        for group, registry in (("roots", ROOTS), ("orienter", ORIENTERS), ("ender", ENDERS)):
+            for option in sorted(p.stem for p in (root / "pipeline" / group).glob("*.yaml")):
+                cfg = compose("evaluate", overrides=[f"pipeline/{group}={option}"])
+                assert registry.get(cfg.pipeline[group].name) is not None, option
         cfg = compose("train", overrides=["module=custom", "module.name=x", "debug=fast"])
         assert cfg.trainer.fast_dev_run is True
         paper = compose("train", overrides=["data=synth_paper", "module=custom", "module.name=x"])
@@ -97,3 +126,32 @@ def test_synth_into_the_cache_is_reused(isolated_env, tmp_path):
     assert second.returncode == 0 and "reusing the cached dataset" in second.stdout
     cached = list((tmp_path / "cache" / "datasets").glob("synth-*/dataset.json"))
     assert len(cached) == 1
+
+
+def test_bad_strategy_params_are_one_line_and_leave_no_run_folder(tiny_dataset, isolated_env, tmp_path):
+    """A parameter the strategy cannot convert surfaces when it is built: one line, its run folder removed."""
+    res = run_cli(["evaluate", "stage=roots", "pipeline/roots=random", f"data.root={tiny_dataset}",
+                   "pipeline.roots.params.lift_samples=abc"], env=isolated_env, cwd=tmp_path)
+    assert res.returncode == 2, res.stderr
+    assert res.stderr.strip().splitlines()[-1] == (
+        "ems_lightning: error: pipeline/roots=random: bad params under pipeline.roots.params "
+        "(invalid literal for int() with base 10: 'abc')"
+    )
+    assert "Traceback" not in res.stderr
+    assert not list(tmp_path.rglob("metrics.json")) and not list(tmp_path.rglob("__main__.log"))
+
+
+@pytest.mark.parametrize("override,needle", [
+    ("seed=abc", "seed must be an integer, got 'abc'"),
+    ("fiber_thickness=-1", "fiber_thickness must be a finite number > 0, got -1"),
+    ("synthesis.max_steps=1.5", "synthesis.max_steps must be an integer >= 0, got 1.5"),
+])
+def test_reconstruct_refuses_bad_numbers_before_any_work(override, needle, isolated_env, tmp_path):
+    import cv2
+    import numpy as np
+
+    cv2.imwrite(str(tmp_path / "face.png"), np.full((64, 64, 3), 128, np.uint8))
+    res = run_cli(["reconstruct", "input=face.png", "out=result", override], env=isolated_env, cwd=tmp_path)
+    assert res.returncode == 2, res.stderr
+    assert res.stderr.strip().splitlines() == [f"ems_lightning: error: {needle}"]
+    assert not (tmp_path / "result").exists()

@@ -21,6 +21,7 @@ import numpy as np
 import torch
 from omegaconf import OmegaConf
 
+from .errors import ConfigError, EMSUserError
 from .geometry.camera import Camera
 from .geometry.fibers import STEP_LENGTH, PaddedFibers
 from .geometry.head import Head
@@ -28,7 +29,7 @@ from .modules.checkpoints import check_stage_checkpoint
 from .registry import ENDERS, ORIENTERS, ROOTS
 from .strategies.orienters import OrientationView
 from .strategies.roots import RootView
-from .synthesis import grow
+from .synthesis import grow, synthesis_settings
 
 
 @dataclass
@@ -62,9 +63,22 @@ def _stage(spec) -> tuple[str, dict]:
 
 
 def build_stage(key: str, spec):
-    """One stage (``key`` in :data:`STAGE_REGISTRIES`) from its ``{"name", "params"}`` spec."""
+    """One stage (``key`` in :data:`STAGE_REGISTRIES`) from its ``{"name", "params"}`` spec.
+
+    Raises:
+        ConfigError: a parameter the strategy does not take or cannot convert, as one line naming the
+            stage, e.g. ``"pipeline/roots=density: bad params under pipeline.roots.params (invalid literal
+            for int() with base 10: 'abc')"``.
+            The strategies' own :class:`~ems_lightning.errors.EMSUserError` messages pass unchanged.
+    """
     name, params = _stage(spec)
-    return STAGE_REGISTRIES[key].get(name)(**params)
+    strategy = STAGE_REGISTRIES[key].get(name)
+    try:
+        return strategy(**params)
+    except EMSUserError:
+        raise
+    except (TypeError, ValueError) as err:
+        raise ConfigError(f"pipeline/{key}={name}: bad params under pipeline.{key}.params ({err})") from err
 
 
 def check_stage_checkpoints(pipeline_cfg, keys=tuple(STAGE_REGISTRIES)) -> None:
@@ -96,8 +110,8 @@ class EyebrowPipeline:
 
     @classmethod
     def from_config(cls, pipeline_cfg, synthesis_cfg=None) -> EyebrowPipeline:
-        syn = dict(OmegaConf.to_container(synthesis_cfg, resolve=True)) if synthesis_cfg is not None else {}
-        return cls(pipeline_cfg.roots, pipeline_cfg.orienter, pipeline_cfg.ender, **syn)
+        syn = OmegaConf.to_container(synthesis_cfg, resolve=True) if synthesis_cfg is not None else {}
+        return cls(pipeline_cfg.roots, pipeline_cfg.orienter, pipeline_cfg.ender, **synthesis_settings(syn))
 
     @property
     def needs_fit(self) -> bool:

@@ -56,12 +56,36 @@ import torch
 
 from .errors import ConfigError
 from .geometry.fibers import STEP_LENGTH, PaddedFibers
+from .utils.checks import config_float, config_int
 
-__all__ = ["grow", "grow_reference"]
+__all__ = ["grow", "grow_reference", "synthesis_settings"]
 
 Orienter = Callable[[torch.Tensor], torch.Tensor]
 
 _EPS = 1e-12
+
+
+def synthesis_settings(node: Any, key: str = "synthesis") -> dict:
+    """The ``synthesis`` config node (``step_length``, ``theta_deg``, ``max_steps``) as :func:`grow` kwargs.
+
+    Missing entries take :func:`grow`'s defaults. Validated here, so a task's validator can refuse a bad
+    value before any work.
+
+    Raises:
+        ConfigError: naming the key, e.g. ``"synthesis.theta_deg must be a finite number >= 0, got 'abc'"``.
+    """
+    node = dict(node or {})
+    settings = {
+        "step_length": config_float(node.get("step_length", STEP_LENGTH), f"{key}.step_length", positive=True),
+        "theta_deg": config_float(node.get("theta_deg", 30.0), f"{key}.theta_deg", minimum=0.0),
+        "max_steps": config_int(node.get("max_steps", 64), f"{key}.max_steps", minimum=0),
+    }
+    if settings["theta_deg"] > 180.0:
+        raise ConfigError(f"{key}.theta_deg must be in [0, 180], got {node.get('theta_deg')!r}")
+    unknown = sorted(set(node) - set(settings))
+    if unknown:
+        raise ConfigError(f"{key}: unknown setting {unknown[0]!r} (has {', '.join(settings)})")
+    return settings
 
 
 def _check_args(roots: Any, step_length: float, theta_deg: float, max_steps: int) -> torch.Tensor:

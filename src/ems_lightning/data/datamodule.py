@@ -20,6 +20,7 @@ from torch.utils.data import DataLoader
 
 from ..errors import ConfigError, DataError
 from ..registry import DATASETS, ORIENTATION_FILTERS
+from ..utils.checks import config_float, config_int
 from .dataset import DensityParams, EyebrowViews, collate_views
 from .format import read_dataset_index
 from .synth_config import SynthConfig
@@ -30,6 +31,22 @@ ORIENTATION_SOURCES = ("rendered", "gabor")
 def _plain(node: Any) -> Any:
     """A resolved plain container of an OmegaConf node (other values pass through)."""
     return OmegaConf.to_container(node, resolve=True) if OmegaConf.is_config(node) else node
+
+
+def _density_params(density: dict | None) -> DensityParams:
+    """The ``data.density`` node as :class:`DensityParams`, validated (the kernels must be well defined)."""
+    try:
+        params = DensityParams(**(density or {}))
+    except TypeError as err:
+        raise ConfigError(f"data.density: {err}") from None
+    config_int(params.k, "data.density.k", minimum=1)
+    for name in ("beta", "sigma_min", "sigma_max"):
+        config_float(getattr(params, name), f"data.density.{name}", positive=True)
+    if params.sigma_max < params.sigma_min:
+        raise ConfigError(
+            f"data.density.sigma_max must be >= sigma_min ({params.sigma_min!r}), got {params.sigma_max!r}"
+        )
+    return params
 
 
 class EyebrowDataModule(pl.LightningDataModule):
@@ -70,10 +87,9 @@ class EyebrowDataModule(pl.LightningDataModule):
             raise ConfigError(
                 f"data.orientation_source must be one of {list(ORIENTATION_SOURCES)}, got {orientation_source!r}"
             )
-        if int(batch_size) < 1:
-            raise ConfigError(f"data.batch_size must be >= 1, got {batch_size!r}")
-        if int(num_workers) < 0:
-            raise ConfigError(f"data.num_workers must be >= 0, got {num_workers!r}")
+        batch_size = config_int(batch_size, "data.batch_size", minimum=1)
+        num_workers = config_int(num_workers, "data.num_workers", minimum=0)
+        generation_workers = config_int(generation_workers, "data.generation_workers", minimum=1)
         self.name = name
         self.source = DATASETS.get(name)
         self.synth = synth or SynthConfig()
@@ -83,10 +99,7 @@ class EyebrowDataModule(pl.LightningDataModule):
         self.batch_size = int(batch_size)
         self.num_workers = int(num_workers)
         self.splits = {"train": "train", "val": "val", "test": "test", **(splits or {})}
-        try:
-            self.density = DensityParams(**(density or {}))
-        except TypeError as err:
-            raise ConfigError(f"data.density: {err}") from None
+        self.density = _density_params(density)
         self.augment_kwargs = dict(augment or {})
         self.gabor_cfg = {"name": "gabor", "params": {}, **(gabor or {})}
         self.generation_workers = int(generation_workers)

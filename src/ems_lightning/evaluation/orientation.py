@@ -27,7 +27,7 @@ from ..modules.oripredictor import fiber_segment_midpoints
 from ..pipeline import build_stage
 from ..registry import ENDERS
 from ..strategies.orienters import OrientationView
-from ..synthesis import grow
+from ..synthesis import grow, synthesis_settings
 from .views import EvalView, fit_on_training_split
 
 KEYS = ["ori_l2", "fdo", "fdo_sum"]
@@ -44,8 +44,8 @@ def build(cfg, datamodule):
 
 
 def synthesis_kwargs(cfg) -> dict:
-    syn = cfg.synthesis
-    return {"step_length": float(syn.step_length), "theta_deg": float(syn.theta_deg), "max_steps": int(syn.max_steps)}
+    """:func:`~ems_lightning.synthesis.grow` kwargs of the evaluate config's ``synthesis`` node (validated)."""
+    return synthesis_settings(cfg.synthesis)
 
 
 def evaluate_view(orienter, view: EvalView, cfg) -> dict:

@@ -41,6 +41,7 @@ import numpy as np
 from ..errors import ConfigError
 from ..plugins import load_config_plugins
 from ..utils.atomic import atomic_path, write_json_atomic
+from ..utils.checks import config_float, config_int
 from ..utils.hashing import sha256_file
 
 STAGES = ("roots", "orientation", "length", "full")
@@ -52,12 +53,20 @@ STAGE_KEYS = {"roots": ("roots",), "orientation": ("orienter",), "length": ("ori
 def validate_evaluate(cfg) -> None:
     if cfg.stage not in STAGES:
         raise ConfigError(f"stage must be one of {list(STAGES)}, got {cfg.stage!r}")
-    if cfg.get("max_views") is not None and int(cfg.max_views) < 1:
-        raise ConfigError(f"max_views must be >= 1 or null, got {cfg.max_views!r}")
-    if not cfg.radii or any(float(r) <= 0 for r in cfg.radii):
-        raise ConfigError(f"radii must be positive, got {list(cfg.radii)}")
+    if cfg.get("max_views") is not None:
+        config_int(cfg.max_views, "max_views (or null)", minimum=1)
+    if not cfg.radii:
+        raise ConfigError("radii must be a non-empty list of positive numbers, got []")
+    for radius in cfg.radii:
+        config_float(radius, "radii", positive=True)
+    config_int(cfg.get("seed", 0), "seed")
+    config_int(cfg.get("render_views", 3), "render_views", minimum=0)
     from ..data.datamodule import EyebrowDataModule
     from ..pipeline import check_stage_checkpoints
+    from ..synthesis import synthesis_settings
+
+    if cfg.stage != "roots":
+        synthesis_settings(cfg.get("synthesis"))
 
     EyebrowDataModule.from_config(cfg.data)
     load_config_plugins(cfg.get("plugins"))

@@ -10,14 +10,13 @@ import numpy as np
 from ..data.format import read_dataset_index
 from ..data.generate import generate_dataset, synth_dataset, synth_dataset_path
 from ..data.synth_config import SynthConfig
-from ..errors import ConfigError
 from ..plugins import load_config_plugins
+from ..utils.checks import config_int
 
 
 def validate_synth(cfg) -> None:
     SynthConfig.from_cfg(cfg.data, prefix="data")
-    if int(cfg.data.get("generation_workers", 1)) < 1:
-        raise ConfigError(f"data.generation_workers must be >= 1, got {cfg.data.generation_workers!r}")
+    config_int(cfg.data.get("generation_workers", 1), "data.generation_workers", minimum=1)
 
 
 def run_synth(cfg) -> dict:

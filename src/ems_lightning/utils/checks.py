@@ -1,9 +1,13 @@
-"""Argument checks shared by the geometry and the metrics (one message format everywhere)."""
+"""Argument checks shared by the geometry, the metrics and the config validators (one message format)."""
 
 from __future__ import annotations
 
 import math
+import numbers
+import operator
 from typing import Any
+
+from ..errors import ConfigError
 
 
 def positive_finite(value: Any, name: str) -> float:
@@ -19,3 +23,34 @@ def positive_finite(value: Any, name: str) -> float:
     if not (math.isfinite(v) and v > 0.0):
         raise ValueError(f"{name} must be a positive finite number, got {value!r}")
     return v
+
+
+def config_int(value: Any, key: str, minimum: int | None = None) -> int:
+    """A config value as an ``int`` (any integer type, not bool), at least ``minimum`` when given.
+
+    Raises:
+        ConfigError: ``"<key> must be an integer >= <minimum>, got <value>"`` (names the config key).
+    """
+    bound = "" if minimum is None else f" >= {minimum}"
+    try:
+        number = operator.index(value)
+    except TypeError:
+        number = None
+    if isinstance(value, bool) or number is None or (minimum is not None and number < minimum):
+        raise ConfigError(f"{key} must be an integer{bound}, got {value!r}")
+    return number
+
+
+def config_float(value: Any, key: str, minimum: float | None = None, positive: bool = False) -> float:
+    """A config value as a finite ``float`` (ints and floats, not bool or strings).
+
+    ``positive`` requires ``> 0``; ``minimum`` requires ``>= minimum``.
+
+    Raises:
+        ConfigError: ``"<key> must be a finite number > 0, got <value>"`` (names the config key).
+    """
+    bound = " > 0" if positive else ("" if minimum is None else f" >= {minimum:g}")
+    ok = isinstance(value, numbers.Real) and not isinstance(value, bool) and math.isfinite(value)
+    if not ok or (positive and value <= 0) or (minimum is not None and value < minimum):
+        raise ConfigError(f"{key} must be a finite number{bound}, got {value!r}")
+    return float(value)
