@@ -1,7 +1,8 @@
 # Reconstruct a 3D eyebrow from a portrait (or every image of a folder). Example:
 #   python -m ems_lightning reconstruct input=photo.jpg out=DIR
 # Writes DIR/eyebrow.{hair,ply,obj,npz,usd}, DIR/preview.png, DIR/info.json and DIR/prepared/
-# (crop, mask, orientation map, region). A folder input writes DIR/<image name>/ per image.
+# (crop, mask, orientation map, region). A folder input writes DIR/<image stem>/ per image
+# (DIR/<stem>_<ext>/ for images that share a stem, e.g. a.jpg and a.png).
 defaults:
   - paths: default
   - hydra: quiet

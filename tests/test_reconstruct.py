@@ -10,6 +10,7 @@ import torch
 import trimesh
 
 from conftest import run_cli
+from ems_lightning.errors import ConfigError
 from ems_lightning.export.hair import read_hair
 from ems_lightning.export.npz import read_npz
 from ems_lightning.geometry.camera import Camera, project
@@ -194,3 +195,14 @@ def test_bundled_weights_are_small_verified_and_weights_only(tmp_path, monkeypat
 
     with pytest.raises(DataError, match="SHA-256 differs"):
         default_weight("rootfinder")
+
+
+def test_images_of_a_folder_that_share_a_stem_get_their_own_output_folders():
+    from pathlib import Path
+
+    from ems_lightning.tasks.reconstruct import output_names
+
+    inputs = [Path("in/a.JPG"), Path("in/a.png"), Path("in/b.png")]
+    assert output_names(inputs) == {inputs[0]: "a_jpg", inputs[1]: "a_png", inputs[2]: "b"}
+    with pytest.raises(ConfigError, match="would share an output folder"):
+        output_names([*inputs, Path("in/a_png.bmp")])

@@ -98,6 +98,18 @@ def test_tables_task_prints_paper_numbers_and_checks_orderings(tmp_path, isolate
     assert "Views per row: 36." in text and not list(tmp_path.glob("outputs"))  # no run folder
 
 
+def test_tables_note_rows_whose_views_gave_no_roots(tmp_path):
+    from ems_lightning.tasks.tables import collect_runs
+
+    runs = tmp_path / "runs"
+    _fake_row(runs, "roots", "random", **{"dcd@0.04": 0.06, "views_without_roots": 0})
+    _fake_row(runs, "roots", "rootfinder", **{"dcd@0.04": 1.4, "views_without_roots": 3})
+    found, notes = collect_runs([runs])
+    assert set(found) == {("roots", "random"), ("roots", "rootfinder")}
+    assert notes == ["roots/rootfinder: 3 of 36 views gave no roots; its DCD, NDE and FDO are means over the "
+                     "other views (its IoU counts them as 0)"]
+
+
 def test_tables_task_without_rows_is_a_one_line_error(tmp_path, isolated_env):
     (tmp_path / "empty").mkdir()
     res = run_cli(["tables", f"dir={tmp_path / 'empty'}"], env=isolated_env, cwd=tmp_path)

@@ -29,6 +29,7 @@ import torch
 
 from ..errors import ConfigError, DataError, EMSUserError
 from ..plugins import load_config_plugins
+from ..utils.checks import config_float, config_int
 
 IMAGE_SUFFIXES = (".jpg", ".jpeg", ".png", ".bmp", ".tif", ".tiff", ".webp", ".jp2", ".pgm", ".ppm")
 
@@ -45,6 +46,21 @@ def list_inputs(path: Path) -> list[Path]:
     raise ConfigError(f"input={path}: no such file or folder")
 
 
+def output_names(inputs: list[Path]) -> dict[Path, str]:
+    """The output subfolder of each image of a folder input: its stem, or ``<stem>_<ext>`` for the
+    images whose stem another image shares (``a.jpg`` and ``a.png`` → ``a_jpg`` and ``a_png``).
+
+    Raises:
+        ConfigError: two images would still share a folder (e.g. ``a.png``, ``a.jpg`` and ``a_png.bmp``).
+    """
+    stems = [p.stem for p in inputs]
+    names = {p: p.stem if stems.count(p.stem) == 1 else f"{p.stem}_{p.suffix.lstrip('.').lower()}" for p in inputs}
+    if len(set(names.values())) < len(names):
+        clash = sorted(str(p) for p, n in names.items() if list(names.values()).count(n) > 1)
+        raise ConfigError(f"input: {', '.join(clash)} would share an output folder; rename one of them")
+    return names
+
+
 def _formats(cfg):
     from omegaconf import OmegaConf
 
@@ -59,12 +75,16 @@ def _formats(cfg):
 def validate_reconstruct(cfg) -> None:
     from ..pipeline import check_stage_checkpoints
     from ..prepare import Preparation
+    from ..synthesis import synthesis_settings
 
-    list_inputs(Path(str(cfg.input)))
+    output_names(list_inputs(Path(str(cfg.input))))
     out = Path(str(cfg.out))
     if out.exists() and not cfg.get("overwrite", False):
         raise ConfigError(f"out={out} already exists (overwrite=true replaces it)")
     _formats(cfg)
+    config_int(cfg.get("seed", 0), "seed")
+    config_float(cfg.get("fiber_thickness", 0.0015), "fiber_thickness", positive=True)
+    synthesis_settings(cfg.get("synthesis"))
     load_config_plugins(cfg.get("plugins"))
     Preparation.from_config(cfg.prepare)
     check_stage_checkpoints(cfg.pipeline)
@@ -161,9 +181,10 @@ def run_reconstruct(cfg) -> dict:
         print(f"{info['num_fibers']} fibers in {info['seconds']['total']:.2f} s -> {out}")
         return {"results": [info], "failed": []}
     results, failed = [], []
+    names = output_names(inputs)
     for path in tqdm(inputs, desc="reconstruct", unit="image"):
         try:
-            results.append(reconstruct_one(path, out / path.stem, prep, pipe, cfg, formats))
+            results.append(reconstruct_one(path, out / names[path], prep, pipe, cfg, formats))
         except EMSUserError as err:
             failed.append(str(err))
             tqdm.write(f"ems_lightning: skipped: {err}")

@@ -20,6 +20,7 @@ from omegaconf import OmegaConf
 
 from ..errors import ConfigError, DataError
 from ..utils.atomic import atomic_path
+from ..utils.checks import config_int
 
 
 @dataclass
@@ -40,7 +41,11 @@ def _dirs(value) -> list[Path]:
 
 
 def collect_runs(dirs: list[Path]) -> tuple[dict[tuple[str, str], RowRun], list[str]]:
-    """``{(table, row): RowRun}`` of every labelled ``metrics.json`` under ``dirs``, and notes."""
+    """``{(table, row): RowRun}`` of every labelled ``metrics.json`` under ``dirs``, and notes.
+
+    The notes name duplicate runs of a row (the newer is kept) and rows with views that gave no roots
+    (``views_without_roots``: those views have no DCD / NDE / FDO, so the row's means skip them).
+    """
     runs: dict[tuple[str, str], RowRun] = {}
     notes = []
     for folder in dirs:
@@ -64,6 +69,13 @@ def collect_runs(dirs: list[Path]) -> tuple[dict[tuple[str, str], RowRun], list[
             runs[key] = RowRun(key[0], key[1], metrics, path)
     if not runs:
         raise DataError(f"no metrics.json of a table row under {', '.join(map(str, dirs))}")
+    for (table, row), run in sorted(runs.items()):
+        empty = int(run.metrics.get("views_without_roots") or 0)
+        if empty:
+            notes.append(
+                f"{table}/{row}: {empty} of {run.metrics.get('num_views')} views gave no roots; its DCD, NDE "
+                "and FDO are means over the other views (its IoU counts them as 0)"
+            )
     return runs, notes
 
 
@@ -143,9 +155,9 @@ def _markdown_file(cfg, key: str) -> str | None:
 
 
 def build_markdown(cfg) -> tuple[str, list[dict], list[str]]:
+    digits = config_int(cfg.get("digits", 4), "digits", minimum=1)
     tables = OmegaConf.to_container(cfg.tables, resolve=True)
     runs, notes = collect_runs(_dirs(cfg.dir))
-    digits = int(cfg.get("digits", 4))
     parts, checks = [], []
     header, footer = _markdown_file(cfg, "header"), _markdown_file(cfg, "footer")
     if header:
