@@ -58,6 +58,19 @@ def test_checkpoint_of_another_type_is_refused(trained_checkpoint, tmp_path):
         load_module_checkpoint(other, "rootfinder")
 
 
+def test_checkpoint_whose_weights_or_hparams_do_not_fit_is_a_data_error(trained_checkpoint, tmp_path):
+    path, _ = trained_checkpoint
+    ckpt = torch.load(path, weights_only=True)
+    wider = {**ckpt, "hyper_parameters": {**ckpt["hyper_parameters"], "base_channels": 8}}
+    torch.save(wider, tmp_path / "wider.ckpt")
+    with pytest.raises(DataError, match=r"wider\.ckpt: its weights do not fit the rootfinder module \(Error"):
+        load_module_checkpoint(tmp_path / "wider.ckpt", "rootfinder")
+    alien = {**ckpt, "hyper_parameters": {**ckpt["hyper_parameters"], "no_such_param": 1}}
+    torch.save(alien, tmp_path / "alien.ckpt")
+    with pytest.raises(DataError, match=r"alien\.ckpt: its hyper-parameters do not build a rootfinder module"):
+        load_module_checkpoint(tmp_path / "alien.ckpt", "rootfinder")
+
+
 class _Payload:
     def __reduce__(self):
         return (print, ("code from the checkpoint ran",))
@@ -186,7 +199,10 @@ def test_density_outside_the_dilated_mask_is_dropped():
 
 
 def test_training_logs_validation_root_metrics(tiny_dataset, isolated_env, tmp_path):
-    """The RootMetricsCallback of module=rootfinder logs NDE/DCD of both density strategies."""
+    """The RootMetricsCallback of module=rootfinder logs both density strategies from the CLI.
+
+    A one-batch model may find no roots; then only ``num_roots`` (0) is logged, else NDE/DCD at every
+    radius too (their values: ``test_validation_root_metrics_of_a_perfect_density``)."""
     res = run_cli(["train", "module=rootfinder", f"data.root={tiny_dataset}", "trainer.fast_dev_run=true",
                    "module.callbacks.root_metrics.num_views=1", "module.callbacks.root_metrics.lift_samples=5000",
                    "trainer.enable_progress_bar=false"], env=isolated_env, cwd=tmp_path)
@@ -194,6 +210,8 @@ def test_training_logs_validation_root_metrics(tiny_dataset, isolated_env, tmp_p
     metrics = json.loads(next((tmp_path / "outputs/train/runs").glob("*/metrics.json")).read_text())
     for name in ("density", "density_count"):
         assert f"val/{name}/num_roots" in metrics
+        scored = {f"val/{name}/{m}@{r}" for m in ("nde", "dcd") for r in (0.04, 0.02, 0.01)}
+        assert scored <= set(metrics) if metrics[f"val/{name}/num_roots"] > 0 else not scored & set(metrics)
 
 
 def test_validation_root_metrics_of_a_perfect_density(tiny_dataset):

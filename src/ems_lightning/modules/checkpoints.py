@@ -77,7 +77,8 @@ def load_module_checkpoint(path: str | Path, expected: str | tuple[str, ...]):
     the module of the stored type is rebuilt from its saved hyper-parameters and weights.
 
     Raises:
-        DataError: missing/unreadable file, or a checkpoint of another module type.
+        DataError: missing/unreadable file, a checkpoint of another module type, or one whose
+            hyper-parameters or weights do not fit the module (e.g. written by another version).
     """
     ckpt = read_checkpoint(path)
     hparams = dict(ckpt.get("hyper_parameters") or {})
@@ -86,7 +87,14 @@ def load_module_checkpoint(path: str | Path, expected: str | tuple[str, ...]):
     if kind not in accepted:
         wanted = accepted[0] if len(accepted) == 1 else f"one of {', '.join(accepted)}"
         raise DataError(f"{path}: has module type {kind or 'unknown'}, expected {wanted}")
-    module = MODULES.get(kind)(**hparams)
-    module.load_state_dict(ckpt["state_dict"])
+    try:
+        module = MODULES.get(kind)(**hparams)
+    except (TypeError, ValueError) as err:  # an EMSUserError (ConfigError) is a ValueError too
+        raise DataError(f"{path}: its hyper-parameters do not build a {kind} module ({err})") from None
+    try:
+        module.load_state_dict(ckpt["state_dict"])
+    except (KeyError, RuntimeError) as err:
+        detail = str(err).strip().splitlines()[0]
+        raise DataError(f"{path}: its weights do not fit the {kind} module ({detail})") from None
     module.eval()
     return module
