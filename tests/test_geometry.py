@@ -177,6 +177,7 @@ def test_user_head_mesh_round_trip(head, tmp_path, suffix):
     assert np.array_equal(loaded.brow_mask, head.brow_mask)
     pts, _ = loaded.sample_brow_region(100, seed=0)
     assert np.isfinite(pts).all()
+    assert sorted(p.name for p in tmp_path.iterdir()) == sorted([path.name, "my_head.brow.npy"])  # no temp left
 
 
 def test_user_head_errors_name_the_file(tmp_path):

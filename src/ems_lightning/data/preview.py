@@ -7,6 +7,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from ..errors import DataError
 from ..utils.atomic import atomic_path
 from .dataset import EyebrowViews
 
@@ -35,5 +36,6 @@ def write_preview(root: str | Path, out: str | Path, models: int = 3) -> Path:
         rows.append(np.concatenate([orient, photo, roots, dens], 1))
     sheet = np.clip(np.concatenate(rows, 0), 0, 255).astype(np.uint8)
     with atomic_path(out) as tmp:
-        cv2.imwrite(str(tmp), sheet[..., ::-1])
+        if not cv2.imwrite(str(tmp), sheet[..., ::-1]):
+            raise DataError(f"{out}: cannot write the preview image")
     return Path(out)

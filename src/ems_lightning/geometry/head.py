@@ -160,10 +160,15 @@ class Head:
         return cls(mesh, brow_mask, name=str(path))
 
     def save(self, path: str | Path) -> None:
-        """Write ``path`` (PLY/OBJ) and the mask beside it as ``<stem>.brow.npy``."""
+        """Write ``path`` (PLY/OBJ) and the mask beside it as ``<stem>.brow.npy``, each atomically."""
+        from ..utils.atomic import atomic_path
+
         path = Path(path)
-        self.mesh.export(path)
-        np.save(path.with_suffix(".brow.npy"), self.brow_mask)
+        with atomic_path(path) as tmp:
+            self.mesh.export(tmp, file_type=path.suffix.lstrip(".").lower())
+        with atomic_path(path.with_suffix(".brow.npy")) as tmp:
+            with open(tmp, "wb") as fh:
+                np.save(fh, self.brow_mask, allow_pickle=False)
 
     # ------------------------------------------------------------ sampling
     @cached_property
