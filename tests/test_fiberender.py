@@ -422,6 +422,23 @@ def test_validation_logs_metrics_and_a_length_error_image(batch, monkeypatch, on
     assert img.shape == (1, 3, h, 2 * w) and img[..., w:].sum() > 0
 
 
+@pytest.mark.parametrize("mean_level", [5, 2])
+def test_mean_length_reference_puts_every_fiber_at_mean_level(batch, mean_level, monkeypatch, one_thread):
+    module = FiberEnderModule(**TINY, mean_level=mean_level, image_log_every=0).eval()
+    monkeypatch.setattr(module, "log", lambda *a, **k: None)
+    seen = []
+    original = module._length_metrics
+    monkeypatch.setattr(module, "_length_metrics",
+                        lambda b, f, views, stage: seen.extend(views) or original(b, f, views, stage))
+    with torch.no_grad():
+        module.validation_step(batch, 0)
+    levels = torch.cat([v["levels"] for v in seen]).double()
+    expected = STEP_LENGTH * (mean_level - levels).abs().mean()
+    assert len(levels) > 0 and math.isclose(module.val_mle_mean.compute().item(), expected.item(), rel_tol=1e-5)
+    with pytest.raises(ConfigError, match="module.params.mean_level must be an integer >= 1"):
+        FiberEnderModule(**TINY, mean_level=0)
+
+
 def test_configs_compose():
     from hydra import compose, initialize_config_dir
 

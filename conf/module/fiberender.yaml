@@ -30,6 +30,7 @@ params:
   fiber_chunk: 2048            # fibers per GRU/decoder chunk (activation-checkpointed when a view has more)
   threshold: 0.5               # p(continue) below which a fiber stops (val/acc, val/mle); val/mle_best calibrates
   mle_margin: 8                # val/mle: steps past the GT tip the ender may still grow (the cap)
+  mean_level: 5                # val/mle_mean_length: every fiber at this level (the paper's mean length)
   # optimisation: Adam, lr x lr_gamma at 50% of the run (the paper: epoch 50 of 100)
   lr: 1.0e-3
   weight_decay: 0.0

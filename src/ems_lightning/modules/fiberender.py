@@ -102,6 +102,7 @@ from ..nets.mlp import PointMLP
 from ..nets.pixel_aligned import sample_in_view
 from ..nets.stacked_gru import StackedGRU
 from ..registry import MODULES
+from ..utils.checks import config_int
 from .checkpoints import MODULE_TYPE_KEY, load_module_checkpoint
 from .fiber_pairs import FiberPairs, extend_straight, fibers_at_levels, first_stop, length_error_image, make_pairs
 from .schedules import multistep_milestones
@@ -123,9 +124,7 @@ LABEL_SOURCES = ("gt", "pseudo")
 THRESHOLD_GRID = tuple(round(0.05 * i, 2) for i in range(1, 20))
 """Thresholds 0.05 … 0.95 over which validation calibrates the stop threshold (``val/mle_best``)."""
 MEAN_LEVEL = 5
-"""The paper's "mean length" baseline: every fiber at level 5 (0.0714 ≈ 5·s̄)."""
-
-
+"""Default of ``mean_level``: the paper's "mean length" baseline puts every fiber at level 5 (0.0714 ≈ 5·s̄)."""
 
 
 # ---------------------------------------------------------------------------------------- module
@@ -168,6 +167,8 @@ class FiberEnderModule(pl.LightningModule):
         fiber_chunk: fibers per GRU/decoder chunk (memory bound; > fibers of a view = no chunking).
         threshold: ``p(continue)`` below which the fiber stops (accuracy, MLE).
         mle_margin: extra straight steps past the tip that ``val/mle`` lets the ender grow.
+        mean_level: the constant length level of the ``val/mle_mean_length`` reference (the paper's mean
+            length, level 5; set your dataset's mean level for another dataset).
         lr, weight_decay, lr_milestones, lr_milestone_fractions, lr_gamma, max_epochs: Adam + MultiStepLR.
         image_log_every: a TensorBoard length-error image every this many epochs (0 = never).
     """
@@ -196,6 +197,7 @@ class FiberEnderModule(pl.LightningModule):
         fiber_chunk: int = 2048,
         threshold: float = 0.5,
         mle_margin: int = 8,
+        mean_level: int = MEAN_LEVEL,
         lr: float = 1e-3,
         weight_decay: float = 0.0,
         lr_milestones: Sequence[int] | None = None,
@@ -229,6 +231,7 @@ class FiberEnderModule(pl.LightningModule):
             raise ConfigError(f"module.params.threshold must lie in (0, 1), got {threshold!r}")
         if int(mle_margin) < 0:
             raise ConfigError(f"module.params.mle_margin must be >= 0, got {mle_margin!r}")
+        config_int(mean_level, "module.params.mean_level", minimum=1)
         multistep_milestones(self.hparams)  # validate now
         self.pe_dim = pe_dim
         self.encoder = StackedHourglass(
@@ -490,7 +493,7 @@ class FiberEnderModule(pl.LightningModule):
                                          thresholds=[self.hparams.threshold, *extra])
             err = (pred[0] - fib["levels"]).to(torch.float32)
             mle.update(STEP_LENGTH * err.abs())
-            mle_mean.update(STEP_LENGTH * (MEAN_LEVEL - fib["levels"]).abs().to(torch.float32))
+            mle_mean.update(STEP_LENGTH * (self.hparams.mean_level - fib["levels"]).abs().to(torch.float32))
             if val:
                 self.val_grid.update(pred[1:], fib["levels"])
             elif extra:
