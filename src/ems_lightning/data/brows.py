@@ -62,9 +62,6 @@ class BrowShape:
     h_body: float
     h_tail: float
 
-    def t_of(self, x: np.ndarray) -> np.ndarray:
-        return (x - self.x_head) / (self.x_tail - self.x_head)
-
     def centerline(self, t: np.ndarray) -> np.ndarray:
         """Centre-line height at parameter t ∈ [0, 1] (0 = medial head, 1 = tail tip)."""
         ta = (self.x_arch - self.x_head) / (self.x_tail - self.x_head)

@@ -75,10 +75,6 @@ class ContentWriter:
         path.write_bytes(data)
         self._digests[rel] = hashlib.sha256(data).hexdigest()
 
-    def write_file_digest(self, rel: str) -> None:
-        """Account for a file written by someone else (e.g. trimesh's exporter)."""
-        self._digests[rel] = hashlib.sha256((self.root / rel).read_bytes()).hexdigest()
-
     def content_hash(self) -> str:
         h = hashlib.sha256()
         for rel in sorted(self._digests):

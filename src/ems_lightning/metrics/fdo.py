@@ -48,10 +48,6 @@ __all__ = ["directed_fdo", "fdo", "fiber_directions"]
 _REDUCTIONS = ("sum", "mean")
 
 
-
-
-
-
 def fiber_directions(points: np.ndarray, counts: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Unit growing directions of padded fibers.
 

@@ -37,8 +37,6 @@ from ..utils.checks import positive_finite
 __all__ = ["length_errors", "mle", "steps_from_counts"]
 
 
-
-
 def _as_int_array(values: Any, name: str, minimum: int) -> np.ndarray:
     try:
         a = np.asarray(to_numpy(values))

@@ -46,12 +46,8 @@ STEM_STRIDES = (1, 2, 4)
 PADDING_MODES = ("reflect", "replicate")
 
 
-
-
 def _norm(channels: int, num_groups: int) -> nn.GroupNorm:
     return nn.GroupNorm(group_count(channels, num_groups), channels)
-
-
 
 
 class Residual(nn.Module):

@@ -30,14 +30,10 @@ FINAL_ACTIVATIONS = ("none", "sigmoid", "tanh", "normalize")
 LEAKY_SLOPE = 0.01  # PIFu's F.leaky_relu default
 
 
-
-
 def _norm(kind: str, channels: int, num_groups: int) -> nn.Module:
     if kind == "group":
         return nn.GroupNorm(group_count(channels, num_groups), channels)
     return nn.Identity()
-
-
 
 
 def _channels(channels: object) -> list[int]:

@@ -41,8 +41,6 @@ from .common import positive_int
 __all__ = ["StackedGRU"]
 
 
-
-
 class StackedGRU(nn.Module):
     """``num_layers`` stacked GRU cells (Cho et al. 2014) over ``(B, L, input_size)`` sequences.
 

@@ -27,10 +27,6 @@ FINAL_ACTIVATIONS = ("none", "relu", "softplus")
 PADDING_MODES = ("reflect", "replicate")
 
 
-
-
-
-
 def _norm(kind: str, channels: int) -> nn.Module:
     if kind == "batch":
         return nn.BatchNorm2d(channels)

@@ -2,11 +2,17 @@
 
 ``density`` is count-preserving (its integral ≈ the number of roots in view). The *responding
 pixels* are those with density ≥ ``threshold``. The paper's rule: DBSCAN on the responding
-pixels gives the number of root clusters ``k``; K-Means (weighted by density) then places ``k``
-centres on the same pixels — the 2D roots. The variant :func:`count_from_integral` takes
-``k = round(Σ density)`` instead of DBSCAN's count.
+pixels gives the number of root clusters ``k``; weighted K-Means then places ``k`` centres on the
+same pixels — the 2D roots. The variant :func:`count_from_integral` takes ``k = round(Σ density)``
+instead of DBSCAN's count.
 
-An all-zero map (or one with no responding pixel) gives zero roots and a warning, never an error.
+K-Means weights: in 2D, the centres of weighted K-Means settle with a density proportional to the
+square root of the weights (the asymptotic quantisation result, point density ∝ w^(d/(d+2)) with
+d = 2). So each pixel is weighed by ``density ** weight_power``; the default power 2 makes the centres
+follow the density itself, power 1 would spread them too evenly.
+
+An all-zero map, one with no responding pixel, or one where DBSCAN finds only noise, gives zero roots
+and a warning, never an error.
 """
 
 from __future__ import annotations
@@ -90,8 +96,11 @@ def extract_roots_2d(
     else:
         raise ValueError(f"count must be 'dbscan' or 'integral', got {count!r}")
     info = {"count_source": count, "count": 0, "responding": int(len(pixels))}
-    if k == 0 or len(pixels) == 0:
+    if len(pixels) == 0:
         warnings.warn("density map has no responding pixels: zero roots", RuntimeWarning, stacklevel=2)
+        return np.zeros((0, 2)), info
+    if k == 0:
+        warnings.warn(f"the {count} count of the density map is 0: zero roots", RuntimeWarning, stacklevel=2)
         return np.zeros((0, 2)), info
     roots = kmeans_centres(pixels, weights ** check_weight_power(weight_power), k, seed)
     info["count"] = int(len(roots))
