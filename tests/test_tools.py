@@ -53,3 +53,20 @@ def test_uniform_in_mask_is_flat_on_the_mask_and_keeps_the_integral():
     assert np.isclose(density.sum(), 50.0)
     assert np.allclose(density[mask], 2.5) and not density[~mask].any()
     assert not uniform_in_mask(np.zeros((4, 4), bool), 7.0).any()
+
+
+def test_root_metrics_markdown_averages_each_variant_over_its_views():
+    from ems_lightning.evaluation.roots import root_metrics_markdown
+
+    rows = {
+        "a": [{"dcd@0.04": 0.1, "nde@0.04": 2.0, "roots": 10, "mse": 0.5},
+              {"dcd@0.04": 0.3, "nde@0.04": 4.0, "roots": 20, "mse": 1.5}],
+        "b": [{"dcd@0.04": 0.05, "nde@0.04": 1.0, "roots": 7, "mse": float("nan")}],
+    }
+    text = root_metrics_markdown(rows, [0.04], "input", (("roots/view", "roots", ".0f"), ("MSE", "mse", ".3g")))
+    assert text.splitlines() == [
+        "| input | dcd@0.04 | nde@0.04 | roots/view | MSE |",
+        "|---|---|---|---|---|",
+        "| a | 0.2 | 3 | 15 | 1 |",
+        "| b | 0.05 | 1 | 7 | – |",
+    ]

@@ -7,7 +7,7 @@ script separates them by running the same extraction (threshold, K-Means weights
 ``density ** weight_power``, seed) and the same lifting on four inputs per view:
 
 - ``predicted``: the RootFinder's mask-gated density, i.e. ``density_count`` itself;
-- ``uniform in mask``: a flat density over the fiber mask with the predicted integral. It keeps
+- ``flat in mask``: a flat density over the fiber mask with the predicted integral. It keeps
   K-Means' spacing and the count but drops everything the network says about *where*;
 - ``ground truth``: the ground-truth density, the best a RootFinder could predict (upper bound);
 - ``random in mask``: uniform random mask pixels, the predicted count (the paper's baseline).
@@ -28,6 +28,7 @@ import warnings
 
 import numpy as np
 
+from ems_lightning.evaluation.roots import root_metrics_markdown
 from ems_lightning.evaluation.views import evaluate_config_and_data, iter_views
 from ems_lightning.metrics import root_metrics
 from ems_lightning.pipeline import build_stage
@@ -53,7 +54,7 @@ def main() -> None:
     cfg, dm = evaluate_config_and_data(["pipeline/roots=density_count", *args.overrides])
     roots = build_stage("roots", cfg.pipeline.roots)
     rng = np.random.default_rng(roots.seed)
-    names = ("predicted", "uniform in mask", "ground truth", "random in mask")
+    names = ("predicted", "flat in mask", "ground truth", "random in mask")
     rows: dict[str, list[dict]] = {name: [] for name in names}
     views = list(iter_views(dm, args.split, args.views))
     for view in views:
@@ -61,7 +62,7 @@ def main() -> None:
         predicted = mask_gate(roots.model.density(view.orientation), mask, roots.mask_dilate_px)
         truth = view.item["density"][0].numpy()
         gt_roots = view.item["fibers"][:, 0].double().numpy()
-        maps = {"predicted": predicted, "uniform in mask": uniform_in_mask(mask, predicted.sum()),
+        maps = {"predicted": predicted, "flat in mask": uniform_in_mask(mask, predicted.sum()),
                 "ground truth": truth}
         for name, density in maps.items():
             uv = extract_roots_2d(density, roots.threshold, "integral", seed=roots.seed,
@@ -71,15 +72,10 @@ def main() -> None:
         uv = random_mask_points(mask, count_from_integral(predicted), rng)
         row = root_metrics(roots.lift(view.head, uv, view.camera), gt_roots, RADII)
         rows["random in mask"].append({**row, "roots": len(uv), "mse": float("nan")})
-    keys = [f"{m}@{r:g}" for r in RADII for m in ("dcd", "nde")]
     print(f"{len(views)} {args.split} views; threshold {roots.threshold:g}, "
           f"K-Means weights density^{roots.weight_power:g}")
-    print("| input | " + " | ".join(keys) + " | roots/view | MSE vs ground-truth density |")
-    print("|---" * (len(keys) + 3) + "|")
-    for name, measured in rows.items():
-        mean = {k: float(np.mean([r[k] for r in measured])) for k in measured[0]}
-        print(f"| {name} | " + " | ".join(f"{mean[k]:.4g}" for k in keys)
-              + f" | {mean['roots']:.0f} | {'–' if np.isnan(mean['mse']) else format(mean['mse'], '.4g')} |")
+    print(root_metrics_markdown(rows, RADII, "input", (("roots/view", "roots", ".0f"),
+                                                       ("MSE vs ground-truth density", "mse", ".4g"))))
 
 
 if __name__ == "__main__":

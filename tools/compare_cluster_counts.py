@@ -25,6 +25,7 @@ import warnings
 import numpy as np
 from sklearn.cluster import DBSCAN
 
+from ems_lightning.evaluation.roots import root_metrics_markdown
 from ems_lightning.evaluation.views import evaluate_config_and_data, iter_views
 from ems_lightning.metrics import root_metrics
 from ems_lightning.pipeline import build_stage
@@ -86,15 +87,10 @@ def main() -> None:
             seconds = time.perf_counter() - start
             row = root_metrics(roots.lift(view.head, uv, view.camera), gt, RADII)
             rows[name].append({**row, "roots": len(uv), "seconds": seconds})
-    keys = [f"{m}@{r:g}" for r in RADII for m in ("dcd", "nde")]
     print(f"{len(views)} {args.split} views; DBSCAN eps={args.eps:g} min_samples={args.min_samples}, "
           f"K-Means weights density^{roots.weight_power:g}")
-    print("| variant | " + " | ".join(keys) + " | roots/view | s/view (2D) |")
-    print("|---" * (len(keys) + 3) + "|")
-    for name, measured in rows.items():
-        mean = {k: float(np.mean([r[k] for r in measured])) for k in measured[0]}
-        print(f"| {name} | " + " | ".join(f"{mean[k]:.4g}" for k in keys)
-              + f" | {mean['roots']:.0f} | {mean['seconds']:.3f} |")
+    print(root_metrics_markdown(rows, RADII, "variant", (("roots/view", "roots", ".0f"),
+                                                         ("s/view (2D)", "seconds", ".3f"))))
 
 
 if __name__ == "__main__":

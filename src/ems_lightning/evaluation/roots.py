@@ -6,6 +6,7 @@ paper's bidirectional NDE and DCD at each radius φ (:func:`ems_lightning.metric
 
 from __future__ import annotations
 
+import math
 import time
 import warnings
 
@@ -41,3 +42,25 @@ def evaluate_view(strategy, view: EvalView, cfg) -> dict:
     else:
         warnings.warn(f"{item['model']} view {item['view']}: no roots predicted", RuntimeWarning, stacklevel=1)
     return row
+
+
+def root_metrics_markdown(rows: dict[str, list[dict]], radii, label: str,
+                          extra: tuple[tuple[str, str, str], ...] = ()) -> str:
+    """A markdown table of the mean DCD / NDE per variant, for the measurement scripts in ``tools/``.
+
+    Args:
+        rows: ``{variant: [per-view dict with dcd@φ, nde@φ and the extra keys]}``.
+        radii: the radii φ (columns ``dcd@φ``, ``nde@φ`` for each, in order).
+        label: the header of the first column.
+        extra: ``(header, key, format spec)`` of further columns: the mean of ``key`` over the views,
+            formatted with the spec (``"–"`` where the mean is NaN).
+    """
+    keys = [f"{m}@{float(r):g}" for r in radii for m in ("dcd", "nde")]
+    lines = [f"| {label} | " + " | ".join(keys + [h for h, _, _ in extra]) + " |",
+             "|---" * (len(keys) + len(extra) + 1) + "|"]
+    for name, measured in rows.items():
+        mean = {k: sum(r[k] for r in measured) / len(measured) for k in keys + [k for _, k, _ in extra]}
+        cells = [f"{mean[k]:.4g}" for k in keys]
+        cells += ["–" if math.isnan(mean[k]) else format(mean[k], spec) for _, k, spec in extra]
+        lines.append(f"| {name} | " + " | ".join(cells) + " |")
+    return "\n".join(lines)
