@@ -40,7 +40,7 @@ def test_help_lists_every_task(isolated_env):
         (["evaluate", "seed=1.5"], "seed must be an integer, got 1.5"),
         (["evaluate", "stage=length", "pipeline/orienter=oracle", "pipeline/ender=max_steps",
           "synthesis.theta_deg=abc"],
-         "synthesis.theta_deg must be a finite number >= 0, got 'abc'"),
+         "synthesis.theta_deg must be in [0, 180], got 'abc'"),
         (["evaluate", "pipeline/roots=random", "data.density.k=0"], "data.density.k must be an integer >= 1, got 0"),
         (["evaluate", "pipeline/roots=random", "data.density.sigma_max=0.5"],
          "data.density.sigma_max must be >= sigma_min (1.5), got 0.5"),

@@ -70,3 +70,10 @@ def test_root_metrics_markdown_averages_each_variant_over_its_views():
         "| a | 0.2 | 3 | 15 | 1 |",
         "| b | 0.05 | 1 | 7 | – |",
     ]
+
+
+def test_comma_floats_parses_a_list_option_without_taking_the_overrides():
+    from ems_lightning.evaluation.views import comma_floats
+
+    assert comma_floats("0,1, 1.5,") == [0.0, 1.0, 1.5]
+    assert comma_floats("2") == [2.0]

@@ -26,18 +26,13 @@ import numpy as np
 from sklearn.cluster import DBSCAN
 
 from ems_lightning.evaluation.roots import root_metrics_markdown
-from ems_lightning.evaluation.views import evaluate_config_and_data, iter_views
+from ems_lightning.evaluation.views import comma_floats, evaluate_config_and_data, iter_views
 from ems_lightning.metrics import root_metrics
 from ems_lightning.pipeline import build_stage
 from ems_lightning.strategies.root_extraction import extract_roots_2d, kmeans_centres, responding_pixels
 from ems_lightning.strategies.roots import mask_gate
 
 RADII = (0.04, 0.02, 0.01)
-
-
-def comma_floats(text: str) -> list[float]:
-    """``"0.005,0.01"`` → ``[0.005, 0.01]`` (comma-separated, so the option cannot swallow the overrides)."""
-    return [float(part) for part in text.split(",") if part.strip()]
 
 
 def per_cluster_roots(density: np.ndarray, threshold: float, eps: float, min_samples: int,

@@ -24,16 +24,11 @@ import numpy as np
 import torch
 
 from ems_lightning.data.dataset import EyebrowViews
-from ems_lightning.evaluation.views import evaluate_config_and_data, iter_views
+from ems_lightning.evaluation.views import comma_floats, evaluate_config_and_data, iter_views
 from ems_lightning.metrics import eyebrow_iou, root_metrics
 from ems_lightning.pipeline import EyebrowPipeline
 
 RADII = (0.04, 0.02, 0.01)
-
-
-def comma_floats(text: str) -> list[float]:
-    """``"0,1,1.5"`` → ``[0.0, 1.0, 1.5]`` (comma-separated, so a list option cannot swallow the overrides)."""
-    return [float(part) for part in text.split(",") if part.strip()]
 
 
 def main() -> None:

@@ -49,6 +49,7 @@ Orienter contract: ``orienter(points (m, 3)) -> directions (m, 3)`` (registry ``
 from __future__ import annotations
 
 import math
+import numbers
 from collections.abc import Callable
 from typing import Any
 
@@ -72,20 +73,31 @@ def synthesis_settings(node: Any, key: str = "synthesis") -> dict:
     value before any work.
 
     Raises:
-        ConfigError: naming the key, e.g. ``"synthesis.theta_deg must be a finite number >= 0, got 'abc'"``.
+        ConfigError: naming the key, e.g. ``"synthesis.theta_deg must be in [0, 180], got 'abc'"``.
     """
     node = dict(node or {})
-    settings = {
-        "step_length": config_float(node.get("step_length", STEP_LENGTH), f"{key}.step_length", positive=True),
-        "theta_deg": config_float(node.get("theta_deg", 30.0), f"{key}.theta_deg", minimum=0.0),
-        "max_steps": config_int(node.get("max_steps", 64), f"{key}.max_steps", minimum=0),
-    }
-    if settings["theta_deg"] > 180.0:
-        raise ConfigError(f"{key}.theta_deg must be in [0, 180], got {node.get('theta_deg')!r}")
-    unknown = sorted(set(node) - set(settings))
+    names = ("step_length", "theta_deg", "max_steps")
+    unknown = sorted(set(node) - set(names))
     if unknown:
-        raise ConfigError(f"{key}: unknown setting {unknown[0]!r} (has {', '.join(settings)})")
-    return settings
+        raise ConfigError(f"{key}: unknown setting {unknown[0]!r} (has {', '.join(names)})")
+    values = _checked_settings(node.get("step_length", STEP_LENGTH), node.get("theta_deg", 30.0),
+                               node.get("max_steps", 64), prefix=f"{key}.")
+    return dict(zip(names, values, strict=True))
+
+
+def _checked_settings(step_length: Any, theta_deg: Any, max_steps: Any, prefix: str = "") -> tuple[float, float, int]:
+    """The one check of the growing settings (:func:`grow`'s arguments and :func:`synthesis_settings`).
+
+    ``prefix`` names their config node in the messages (``"synthesis."``).
+
+    Raises:
+        ConfigError: ``"<prefix>step_length must be a finite number > 0"``, ``"<prefix>theta_deg must be in
+            [0, 180]"`` or ``"<prefix>max_steps must be an integer >= 0"``, each with the value.
+    """
+    step_length = config_float(step_length, f"{prefix}step_length", positive=True)
+    if not (isinstance(theta_deg, numbers.Real) and 0.0 <= theta_deg <= 180.0):
+        raise ConfigError(f"{prefix}theta_deg must be in [0, 180], got {theta_deg!r}")
+    return step_length, float(theta_deg), config_int(max_steps, f"{prefix}max_steps", minimum=0)
 
 
 def _check_args(roots: Any, step_length: float, theta_deg: float, max_steps: int) -> torch.Tensor:
@@ -96,12 +108,7 @@ def _check_args(roots: Any, step_length: float, theta_deg: float, max_steps: int
         raise ValueError(f"roots must have shape (n, 3), got {tuple(r.shape)}")
     if not r.dtype.is_floating_point:
         r = r.to(torch.get_default_dtype())
-    if not (isinstance(step_length, (int, float)) and math.isfinite(step_length) and step_length > 0):
-        raise ConfigError(f"step_length must be a finite number > 0, got {step_length!r}")
-    if not (isinstance(theta_deg, (int, float)) and 0.0 <= theta_deg <= 180.0):
-        raise ConfigError(f"theta_deg must be in [0, 180], got {theta_deg!r}")
-    if isinstance(max_steps, bool) or not isinstance(max_steps, int) or max_steps < 0:
-        raise ConfigError(f"max_steps must be an integer >= 0, got {max_steps!r}")
+    _checked_settings(step_length, theta_deg, max_steps)
     return r.detach()
 
 

@@ -96,13 +96,13 @@ class EyebrowDataModule(pl.LightningDataModule):
         self.root = Path(root) if root else None
         self.cache_dir = Path(cache_dir)
         self.orientation_source = orientation_source
-        self.batch_size = int(batch_size)
-        self.num_workers = int(num_workers)
+        self.batch_size = batch_size
+        self.num_workers = num_workers
         self.splits = {"train": "train", "val": "val", "test": "test", **(splits or {})}
         self.density = _density_params(density)
         self.augment_kwargs = dict(augment or {})
         self.gabor_cfg = {"name": "gabor", "params": {}, **(gabor or {})}
-        self.generation_workers = int(generation_workers)
+        self.generation_workers = generation_workers
         self._augment: torch.nn.Module | None = None
         _ = self.augment  # validate data.augment now, not at the first batch
         self._orientation_filter: torch.nn.Module | None = None

@@ -1,6 +1,7 @@
 """Iterate the views of a split with their head and camera, for evaluation.
 
-:func:`evaluate_config_and_data` gives scripts (``tools/``) the ``evaluate`` config and its prepared dataset.
+:func:`evaluate_config_and_data` gives scripts (``tools/``) the ``evaluate`` config and its prepared dataset;
+:func:`comma_floats` parses their list options.
 """
 
 from __future__ import annotations
@@ -85,3 +86,9 @@ def evaluate_config_and_data(overrides: Iterable[str] = ()):
     datamodule = EyebrowDataModule.from_config(cfg.data)
     datamodule.prepare_data()
     return cfg, datamodule
+
+
+def comma_floats(text: str) -> list[float]:
+    """``"0,1,1.5"`` → ``[0.0, 1.0, 1.5]``: a list option of a script, comma-separated so that it cannot
+    swallow the Hydra overrides that follow it (as ``nargs="+"`` would)."""
+    return [float(part) for part in text.split(",") if part.strip()]

@@ -2,9 +2,8 @@
 
 from __future__ import annotations
 
-import operator
-
 from ..errors import ConfigError
+from ..utils.checks import config_int
 
 
 def group_count(channels: int, max_groups: int) -> int:
@@ -17,13 +16,7 @@ def group_count(channels: int, max_groups: int) -> int:
 
 def positive_int(value: object, key: str) -> int:
     """``value`` as an ``int`` ≥ 1 (any integer type, not bool), else a :class:`ConfigError` naming ``key``."""
-    try:
-        number = operator.index(value)  # type: ignore[arg-type]
-    except TypeError:
-        number = None
-    if isinstance(value, bool) or number is None or number < 1:
-        raise ConfigError(f"{key} must be an integer >= 1, got {value!r}")
-    return number
+    return config_int(value, key, minimum=1)
 
 
 def one_of(value: str, allowed: tuple[str, ...], key: str) -> str:

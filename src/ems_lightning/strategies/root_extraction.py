@@ -22,6 +22,8 @@ import warnings
 import numpy as np
 from sklearn.cluster import DBSCAN, KMeans
 
+from ..utils.checks import config_float
+
 
 def responding_pixels(density: np.ndarray, threshold: float) -> tuple[np.ndarray, np.ndarray]:
     """Pixel centres (M, 2) as (u, v) with density ≥ ``threshold``, and their densities (M,)."""
@@ -36,18 +38,6 @@ def dbscan_count(pixels: np.ndarray, eps: float = 1.5, min_samples: int = 2) -> 
         return 0
     labels = DBSCAN(eps=eps, min_samples=min_samples).fit(pixels).labels_
     return int(len(set(labels.tolist()) - {-1}))
-
-
-def check_weight_power(weight_power) -> float:
-    """``weight_power`` as a float if it is a finite number ≥ 0 (booleans and strings are refused).
-
-    Raises:
-        ValueError: ``"weight_power must be a finite number >= 0, got …"``.
-    """
-    if isinstance(weight_power, bool) or not isinstance(weight_power, (int, float, np.integer, np.floating)) \
-            or not (np.isfinite(weight_power) and weight_power >= 0):
-        raise ValueError(f"weight_power must be a finite number >= 0, got {weight_power!r}")
-    return float(weight_power)
 
 
 def count_from_integral(density: np.ndarray) -> int:
@@ -102,6 +92,6 @@ def extract_roots_2d(
     if k == 0:
         warnings.warn(f"the {count} count of the density map is 0: zero roots", RuntimeWarning, stacklevel=2)
         return np.zeros((0, 2)), info
-    roots = kmeans_centres(pixels, weights ** check_weight_power(weight_power), k, seed)
+    roots = kmeans_centres(pixels, weights ** config_float(weight_power, "weight_power", minimum=0.0), k, seed)
     info["count"] = int(len(roots))
     return roots, info

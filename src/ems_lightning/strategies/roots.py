@@ -33,8 +33,9 @@ from ..geometry.camera import Camera, project
 from ..geometry.head import Head
 from ..modules.checkpoints import load_module_checkpoint
 from ..registry import ROOTS
+from ..utils.checks import config_float
 from .lifting import RootLifter
-from .root_extraction import check_weight_power, count_from_integral, extract_roots_2d
+from .root_extraction import count_from_integral, extract_roots_2d
 
 
 @dataclass
@@ -147,10 +148,7 @@ class DensityRoots(_Lifting):
         self.model = _DensityModel(checkpoint, module)
         self.threshold, self.eps, self.min_samples = float(threshold), float(eps), int(min_samples)
         self.mask_dilate_px = int(mask_dilate_px)
-        try:
-            self.weight_power = check_weight_power(weight_power)
-        except ValueError as err:
-            raise ConfigError(f"pipeline.roots.{err}") from None
+        self.weight_power = config_float(weight_power, "pipeline.roots.weight_power", minimum=0.0)
 
     def __call__(self, view: RootView) -> RootResult:
         if _warn_empty_mask(view):
