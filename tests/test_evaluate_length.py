@@ -46,3 +46,29 @@ def test_rnn_ender_needs_a_checkpoint(tiny_dataset, isolated_env, tmp_path):
         "ems_lightning: error: pipeline/ender=rnn needs a checkpoint: give ckpt.fiberender=PATH"
     )
     assert not (tmp_path / "outputs").exists()
+
+
+def test_split_mle_is_pooled_over_fibers_as_the_paper_defines_it():
+    """The paper's MLE divides by Σ_i n_i: two eyebrows of 100 and 300 fibers with per-view MLEs 1 and 3
+    (×s̄) give 2.5, not the mean of means 2. The evaluate task's split mean of the length stage must
+    equal ``mle`` over every fiber of the split at once."""
+    import numpy as np
+
+    from ems_lightning.evaluation import length
+    from ems_lightning.metrics import mle
+    from ems_lightning.tasks.evaluate import view_mean
+
+    rows = [{"mle": 1.0, "num_fibers": 100}, {"mle": 3.0, "num_fibers": 300}]
+    assert view_mean(rows, "mle") == 2.0
+    assert view_mean(rows, "mle", "num_fibers") == 2.5
+    assert length.POOLED_KEYS["mle"] == "num_fibers" and length.POOLED_KEYS["mean_level"] == "num_fibers"
+    rng = np.random.default_rng(0)
+    pred, gt = [], []
+    for n in (37, 480, 5):  # three eyebrows of very different sizes
+        gt.append(rng.integers(1, 12, n))
+        pred.append(np.clip(gt[-1] + rng.integers(-3, 4, n), 0, None))
+    rows = [{"mle": 100.0 * mle(p, g), "num_fibers": len(g)} for p, g in zip(pred, gt, strict=True)]
+    pooled = 100.0 * mle(np.concatenate(pred), np.concatenate(gt))
+    assert np.isclose(view_mean(rows, "mle", length.POOLED_KEYS["mle"]), pooled, rtol=1e-12)
+    assert not np.isclose(view_mean(rows, "mle"), pooled, rtol=1e-3)
+    assert np.isnan(view_mean([], "mle", "num_fibers")) and np.isnan(view_mean([{"iou": 1.0}], "mle"))

@@ -125,10 +125,13 @@ def test_mle_hand_computed():
     assert mle(np.array([0, 3]), np.array([2, 3]), step_length=0.01) == pytest.approx(0.01)
     assert mle(torch.tensor([1, 2, 3]), torch.tensor([1, 2, 3])) == 0.0
     assert np.allclose(length_errors([0, 7], [3, 1]), [3 * s, 6 * s])
-    # several eyebrows: the pooled mean over all fibers (not the mean of the per-eyebrow means)
+    # several eyebrows (one of 1 fiber with error 4 steps, one of 3 exact fibers): the paper pools
+    # all fibers, 4 s̄ / 4, where the mean of the per-eyebrow means would be 2 s̄. The evaluate task's
+    # pooling of per-view rows is tested in test_evaluate_length.py.
     e1, e2 = ([5], [1]), ([5, 5, 5], [5, 5, 5])
     pooled = mle(np.concatenate([e1[0], e2[0]]), np.concatenate([e1[1], e2[1]]))
     assert pooled == pytest.approx(4 * s / 4)
+    assert (mle(*e1) + mle(*e2)) / 2 == pytest.approx(2 * s)
     # paper table convention: 100 * mle, e.g. 2.9926 (x1e-2) for the mean-length baseline
     assert 100 * mle([5], [7]) == pytest.approx(2.8)
 

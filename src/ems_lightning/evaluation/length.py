@@ -12,6 +12,9 @@ paper: OriPredictor, ``learned``) and the ender ``pipeline/ender`` by the paper'
 * ``fdo``: as in ``stage=orientation`` (both sets resampled to 20 points, per-point mean);
 * ``mean_level``: the mean grown length level, ``num_stopped_nonfinite``: fibers stopped by a
   non-finite direction.
+
+Over the split, ``mle`` and ``mean_level`` are pooled over all fibers (``POOLED_KEYS``), as the
+paper's formula divides by the total number of fibers; ``iou`` and ``fdo`` are means over views.
 """
 
 from __future__ import annotations
@@ -29,6 +32,9 @@ from . import orientation
 from .views import EvalView, fit_on_training_split
 
 KEYS = ["mle", "iou", "fdo", "mean_level"]
+POOLED_KEYS = {"mle": "num_fibers", "mean_level": "num_fibers"}
+"""Means over fibers: ``metrics.json`` pools them over every fiber of the split (the paper's MLE
+divides by ``Σ_i n_i``), so each view's value counts with its number of fibers."""
 
 
 def metric_keys(cfg) -> list[str]:

@@ -12,8 +12,11 @@ Stages (``stage=``), each in :mod:`ems_lightning.evaluation`:
   ``ori_l2``, ``num_fibers`` and ``seconds_per_view``, plus PNG renders of the first views.
 
 ``metrics.json`` holds the means over views of the stage's keys plus ``num_views`` and
-``seconds_per_view``; ``per_view.csv`` one row per view. Both are written atomically in the run folder,
-``metrics.json`` last: a run killed halfway leaves no ``metrics.json``.
+``seconds_per_view``; ``per_view.csv`` one row per view. A stage may name keys that are means over
+fibers (``POOLED_KEYS``, key → the row key with the view's fiber count): those are pooled over all
+fibers of the split, i.e. the per-view values weighted by their fiber counts. The paper's MLE is
+such a pooled mean (``Σ_i Σ_j s̄·|l − l*| / Σ_i n_i``), not a mean of per-eyebrow means. Both files
+are written atomically in the run folder, ``metrics.json`` last: a run killed halfway leaves no ``metrics.json``.
 
 **Resuming.** ``metrics.json`` also records ``config_sha256``, the hash of the run's resolved config
 (everything but ``resume`` and Hydra's own node) and of the bytes of every checkpoint it names. With
@@ -120,9 +123,20 @@ def _finished(out: Path, digest: str) -> dict | None:
     return stored if isinstance(stored, dict) and stored.get("config_sha256") == digest else None
 
 
-def _mean(rows: list[dict], key: str) -> float:
-    values = [r[key] for r in rows if key in r]
-    return float(np.mean(values)) if values else float("nan")
+def view_mean(rows: list[dict], key: str, weight: str | None = None) -> float:
+    """Mean of ``key`` over the per-view rows that have it (NaN when none does).
+
+    With ``weight`` (a row key, e.g. ``"num_fibers"``) each view counts with that weight, so a per-view
+    mean over fibers becomes the mean over all fibers of the split (the paper's pooled MLE).
+    """
+    rows = [r for r in rows if key in r]
+    if not rows:
+        return float("nan")
+    values = np.array([r[key] for r in rows], dtype=np.float64)
+    if weight is None:
+        return float(values.mean())
+    weights = np.array([r[weight] for r in rows], dtype=np.float64)
+    return float((values * weights).sum() / weights.sum()) if weights.sum() > 0 else float("nan")
 
 
 def run_evaluate(cfg) -> dict:
@@ -159,13 +173,14 @@ def run_evaluate(cfg) -> dict:
         metrics["orienter"] = cfg.pipeline.orienter.name
     if cfg.stage in ("length", "full"):
         metrics["ender"] = cfg.pipeline.ender.name
-    metrics.update({key: _mean(rows, key) for key in keys})
+    pooled = getattr(stage, "POOLED_KEYS", {})
+    metrics.update({key: view_mean(rows, key, pooled.get(key)) for key in keys})
     extra = [k for k in ("num_roots", "num_gt_roots", "num_fibers", "num_stopped_nonfinite") if rows and k in rows[0]]
-    metrics.update({k: _mean(rows, k) for k in extra})
+    metrics.update({k: view_mean(rows, k) for k in extra})
     if cfg.stage in ("roots", "full"):
         metrics["count_source"] = rows[0]["count_source"] if rows else ""
         metrics["views_without_roots"] = sum(1 for r in rows if "dcd@" + f"{float(cfg.radii[0]):g}" not in r)
-    metrics["seconds_per_view"] = _mean(rows, "seconds") if rows else 0.0
+    metrics["seconds_per_view"] = view_mean(rows, "seconds") if rows else 0.0
     metrics["config_sha256"] = digest
     buf = io.StringIO()
     fields = ["model", "view", *extra, *(["count_source"] if cfg.stage in ("roots", "full") else []), "seconds", *keys]
