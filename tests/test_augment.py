@@ -315,8 +315,11 @@ def test_determinism_and_partial_application():
     assert 0 < int(identity.sum()) < 8
     for key in ("P", "roots2d", "density"):
         assert torch.equal(out1[key][identity], batch[key][identity]), key
-    # the batch given in is not modified
-    assert torch.equal(batch["photo"], full_batch(b=8)["photo"])
+    # the batch given in is not modified, in any of its tensors
+    fresh = full_batch(b=8)
+    assert batch.keys() == fresh.keys()
+    for key in batch:
+        assert torch.equal(batch[key], fresh[key]), key
 
 
 def test_eval_and_disabled_return_the_batch_unchanged():
@@ -358,9 +361,14 @@ def test_orientation_jitter_turns_each_sample_by_one_angle():
     m = batch["mask"][:, 0] > 0
     before = 0.5 * torch.atan2(batch["orientation"][:, 2], batch["orientation"][:, 1])
     after = 0.5 * torch.atan2(out["orientation"][:, 2], out["orientation"][:, 1])
+    angles = []
     for i in range(4):
         turn = np.angle(np.exp(2j * (after[i][m[i]] - before[i][m[i]]).double().numpy())) / 2
         assert np.ptp(turn) < 1e-4 and abs(np.degrees(turn[0])) <= 10.0 + 1e-4
+        angles.append(np.degrees(turn[0]))
+    # each sample draws its own angle: all turned, no two alike
+    assert sum(abs(a) > 0.5 for a in angles) >= 3 and np.ptp(angles) > 1.0
+    assert len({round(a, 3) for a in angles}) == 4
 
 
 def test_mask_dropout_zeroes_the_same_rectangle_in_orientation_and_mask():

@@ -88,10 +88,11 @@ def test_configs_compose_for_every_option():
     (The paper-table ``row``/``experiment`` options and the launchers: ``tests/test_tables.py``.)
     """
     from hydra import compose, initialize_config_dir
+    from hydra.utils import get_class
 
     import ems_lightning.builtins  # noqa: F401  (registers the built-in entries)
     from ems_lightning.config_paths import config_dir
-    from ems_lightning.registry import ENDERS, MODULES, ORIENTERS, ROOTS
+    from ems_lightning.registry import DATASETS, ENDERS, MODULES, ORIENTERS, ROOTS
 
     root = config_dir()
     train_experiments = [p.stem for p in (root / "experiment").glob("*.yaml") if not p.stem.startswith("table_")]
@@ -100,6 +101,17 @@ def test_configs_compose_for_every_option():
             for option in sorted(p.stem for p in (root / group).glob("*.yaml")):
                 cfg = compose("train", overrides=[f"{group}={option}", "module=custom", "module.name=x"])
                 assert cfg.task_name == "train"
+                if group == "data":
+                    assert DATASETS.get(cfg.data.name) is not None, option
+                # every _target_ of the trainer, the loggers and the callbacks names an importable class
+                targets = [cfg.trainer._target_, *(v._target_ for v in (cfg.logger or {}).values()),
+                           *(v._target_ for v in (cfg.callbacks or {}).values())]
+                for target in targets:
+                    assert isinstance(get_class(target), type), (group, option, target)
+        ddp = compose("train", overrides=["trainer=ddp", "module=custom", "module.name=x"])
+        assert (ddp.trainer.strategy, ddp.trainer.devices) == ("ddp", 2)
+        gpu = compose("train", overrides=["trainer=gpu", "module=custom", "module.name=x"])
+        assert gpu.trainer.accelerator == "gpu"
         for option in sorted(train_experiments):
             cfg = compose("train", overrides=[f"experiment={option}", "module=rootfinder"])
             assert option in cfg.tags

@@ -62,6 +62,14 @@ def test_orientation_source_gabor_replaces_the_map_on_device(tiny_dataset):
     off = out["orientation"][:, 0] == 0
     assert out["orientation"][:, 1:][off.unsqueeze(1).expand(-1, 2, -1, -1)].abs().max() == 0
     assert not torch.allclose(out["orientation"], rendered)
+    # it is the Gabor estimate from the photo: the filter's own double angle on the mask ...
+    expected = GaborOrientationFilter()(out["photo"]).double_angle() * out["mask"]
+    torch.testing.assert_close(out["orientation"][:, 1:], expected)
+    # ... which follows the rendered fibers (median error on fiber pixels within 10°)
+    fiber = rendered[:, 0] > 0.5
+    theta = torch.remainder(torch.atan2(out["orientation"][:, 2], out["orientation"][:, 1]) / 2, np.pi)
+    truth = torch.remainder(torch.atan2(rendered[:, 2], rendered[:, 1]) / 2, np.pi)
+    assert float(angular_error_deg(theta[fiber], truth[fiber]).median()) <= 10.0
 
 
 def test_training_augmentation_keeps_camera_consistency(tiny_dataset):

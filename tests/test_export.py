@@ -147,12 +147,23 @@ def _malformed(data: bytes, case: str) -> bytes:
     raise AssertionError(case)
 
 
-@pytest.mark.parametrize("case", ["truncated", "trailing", "magic", "header", "flags", "segments", "no_points"])
-def test_read_hair_rejects_a_malformed_file_naming_it(tmp_path, case):
+@pytest.mark.parametrize(
+    ("case", "message"),
+    [
+        ("truncated", "is truncated"),
+        ("trailing", "has trailing bytes"),
+        ("magic", "magic"),
+        ("header", "shorter than the 128-byte header"),
+        ("flags", "reserved flag bits"),
+        ("segments", "is inconsistent"),
+        ("no_points", "has no points array"),
+    ],
+)
+def test_read_hair_rejects_a_malformed_file_naming_it(tmp_path, case, message):
     good = write_hair(tmp_path / "good.hair", _fibers()).read_bytes()
     path = tmp_path / f"bad-{case}.hair"
     path.write_bytes(_malformed(good, case))
-    with pytest.raises(DataError) as err:
+    with pytest.raises(DataError, match=message) as err:
         read_hair(path)
     _assert_one_line_naming(err, path)
 
@@ -247,8 +258,13 @@ def test_npz_round_trips_without_pickle(tmp_path):
 def test_npz_rejects_bad_meta_and_bad_files(tmp_path):
     fibers = _fibers()
     target = tmp_path / "x.npz"
-    for meta in ({"counts": np.zeros(6)}, {"names": np.array(["a"] * 6, dtype=object)}, {"short": np.zeros(2)}):
-        with pytest.raises(ConfigError) as err:
+    cases = (
+        ({"points": np.zeros(6)}, "'points' is reserved"),
+        ({"names": np.array(["a"] * 6, dtype=object)}, "must be numeric or bool"),
+        ({"short": np.zeros(2)}, "must be per-fiber"),
+    )
+    for meta, message in cases:
+        with pytest.raises(ConfigError, match=message) as err:
             write_npz(target, fibers, **meta)
         _assert_one_line_naming(err, target)
     assert not target.exists()
@@ -304,7 +320,7 @@ def test_export_fibers_writes_every_available_format(tmp_path):
     paths = export_fibers(fibers, tmp_path / "brows", stem="subject1")
     assert tuple(paths) == available_formats()
     assert {p.name for p in paths.values()} == {f"subject1{export.SUFFIXES[f]}" for f in paths}
-    assert all(p.is_file() and p.stat().st_mode & 0o044 for p in paths.values())  # readable by others
+    assert all(p.is_file() and p.stat().st_mode & 0o004 for p in paths.values())  # readable by others
     _, _, meta = read_npz(paths["npz"])
     assert list(meta) == ["stopped_nonfinite"]
     assert export_fibers(fibers, tmp_path, formats="obj,ply").keys() == {"obj", "ply"}

@@ -73,7 +73,7 @@ def test_stacked_gru_step_equals_forward_on_every_prefix():
         assert torch.allclose(last[done], h[done], atol=1e-5)
     with pytest.raises(ValueError, match="lengths must be"):
         gru(seq, torch.tensor([8, 1, 1, 1, 1]))
-    with pytest.raises(ConfigError):
+    with pytest.raises(ConfigError, match="hidden_size must be an integer >= 1, got 0"):
         StackedGRU(6, hidden_size=0)
 
 

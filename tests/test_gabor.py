@@ -392,25 +392,25 @@ def test_registry_lookup() -> None:
 
 
 def test_rejects_bad_input(filt: GaborOrientationFilter) -> None:
-    with pytest.raises(ValueError):
+    with pytest.raises(ValueError, match=r"expected gray of shape \(B, 1, H, W\), got \(1, 3, 32, 32\)"):
         filt(torch.rand(1, 3, 32, 32))
-    with pytest.raises(ValueError):
+    with pytest.raises(ValueError, match=r"expected gray of shape .* got \(32, 32\)"):
         filt(torch.rand(32, 32))
-    with pytest.raises(ValueError):
+    with pytest.raises(ValueError, match="floating-point"):
         filt(torch.randint(0, 255, (1, 1, 32, 32)))
     # The default kernel is 15 px (σ_v = 2.5): an image side of 7 = k // 2 is too small, 8 is enough.
     assert filt.kernel_size == default_kernel_size(1.0, 2.5) == 15
     half = filt.kernel_size // 2
     for h, w in ((half, half), (half, 32), (32, half)):
-        with pytest.raises(ValueError):
-            filt(torch.rand(1, 1, h, w))  # smaller than the kernel
+        with pytest.raises(ValueError, match=rf"image \({h}, {w}\) is too small for a 15px kernel"):
+            filt(torch.rand(1, 1, h, w))
     assert filt(torch.rand(1, 1, half + 1, half + 1)).theta.shape == (1, 1, half + 1, half + 1)
 
 
 def test_rejects_bad_config() -> None:
-    with pytest.raises(ConfigError):
+    with pytest.raises(ConfigError, match="phase must be 'even' or 'odd'"):
         gabor_bank(phase="quadrature")
-    with pytest.raises(ConfigError):
+    with pytest.raises(ConfigError, match="refine must be one of"):
         GaborOrientationFilter(refine="smooth")
-    with pytest.raises(ConfigError):
+    with pytest.raises(ConfigError, match="refine_sigma must be > 0"):
         GaborOrientationFilter(refine_sigma=0.0)

@@ -173,7 +173,8 @@ def test_user_head_mesh_round_trip(head, tmp_path, suffix):
     path = tmp_path / f"my_head{suffix}"
     head.save(path)
     loaded = Head.load(path)
-    assert len(loaded.mesh.vertices) == len(head.mesh.vertices)
+    np.testing.assert_allclose(loaded.mesh.vertices, head.mesh.vertices, atol=1e-6)
+    assert np.array_equal(loaded.mesh.faces, head.mesh.faces)
     assert np.array_equal(loaded.brow_mask, head.brow_mask)
     pts, _ = loaded.sample_brow_region(100, seed=0)
     assert np.isfinite(pts).all()

@@ -1,6 +1,7 @@
 """OriPredictor: exact pixel-aligned sampling, training queries, losses on every stack, CLI, checkpoints."""
 
 import json
+import warnings
 
 import lightning.pytorch as pl
 import numpy as np
@@ -129,6 +130,14 @@ def test_loss_is_the_mean_of_every_stack_and_every_stack_gets_gradient(batch, on
     losses = module.stack_losses(pred, target, valid)
     for s in range(3):
         assert torch.allclose(losses[s], F.l1_loss(pred[s][valid], target[valid]))
+    # the loss the module optimises (validation queries: every segment midpoint, no randomness)
+    mids, mid_dirs, mid_ok = fiber_segment_midpoints(batch["fibers"], batch["root_valid"])
+    with torch.no_grad(), warnings.catch_warnings():
+        warnings.filterwarnings("ignore", message=".*self.log.*")  # no Trainer attached
+        step_loss = module._step(batch, "val")[0]
+        mid_pred = module(batch["orientation"], batch["P"], mids)
+    expected = sum(F.l1_loss(mid_pred[s][mid_ok], mid_dirs[mid_ok]) for s in range(3)) / 3
+    assert torch.allclose(step_loss, expected)
     losses.mean().backward()
     for head in module.encoder.heads:
         assert head.weight.grad is not None and head.weight.grad.abs().sum() > 0

@@ -258,7 +258,11 @@ def test_load_image_applies_exif_orientation(tmp_path):
     exif = pil.getexif()
     exif[0x0112] = 6  # "rotate 90° clockwise to display"
     pil.save(tmp_path / "phone.jpg", exif=exif)
-    assert load_image(tmp_path / "phone.jpg").shape == (200, 100, 3)
+    out = np.asarray(load_image(tmp_path / "phone.jpg"), dtype=np.float64)
+    assert out.shape == (200, 100, 3)
+    out /= out.max()
+    # turned clockwise, the white left half is on top (counter-clockwise would put it below)
+    assert out[:90].mean() > 0.95 and out[110:].mean() < 0.05
 
 
 def test_prepare_config_composes_as_a_hydra_group():

@@ -242,7 +242,9 @@ def test_random_mask_points_lie_in_mask_pixels_and_repeat_with_the_seed():
     assert points.shape == (500, 2)
     cols, rows = np.rint(points[:, 0]).astype(int), np.rint(points[:, 1]).astype(int)
     assert mask[rows, cols].all()                           # every point falls in a mask pixel
-    assert np.abs(points - np.rint(points)).max() <= 0.5    # jittered within its pixel
+    offsets = points - np.rint(points)  # jittered uniformly within its pixel: U(-0.5, 0.5) has std 1/sqrt(12)
+    assert np.abs(offsets).max() <= 0.5 and abs(offsets.std() - 12 ** -0.5) < 0.02
+    assert 0.4 < (np.abs(offsets) > 0.25).mean() < 0.6
     assert len(set(zip(rows.tolist(), cols.tolist(), strict=True))) == 17  # all 17 mask pixels are drawn
     np.testing.assert_array_equal(points, random_mask_points(mask, 500, np.random.default_rng(3)))
     assert random_mask_points(mask, 0, np.random.default_rng(0)).shape == (0, 2)

@@ -186,9 +186,16 @@ def test_density_integral_counts_roots_in_the_image(tiny_dataset):
     inside = (roots[:, 0] > -0.5) & (roots[:, 0] < w - 0.5) & (roots[:, 1] > -0.5) & (roots[:, 1] < h - 0.5)
     dens = density_map(roots, h, w)
     assert dens.sum() == pytest.approx(inside.sum(), rel=1e-5)
-    # adaptive kernels: a lone root gets a wider kernel than a crowded one
-    crowded = density_map(np.array([[20.0, 20.0], [21.0, 20.0], [20.0, 21.0], [60.0, 20.0]]), 40, 80, sigma_max=6)
-    assert crowded[20, 20] > crowded[20, 60]
+    # adaptive kernels: σ = 0.3 × the mean distance to the k = 2 nearest roots, clamped to [0.8, 6] px.
+    # The lone root (≈ 40 px from the others) gets σ = 6, a peak of ≈ 1/(2π·6²) (the 3σ window adds
+    # ~1 %); the three crowded roots, 1–1.4 px apart, get σ = 0.8 and a far higher peak (a fixed σ of
+    # 6 would give a ratio of 3).
+    roots = np.array([[20.0, 20.0], [21.0, 20.0], [20.0, 21.0], [60.0, 20.0]])
+    crowded = density_map(roots, 40, 80, k=2, sigma_max=6)
+    assert crowded[20, 60] == pytest.approx(1 / (2 * np.pi * 36), rel=0.02)
+    assert crowded[20, 20] > 50 * crowded[20, 60]
+    lone = density_map(roots[3:], 40, 80, k=2, sigma_max=6)  # one root alone: σ = sigma_max
+    np.testing.assert_allclose(crowded[:, 42:], lone[:, 42:], rtol=1e-5)
 
 
 def test_same_seed_same_bytes_and_different_seed_differs(tmp_path):
@@ -265,3 +272,9 @@ def test_camera_json_written_matches_camera(tiny_dataset):
     data = json.loads((tiny_dataset / "models" / index["splits"]["test"][0] / "views/0/camera.json").read_text())
     cam = Camera.from_json(data)
     assert set(data) == {"P", "width", "height"} and cam.P.shape == (3, 4)
+    # the stored P is the camera the roots were drawn with: it projects the 3D roots onto roots2d
+    model = tiny_dataset / "models" / index["splits"]["test"][0]
+    view = read_view(model / "views" / "0")
+    uv, depth = project(read_fibers(model / "fibers.npy")[:, 0], cam.P)
+    assert (depth > 0).all() and (cam.width, cam.height) == (view.camera.width, view.camera.height)
+    np.testing.assert_allclose(uv, view.roots2d[:, :2], atol=1e-3)

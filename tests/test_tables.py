@@ -49,14 +49,21 @@ def test_every_table_row_composes_and_names_its_pipeline():
         nope = compose("evaluate", overrides=["row=length_nope", "ckpt.fiberender_nope=/x.ckpt"])
         assert nope.pipeline.ender.params.checkpoint == "/x.ckpt"
         assert nope.pipeline.ender.params.module_type == "fiberender_nope"
-        import importlib.util
 
-        plugins = {"joblib": "hydra_plugins.hydra_joblib_launcher", "slurm": "hydra_plugins.hydra_submitit_launcher"}
-        for launcher, plugin in plugins.items():  # slurm is an optional extra ([slurm]), not in [dev]
-            if importlib.util.find_spec(plugin) is None:
-                continue
-            cfg = compose("evaluate", overrides=[f"launcher={launcher}"], return_hydra_config=True)
-            assert "launcher" in cfg.hydra.launcher._target_.lower()
+
+@pytest.mark.parametrize(
+    ("launcher", "plugin"),
+    [("joblib", "hydra_plugins.hydra_joblib_launcher"),  # in [dev]: always checked
+     ("slurm", "hydra_plugins.hydra_submitit_launcher")],  # the optional [slurm] extra: skipped without it
+)
+def test_launcher_configs_select_the_plugins_launcher(launcher, plugin):
+    pytest.importorskip(plugin, reason=f"launcher={launcher} needs its Hydra plugin ({plugin})")
+    from hydra.utils import get_class
+
+    with initialize_config_dir(str(config_dir()), version_base="1.3"):
+        cfg = compose("evaluate", overrides=[f"launcher={launcher}"], return_hydra_config=True)
+    target = cfg.hydra.launcher._target_
+    assert target.startswith(plugin + ".") and get_class(target).__name__.endswith("Launcher")
 
 
 def test_check_ordering_hand_cases():
