@@ -2,7 +2,6 @@
 
 import json
 import re
-import textwrap
 from pathlib import Path
 
 from conftest import REPO, run_cli
@@ -49,7 +48,12 @@ def test_config_list_plugin_is_loaded(tmp_path, isolated_env):
     env = _env(isolated_env, site)
     assert "tiny_density" not in json.loads(run_cli(["plugins", "format=json"], env=env).stdout)["modules"]
     res = run_cli(["plugins", "format=json", "plugins=[my_brows]"], env=env)
+    assert res.returncode == 0, res.stderr
     assert "tiny_density" in json.loads(res.stdout)["modules"]
+    # the plugins task names where the entry came from: the config list, not an entry point
+    text = run_cli(["plugins", "plugins=[my_brows]"], env=env).stdout
+    line = next(ln for ln in text.splitlines() if "tiny_density" in ln)
+    assert "my_brows" in line and "entry-point" not in line
 
 
 def test_readme_command_trains_the_plugin_module(tmp_path, isolated_env, tiny_dataset):
@@ -91,10 +95,6 @@ def test_ddp_relaunch_keeps_the_task(tmp_path, isolated_env, tiny_dataset):
     assert res.returncode == 0, res.stderr[-3000:]
     assert "Initializing distributed: GLOBAL_RANK: 1, MEMBER: 2/2" in res.stderr + res.stdout
     assert len(list((tmp_path / "outputs" / "train" / "runs").glob("*/metrics.json"))) == 1
-
-
-def test_plugin_module_variant_textwrap_is_valid_python():
-    compile(textwrap.dedent(_readme_block("python")), "README plugin", "exec")
 
 
 def test_missing_data_root_is_caught_before_the_run(tmp_path, isolated_env):
