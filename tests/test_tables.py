@@ -211,3 +211,14 @@ def test_a_checkpoint_retrained_in_place_changes_the_run_identity(tmp_path):
     assert config_sha256(cfg) != first
     ckpt.write_bytes(b"first weights")
     assert config_sha256(cfg) == first
+
+
+def test_a_new_metrics_format_changes_the_run_identity(tmp_path, monkeypatch):
+    """A stored metrics.json whose metrics meant something else (an older METRICS_FORMAT) is recomputed."""
+    from ems_lightning.tasks import evaluate
+
+    with initialize_config_dir(config_dir=str(config_dir()), version_base=None):
+        cfg = compose("evaluate", overrides=["stage=length", f"paths.log_dir={tmp_path}"])
+    current = evaluate.config_sha256(cfg)
+    monkeypatch.setattr(evaluate, "METRICS_FORMAT", evaluate.METRICS_FORMAT - 1)
+    assert evaluate.config_sha256(cfg) != current

@@ -98,16 +98,23 @@ def checkpoint_files(data) -> dict[str, str]:
     return {p: sha256_file(p) for p in sorted(paths) if Path(p).is_file()}
 
 
+METRICS_FORMAT = 2
+"""Version of what a stored ``metrics.json`` means, part of every run's identity: bump it when a stored
+metric changes meaning, so that resuming recomputes runs made before. 2: ``mle`` and ``mean_level`` are
+pooled over fibers (before: means of per-view values)."""
+
+
 def config_sha256(cfg) -> str:
     """SHA-256 of the run's identity: the resolved task config without ``resume`` (and Hydra's node), plus
     the SHA-256 of every checkpoint file it names (:func:`checkpoint_files`), so that a checkpoint retrained
-    in place is not mistaken for the one a stored ``metrics.json`` was computed with."""
+    in place is not mistaken for the one a stored ``metrics.json`` was computed with, and
+    :data:`METRICS_FORMAT`."""
     from omegaconf import OmegaConf
 
     data = OmegaConf.to_container(cfg, resolve=True)
     data.pop("resume", None)
     data.pop("hydra", None)
-    identity = {"config": data, "checkpoint_sha256": checkpoint_files(data)}
+    identity = {"config": data, "checkpoint_sha256": checkpoint_files(data), "metrics_format": METRICS_FORMAT}
     return hashlib.sha256(json.dumps(identity, sort_keys=True, default=str).encode()).hexdigest()
 
 
