@@ -87,12 +87,14 @@ def test_configs_compose_for_every_option():
 
     (The paper-table ``row``/``experiment`` options and the launchers: ``tests/test_tables.py``.)
     """
+    import torch
     from hydra import compose, initialize_config_dir
     from hydra.utils import get_class
 
     import ems_lightning.builtins  # noqa: F401  (registers the built-in entries)
     from ems_lightning.config_paths import config_dir
     from ems_lightning.registry import DATASETS, ENDERS, MODULES, ORIENTERS, ROOTS
+    from ems_lightning.utils.resolvers import register_resolvers
 
     root = config_dir()
     train_experiments = [p.stem for p in (root / "experiment").glob("*.yaml") if not p.stem.startswith("table_")]
@@ -110,6 +112,12 @@ def test_configs_compose_for_every_option():
                     assert isinstance(get_class(target), type), (group, option, target)
         ddp = compose("train", overrides=["trainer=ddp", "module=custom", "module.name=x"])
         assert (ddp.trainer.strategy, ddp.trainer.devices) == ("ddp", 2)
+        register_resolvers()  # SyncBatchNorm only where the processes run on CUDA
+        assert ddp.trainer.sync_batchnorm is torch.cuda.is_available()  # accelerator auto
+        for accelerator, sync in (("cpu", False), ("gpu", True)):
+            ddp = compose("train", overrides=["trainer=ddp", f"trainer.accelerator={accelerator}", "module=custom",
+                                              "module.name=x"])
+            assert ddp.trainer.sync_batchnorm is sync, accelerator
         gpu = compose("train", overrides=["trainer=gpu", "module=custom", "module.name=x"])
         assert gpu.trainer.accelerator == "gpu"
         for option in sorted(train_experiments):

@@ -87,11 +87,13 @@ def test_train_writes_checkpoints_tensorboard_and_is_deterministic(tmp_path, iso
 
 
 def test_ddp_relaunch_keeps_the_task(tmp_path, isolated_env, tiny_dataset):
-    site = _install_plugin(tmp_path, with_entry_point=True)
-    args = ["train", "module=custom", "module.name=tiny_density", f"data.root={tiny_dataset}", "trainer=ddp",
-            "trainer.accelerator=cpu", "trainer.devices=2", "trainer.max_epochs=1", "trainer.limit_train_batches=2",
-            "trainer.limit_val_batches=1", "logger=csv", "callbacks=none"]
-    res = run_cli(args, env=_env(isolated_env, site), cwd=tmp_path, timeout=600)
+    """Two CPU processes on gloo train a RootFinder (a BatchNorm U-Net: trainer=ddp leaves SyncBatchNorm,
+    which needs CUDA, off on CPU); the child process relaunches the same task."""
+    args = ["train", "module=rootfinder", "module.params.base_channels=4", "module.params.depth=2",
+            f"data.root={tiny_dataset}", "trainer=ddp", "trainer.accelerator=cpu", "trainer.devices=2",
+            "trainer.max_epochs=1", "trainer.limit_train_batches=2", "trainer.limit_val_batches=1", "logger=csv",
+            "callbacks=none", "module.callbacks.root_metrics.num_views=1"]
+    res = run_cli(args, env=isolated_env, cwd=tmp_path, timeout=600)
     assert res.returncode == 0, res.stderr[-3000:]
     assert "Initializing distributed: GLOBAL_RANK: 1, MEMBER: 2/2" in res.stderr + res.stdout
     assert len(list((tmp_path / "outputs" / "train" / "runs").glob("*/metrics.json"))) == 1

@@ -51,8 +51,9 @@ def test_astronaut_reconstructs_fibers_inside_the_brow_region(astronaut_run):
     res, out = astronaut_run
     assert res.returncode == 0, res.stderr[-3000:]
     info = json.loads((out / "info.json").read_text())
-    assert info["num_fibers"] >= 100 and info["pipeline"] == {
-        "roots": "density_count", "orienter": "learned", "ender": "rnn"}
+    assert info["pipeline"] == {"roots": "density_count", "orienter": "learned", "ender": "rnn"}
+    # the bundled RootFinder's density integral on this photo: 279 roots (README), within 10 %
+    assert 251 <= info["num_fibers"] <= 307, info["num_fibers"]
     assert all(str(weights_dir()) in p for p in info["checkpoints"].values())  # the bundled weights
     points, counts, _ = read_npz(out / "eyebrow.npz")
     assert len(counts) == info["num_fibers"]

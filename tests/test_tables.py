@@ -182,6 +182,37 @@ def test_checkpoint_of_another_module_stops_before_any_work(tiny_dataset, isolat
     assert nope.returncode == 2 and "needs a checkpoint of module type oripredictor" in nope.stderr
 
 
+def test_every_row_of_a_table_sweep_is_checked_before_any_row_runs(tmp_path, monkeypatch, capsys):
+    """``-m experiment=table_length`` checks each of its five rows, not the evaluate defaults: it needs no
+    RootFinder (every length row grows the ground-truth roots), and a FiberEnder variant that only a later
+    row needs stops the sweep up front."""
+    from ems_lightning.__main__ import TASKS, compose_config
+
+    monkeypatch.chdir(tmp_path)
+    ckpts = {}
+    for kind in ("oripredictor", "fiberender", "fiberender_nope", "fiberender_norecurrent"):
+        ckpts[kind] = tmp_path / f"{kind}.ckpt"
+        torch.save({"state_dict": {}, "ems_module_type": kind}, ckpts[kind])
+    given = [f"ckpt.{kind}={path}" for kind, path in ckpts.items()]
+    spec = TASKS["evaluate"]
+    cfg = compose_config(spec, ["experiment=table_length", *given])
+    assert cfg.table == "length" and cfg.ckpt.rootfinder is None
+    for missing in ("fiberender_norecurrent", "fiberender_nope"):
+        partial = [g for g in given if not g.startswith(f"ckpt.{missing}=")]
+        with pytest.raises(SystemExit) as err:
+            compose_config(spec, ["experiment=table_length", *partial])
+        assert err.value.code == 2
+        assert capsys.readouterr().err.strip().endswith(f"give ckpt.{missing}=PATH")
+    # a command-line sweep replaces the config's: only its rows are checked
+    compose_config(spec, ["experiment=table_length", "row=length_full,length_mean_length", *given[:2]])
+    # and each of its values is checked, not only the first
+    with pytest.raises(SystemExit):
+        compose_config(spec, ["stage=roots", "pipeline/roots=random,density"])
+    message = capsys.readouterr().err.strip()
+    assert message.endswith("pipeline/roots=density needs a checkpoint: give ckpt.rootfinder=PATH")
+    assert not (tmp_path / "outputs").exists()
+
+
 @pytest.mark.parametrize("launcher", ["joblib"])
 def test_multirun_with_the_parallel_launcher(tiny_dataset, isolated_env, tmp_path, launcher):
     pytest.importorskip("hydra_plugins.hydra_joblib_launcher")

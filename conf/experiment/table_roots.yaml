@@ -1,6 +1,6 @@
 # @package _global_
 # The paper's table "Quantitative comparisons for the localization of fiber roots": DCD/NDE at three radii.
-#   python -m ems_lightning evaluate -m experiment=table_roots ckpt.rootfinder=… ckpt.oripredictor=… ckpt.fiberender=…
+#   python -m ems_lightning evaluate -m experiment=table_roots ckpt.rootfinder=…
 # One run per row (conf/row/<row>.yaml names its pipeline) in a fixed folder, so that re-running an
 # interrupted sweep only completes the rows without a metrics.json (resume=true). Aggregate with
 #   python -m ems_lightning tables dir=${paths.log_dir}/tables/${tables_name}

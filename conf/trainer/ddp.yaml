@@ -6,4 +6,6 @@ accelerator: auto
 devices: 2
 num_nodes: 1
 strategy: ddp
-sync_batchnorm: true
+# BatchNorm statistics synchronised across processes on GPUs; PyTorch's SyncBatchNorm needs CUDA,
+# so on CPU (gloo) each process keeps its own.
+sync_batchnorm: ${ems_on_cuda:${trainer.accelerator}}

@@ -77,19 +77,22 @@ def _split_flags(args: list[str]) -> tuple[list[str], bool]:
     return overrides, info
 
 
-def _first_of_sweeps(overrides: list[str]) -> list[str]:
-    """Replace each sweep override (``a=1,2``) by its first value for pre-validation."""
+def _split_sweeps(overrides: list[str]) -> tuple[list[str], dict[str, list[str]]]:
+    """Overrides without the sweeps, and each sweep (``a=1,2``) as key → its single-value overrides."""
     from hydra.core.override_parser.overrides_parser import OverridesParser
 
-    parsed = OverridesParser.create().parse_overrides(overrides)
-    out = []
+    try:
+        parsed = OverridesParser.create().parse_overrides(overrides)
+    except Exception as err:  # hydra's OverrideParseException and others
+        fail(_one_line_hydra_error(err))
+    fixed, swept = [], {}
     for raw, ov in zip(overrides, parsed, strict=True):
         if ov.is_sweep_override():
-            first = next(iter(ov.sweep_string_iterator()))
-            out.append(f"{ov.get_key_element()}={first}")
+            key = ov.get_key_element()
+            swept[key] = [f"{key}={v}" for v in ov.sweep_string_iterator()]
         else:
-            out.append(raw)
-    return out
+            fixed.append(raw)
+    return fixed, swept
 
 
 def _one_line_hydra_error(err: Exception) -> str:
@@ -106,9 +109,34 @@ def _one_line_hydra_error(err: Exception) -> str:
 def compose_config(spec: TaskSpec, overrides: list[str]):
     """Compose (and validate) the task's config the way Hydra will, without running anything.
 
+    A sweep is checked run by run: every value of every swept key, the other swept keys at their first
+    value. That covers sweeps on the command line (``a=1,2``) and the sweep a config defines itself
+    (``hydra.sweeper.params``, e.g. the ``row`` of a paper-table experiment; the command line replaces
+    a key it also sweeps), so a row needing a checkpoint that was not given stops the sweep before any
+    row runs.
+
     Raises:
         SystemExit(2): with a one-line message on any composition or validation error.
     """
+    fixed, swept = _split_sweeps(overrides)
+    base = [*fixed, *(first for values in swept.values() for first in values[:1])]
+    _, config_sweep = _compose_one(spec, base, validate=False)
+    for key, values in config_sweep.items():
+        if key not in swept:
+            swept[key] = _split_sweeps([f"{key}={values}"])[1].get(key, [f"{key}={values}"])
+    if not swept:
+        return _compose_one(spec, fixed)[0]
+    firsts = {key: values[0] for key, values in swept.items()}
+    for key, values in swept.items():
+        others = [first for k, first in firsts.items() if k != key]
+        for value in values:
+            task_cfg = _compose_one(spec, [*fixed, *others, value])[0]
+    return task_cfg
+
+
+def _compose_one(spec: TaskSpec, overrides: list[str], validate: bool = True):
+    """The task config of one run (checked by the task's validator unless ``validate=False``) and the
+    config's own sweep (``hydra.sweeper.params``, key → comma-separated values)."""
     from hydra import compose, initialize_config_dir
     from hydra.core.global_hydra import GlobalHydra
     from hydra.core.hydra_config import HydraConfig
@@ -119,7 +147,6 @@ def compose_config(spec: TaskSpec, overrides: list[str]):
 
     register_resolvers()
     try:
-        overrides = _first_of_sweeps(overrides)
         with initialize_config_dir(str(config_dir()), version_base="1.3", job_name=spec.name):
             cfg = compose(spec.config, overrides=overrides, return_hydra_config=True)
             # `${hydra:runtime.output_dir}` only exists once Hydra runs; resolve against a stand-in.
@@ -129,19 +156,21 @@ def compose_config(spec: TaskSpec, overrides: list[str]):
             task_cfg = OmegaConf.masked_copy(cfg, [k for k in cfg if k != "hydra"])
             OmegaConf.resolve(task_cfg)
             missing = sorted(OmegaConf.missing_keys(task_cfg))
-            if missing:
+            if missing and validate:
                 raise ValueError(f"missing value for {', '.join(missing)} (give {missing[0]}=...)")
+            params = OmegaConf.select(cfg, "hydra.sweeper.params", default=None)
+            sweep_params = {str(k): str(v) for k, v in (params or {}).items()}
     except Exception as err:  # hydra and omegaconf raise several types
         fail(_one_line_hydra_error(err))
     finally:
         GlobalHydra.instance().clear()
         HydraConfig.instance().cfg = None
-    if spec.validator:
+    if spec.validator and validate:
         try:
             _resolve(spec.validator)(task_cfg)
         except EMSUserError as err:
             fail(str(err))
-    return task_cfg
+    return task_cfg, sweep_params
 
 
 def _run_with_hydra(spec: TaskSpec, args: list[str], original_argv: list[str]) -> None:

@@ -61,7 +61,8 @@ class RootMetricsCallback(pl.Callback):
         return epoch % self.every_n_epochs == 0 or epoch >= (trainer.max_epochs or epoch)
 
     def on_validation_epoch_end(self, trainer: pl.Trainer, pl_module: pl.LightningModule) -> None:
-        if not self._due(trainer) or trainer.datamodule is None:
+        # rank 0 alone: every rank would score the same views with the same weights
+        if not self._due(trainer) or trainer.datamodule is None or trainer.global_rank != 0:
             return
         was_training = pl_module.training
         pl_module.eval()
@@ -70,7 +71,7 @@ class RootMetricsCallback(pl.Callback):
         finally:
             pl_module.train(was_training)
         for key, value in values.items():
-            pl_module.log(f"val/{key}", value, batch_size=self.num_views)
+            pl_module.log(f"val/{key}", value, batch_size=self.num_views, rank_zero_only=True)
 
     def compute(self, module: torch.nn.Module, datamodule) -> dict[str, float]:
         """``{"<strategy>/nde@φ": mean, "<strategy>/dcd@φ": mean, "<strategy>/num_roots": mean}``.

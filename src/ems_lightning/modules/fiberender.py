@@ -469,7 +469,7 @@ class FiberEnderModule(pl.LightningModule):
         else:  # no fiber in the whole batch: a zero loss that still touches every parameter
             logits_t = labels_t = feats.new_zeros(0)
             loss = feats.sum() * 0.0 + sum(p.sum() * 0.0 for p in self.parameters())
-        self.log(f"{stage}/loss", loss, prog_bar=True, batch_size=max(1, labels_t.numel()))
+        self.log(f"{stage}/loss", loss, prog_bar=True, batch_size=max(1, labels_t.numel()), sync_dist=stage != "train")
         if stage != "train" and labels_t.numel():
             acc = self.val_acc if stage == "val" else self.test_acc
             acc.update(((torch.sigmoid(logits_t) >= self.hparams.threshold).float() == labels_t).float())
@@ -511,8 +511,8 @@ class FiberEnderModule(pl.LightningModule):
             errors = self.val_grid.compute()  # mean |l − l*| per threshold (synchronised across ranks)
             if torch.isfinite(errors).all():
                 best = int(errors.argmin())
-                self.log("val/mle_best", STEP_LENGTH * errors[best], prog_bar=True)
-                self.log("val/threshold_best", THRESHOLD_GRID[best])
+                self.log("val/mle_best", STEP_LENGTH * errors[best], prog_bar=True, sync_dist=True)
+                self.log("val/threshold_best", THRESHOLD_GRID[best], sync_dist=True)
                 if not self.trainer.sanity_checking:
                     self.calibrated_threshold.fill_(THRESHOLD_GRID[best])
         self.val_grid.reset()

@@ -325,14 +325,14 @@ class OriPredictorModule(pl.LightningModule):
         losses = self.stack_losses(pred, target, valid)
         loss = losses.mean()
         bs = batch["orientation"].shape[0]
-        self.log(f"{stage}/loss", loss, prog_bar=True, batch_size=bs)
+        self.log(f"{stage}/loss", loss, prog_bar=True, batch_size=bs, sync_dist=stage != "train")
         err = (pred[-1] - target).norm(dim=-1)[valid]  # last stack, ‖d − d*‖₂ per valid point
         if stage == "train":
             if err.numel():
                 self.log("train/ori_l2", err.mean(), batch_size=bs)
         else:
             for i, value in enumerate(losses):
-                self.log(f"{stage}/loss_stack{i}", value, batch_size=bs)
+                self.log(f"{stage}/loss_stack{i}", value, batch_size=bs, sync_dist=True)
             metric = self.val_ori_l2 if stage == "val" else self.test_ori_l2
             if err.numel():
                 metric.update(err)

@@ -69,9 +69,9 @@ class RootFinderModule(pl.LightningModule):
         target = batch["density"] * self.hparams.density_scale
         loss = F.mse_loss(pred, target)
         bs = batch["orientation"].shape[0]
-        self.log(f"{stage}/loss", loss, prog_bar=True, batch_size=bs)
+        self.log(f"{stage}/loss", loss, prog_bar=True, batch_size=bs, sync_dist=stage != "train")
         count_err = (pred.sum((1, 2, 3)) - target.sum((1, 2, 3))).abs() / self.hparams.density_scale
-        self.log(f"{stage}/count_abs_error", count_err.mean(), batch_size=bs)
+        self.log(f"{stage}/count_abs_error", count_err.mean(), batch_size=bs, sync_dist=stage != "train")
         return loss, pred
 
     def training_step(self, batch: dict, batch_idx: int) -> torch.Tensor:

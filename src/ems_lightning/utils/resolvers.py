@@ -16,10 +16,26 @@ def _default_weight(name: str) -> str | None:
     return default_weight(name)
 
 
+def _on_cuda(accelerator: str) -> bool:
+    """Whether a Lightning ``accelerator`` setting runs on CUDA devices (``auto``: when CUDA is available)."""
+    name = str(accelerator).lower()
+    if name in ("gpu", "cuda"):
+        return True
+    if name == "auto":
+        import torch
+
+        return torch.cuda.is_available()
+    return False
+
+
 def register_resolvers() -> None:
-    """Register ``${ems_pid:}`` (the process id, for collision-free run dirs) and ``${ems_weights:NAME}``
-    (the bundled default weights of a network, :func:`ems_lightning.weights.default_weight`)."""
+    """Register ``${ems_pid:}`` (the process id, for collision-free run dirs), ``${ems_weights:NAME}``
+    (the bundled default weights of a network, :func:`ems_lightning.weights.default_weight`) and
+    ``${ems_on_cuda:ACCELERATOR}`` (true when the accelerator setting means CUDA devices; PyTorch's
+    SyncBatchNorm, which ``trainer=ddp`` turns on, works only there)."""
     if not OmegaConf.has_resolver("ems_pid"):
         OmegaConf.register_new_resolver("ems_pid", lambda: str(os.getpid()))
     if not OmegaConf.has_resolver("ems_weights"):
         OmegaConf.register_new_resolver("ems_weights", _default_weight)
+    if not OmegaConf.has_resolver("ems_on_cuda"):
+        OmegaConf.register_new_resolver("ems_on_cuda", _on_cuda)
