@@ -3,6 +3,7 @@
 import json
 
 import pytest
+import torch
 
 from conftest import run_cli
 
@@ -58,6 +59,41 @@ def test_user_errors_are_one_line_exit_2(args, needle, isolated_env, tmp_path):
     assert needle in lines[0]
     assert "Traceback" not in res.stderr
     assert not (tmp_path / "outputs").exists()  # nothing half-written
+
+
+@pytest.mark.parametrize(
+    "args,needle",
+    [
+        (["module=rootfinder", "module.params.lr=abc"], "module.params.lr must be a finite number > 0, got 'abc'"),
+        (["module=oripredictor", "module.params.lr_gamma=2"], "module.params.lr_gamma must lie in (0, 1]"),
+        (["module=fiberender", "module.params.weight_decay=-1"], "module.params.weight_decay must be a finite number"),
+        (["module=fiberender", "module.params.fiber_chunk=abc"], "module.params.fiber_chunk must be an integer >= 1"),
+        (["module=oripredictor", "module.params.point_jitter=abc"], "module.params.point_jitter must be a finite"),
+        (["module=rootfinder", "+module.params.no_such=1"], "module.params: "),
+        (["module=rootfinder", "trainer.devices=0"], "trainer: `Trainer(devices=0)` value is not a valid input"),
+        (["module=rootfinder", "ckpt_path=/no/such.ckpt"], "ckpt_path: /no/such.ckpt: checkpoint not found"),
+    ],
+)
+def test_bad_module_trainer_and_resume_settings_are_one_line_exit_2(args, needle, isolated_env, tmp_path,
+                                                                     tiny_dataset):
+    res = run_cli(["train", *args, f"data.root={tiny_dataset}"], env=isolated_env, cwd=tmp_path)
+    assert res.returncode == 2, res.stderr[-2000:]
+    errors = [ln for ln in res.stderr.splitlines() if ln.startswith("ems_lightning: error:")]
+    assert len(errors) == 1 and needle in errors[0], res.stderr[-2000:]
+    assert "Traceback" not in res.stderr
+    runs = tmp_path / "outputs" / "train" / "runs"
+    assert not runs.exists() or not any(runs.iterdir())  # no run folder left behind
+
+
+def test_resuming_from_a_checkpoint_of_another_module_is_refused(isolated_env, tmp_path, tiny_dataset):
+    other = tmp_path / "ori.ckpt"
+    torch.save({"state_dict": {}, "ems_module_type": "oripredictor"}, other)
+    res = run_cli(["train", "module=rootfinder", f"data.root={tiny_dataset}", f"ckpt_path={other}"],
+                  env=isolated_env, cwd=tmp_path)
+    assert res.returncode == 2
+    assert res.stderr.strip().splitlines()[-1] == (
+        f"ems_lightning: error: ckpt_path: {other} is a checkpoint of module type oripredictor, not rootfinder")
+    assert not (tmp_path / "outputs").exists()
 
 
 def test_plugins_json_lists_registries(isolated_env):

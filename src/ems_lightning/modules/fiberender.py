@@ -102,10 +102,10 @@ from ..nets.mlp import PointMLP
 from ..nets.pixel_aligned import sample_in_view
 from ..nets.stacked_gru import StackedGRU
 from ..registry import MODULES
-from ..utils.checks import config_int
+from ..utils.checks import config_float, config_int
 from .checkpoints import MODULE_TYPE_KEY, load_module_checkpoint
 from .fiber_pairs import FiberPairs, extend_straight, fibers_at_levels, first_stop, length_error_image, make_pairs
-from .schedules import multistep_milestones
+from .schedules import check_optimizer_settings, multistep_milestones
 
 __all__ = [
     "FIBERENDER_TYPES",
@@ -225,14 +225,13 @@ class FiberEnderModule(pl.LightningModule):
             raise ConfigError(f"module.params.labels must be one of {', '.join(LABEL_SOURCES)}, got {labels!r}")
         if labels == "pseudo" and not pseudo_oripredictor:
             raise ConfigError("module.params.labels=pseudo needs module.params.pseudo_oripredictor (a checkpoint)")
-        if isinstance(fiber_chunk, bool) or int(fiber_chunk) < 1:
-            raise ConfigError(f"module.params.fiber_chunk must be >= 1, got {fiber_chunk!r}")
-        if not 0.0 < float(threshold) < 1.0:
+        config_int(fiber_chunk, "module.params.fiber_chunk", minimum=1)
+        if not 0.0 < config_float(threshold, "module.params.threshold") < 1.0:
             raise ConfigError(f"module.params.threshold must lie in (0, 1), got {threshold!r}")
-        if int(mle_margin) < 0:
-            raise ConfigError(f"module.params.mle_margin must be >= 0, got {mle_margin!r}")
+        config_int(mle_margin, "module.params.mle_margin", minimum=0)
         config_int(mean_level, "module.params.mean_level", minimum=1)
         multistep_milestones(self.hparams)  # validate now
+        check_optimizer_settings(self.hparams, "lr_gamma")
         self.pe_dim = pe_dim
         self.encoder = StackedHourglass(
             in_channels=3, num_stacks=num_stacks, depth=depth, width=width, out_channels=out_channels,

@@ -54,8 +54,9 @@ from ..nets.hourglass import StackedHourglass
 from ..nets.mlp import PointMLP
 from ..nets.pixel_aligned import sample_in_view
 from ..registry import MODULES
+from ..utils.checks import config_float, config_int
 from .checkpoints import MODULE_TYPE_KEY
-from .schedules import multistep_milestones
+from .schedules import check_optimizer_settings, multistep_milestones
 
 __all__ = ["OriPredictorModule", "fiber_segment_midpoints", "sample_fiber_points"]
 
@@ -217,11 +218,10 @@ class OriPredictorModule(pl.LightningModule):
                 f"module.params.mlp_channels must start with out_channels + PE dims = {feat_in} and end with 3, "
                 f"got {mlp_channels}"
             )
-        if int(points_per_view) < 1:
-            raise ConfigError(f"module.params.points_per_view must be >= 1, got {points_per_view!r}")
-        if not float(point_jitter) >= 0:
-            raise ConfigError(f"module.params.point_jitter must be >= 0, got {point_jitter!r}")
+        config_int(points_per_view, "module.params.points_per_view", minimum=1)
+        config_float(point_jitter, "module.params.point_jitter", minimum=0.0)
         multistep_milestones(self.hparams)  # validate now
+        check_optimizer_settings(self.hparams, "lr_gamma")
         self.encoder = StackedHourglass(
             in_channels=3, num_stacks=num_stacks, depth=depth, width=width, out_channels=out_channels,
             num_groups=num_groups, stem_stride=stem_stride, upsample=upsample,

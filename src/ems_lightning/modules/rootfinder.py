@@ -24,6 +24,7 @@ import torch.nn.functional as F
 from ..nets.unet import UNet
 from ..registry import MODULES
 from .checkpoints import MODULE_TYPE_KEY
+from .schedules import check_optimizer_settings
 
 
 @MODULES.register("rootfinder")
@@ -53,6 +54,7 @@ class RootFinderModule(pl.LightningModule):
     ) -> None:
         super().__init__()
         self.save_hyperparameters()
+        check_optimizer_settings(self.hparams, "lr_decay")
         self.net = UNet(in_channels=3, out_channels=1, base_channels=base_channels, depth=depth, norm=norm)
 
     def forward(self, orientation: torch.Tensor) -> torch.Tensor:

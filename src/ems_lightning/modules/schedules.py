@@ -1,8 +1,23 @@
-"""Learning-rate schedules shared by the LightningModules (MultiStepLR milestones)."""
+"""Optimiser settings and learning-rate schedules shared by the LightningModules."""
 
 from __future__ import annotations
 
 from ..errors import ConfigError
+from ..utils.checks import config_float
+
+
+def check_optimizer_settings(hp, decay_key: str) -> None:
+    """``lr > 0``, ``weight_decay >= 0`` and the decay factor ``hp[decay_key]`` (``lr_decay`` of the
+    exponential schedule, ``lr_gamma`` of MultiStepLR) in ``(0, 1]``.
+
+    Raises:
+        ConfigError: naming the key, e.g. ``"module.params.lr must be a finite number > 0, got 'abc'"``.
+    """
+    config_float(hp.lr, "module.params.lr", positive=True)
+    config_float(hp.weight_decay, "module.params.weight_decay", minimum=0.0)
+    factor = config_float(hp[decay_key], f"module.params.{decay_key}", positive=True)
+    if factor > 1:
+        raise ConfigError(f"module.params.{decay_key} must lie in (0, 1] (a decay), got {factor!r}")
 
 
 def multistep_milestones(hp) -> list[int]:

@@ -13,7 +13,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from ..errors import ConfigError
+from ..errors import ConfigError, EMSUserError
 from ..plugins import load_config_plugins
 from ..registry import MODULES
 from ..utils.atomic import write_json_atomic
@@ -34,6 +34,15 @@ def validate_train(cfg) -> None:
         value = cfg.trainer.get(key)
         if value is not None and (not isinstance(value, int) or value < -1 or value == 0):
             raise ConfigError(f"trainer.{key} must be a positive integer or -1, got {value!r}")
+    if cfg.get("ckpt_path") is not None:  # resuming: a checkpoint of the module being trained
+        from ..modules.checkpoints import checkpoint_module_type
+
+        path = Path(str(cfg.ckpt_path))
+        if not path.is_file():
+            raise ConfigError(f"ckpt_path: {path}: checkpoint not found")
+        kind = checkpoint_module_type(path)
+        if kind != cfg.module.name:
+            raise ConfigError(f"ckpt_path: {path} is a checkpoint of module type {kind}, not {cfg.module.name}")
 
 
 def build_module(cfg):
@@ -44,8 +53,22 @@ def build_module(cfg):
     params = OmegaConf.to_container(params, resolve=True) if params is not None else {}
     try:
         return cls(**params)
-    except TypeError as err:
+    except EMSUserError:  # the module's own check, which names the parameter
+        raise
+    except (TypeError, ValueError) as err:  # an unknown parameter, or a value the module cannot convert
         raise ConfigError(f"module.params: {err}") from None
+
+
+def build_trainer(cfg, loggers: list, callbacks: list):
+    """The Lightning Trainer of ``cfg.trainer``; a setting Lightning refuses becomes one ConfigError."""
+    from hydra.errors import InstantiationException
+    from hydra.utils import instantiate
+
+    try:
+        return instantiate(cfg.trainer, logger=loggers or False, callbacks=callbacks)
+    except InstantiationException as err:
+        cause = err.__cause__ or err
+        raise ConfigError(f"trainer: {' '.join(str(cause).split())}") from None
 
 
 def run_train(cfg) -> dict:
@@ -66,7 +89,7 @@ def run_train(cfg) -> dict:
         if not c or (name == "lr_monitor" and not loggers) or (name == "progress_bar" and no_bar):
             continue
         callbacks.append(instantiate(c))
-    trainer = instantiate(cfg.trainer, logger=loggers or False, callbacks=callbacks)
+    trainer = build_trainer(cfg, loggers, callbacks)
     trainer.fit(module, datamodule=datamodule, ckpt_path=cfg.get("ckpt_path"))
     metrics = {k: float(v) for k, v in trainer.callback_metrics.items() if v.numel() == 1}
     if cfg.get("test_after_fit"):
