@@ -85,6 +85,26 @@ def test_bad_module_trainer_and_resume_settings_are_one_line_exit_2(args, needle
     assert not runs.exists() or not any(runs.iterdir())  # no run folder left behind
 
 
+def test_resume_continues_from_the_checkpoint_epoch(isolated_env, tmp_path, tiny_dataset):
+    """``ckpt_path=last.ckpt`` of a 1-epoch run with ``max_epochs=2`` trains one more epoch (epoch 1), reading the
+    checkpoint weights-only; ``test_after_fit`` then tests the best checkpoint."""
+    common = ["train", "module=rootfinder", "module.params.base_channels=4", "module.params.depth=2",
+              f"data.root={tiny_dataset}", "trainer.limit_train_batches=2", "trainer.limit_val_batches=1",
+              "logger=csv", "trainer.enable_progress_bar=false", "module.callbacks.root_metrics.num_views=1"]
+    first = run_cli([*common, "trainer.max_epochs=1"], env=isolated_env, cwd=tmp_path)
+    assert first.returncode == 0, first.stderr[-2000:]
+    (run1,) = (tmp_path / "outputs/train/runs").iterdir()
+    last = run1 / "checkpoints" / "last.ckpt"
+    assert torch.load(last, weights_only=True)["epoch"] == 0
+    second = run_cli([*common, "trainer.max_epochs=2", f"ckpt_path={last}", "test_after_fit=true",
+                      "+trainer.limit_test_batches=1"], env=isolated_env, cwd=tmp_path)
+    assert second.returncode == 0, second.stderr[-2000:]
+    assert "Restored all states from the checkpoint" in second.stderr + second.stdout
+    (run2,) = [r for r in (tmp_path / "outputs/train/runs").iterdir() if r != run1]
+    assert torch.load(run2 / "checkpoints" / "last.ckpt", weights_only=True)["epoch"] == 1
+    assert "test/loss" in json.loads((run2 / "metrics.json").read_text())
+
+
 def test_resuming_from_a_checkpoint_of_another_module_is_refused(isolated_env, tmp_path, tiny_dataset):
     other = tmp_path / "ori.ckpt"
     torch.save({"state_dict": {}, "ems_module_type": "oripredictor"}, other)

@@ -90,11 +90,12 @@ def run_train(cfg) -> dict:
             continue
         callbacks.append(instantiate(c))
     trainer = build_trainer(cfg, loggers, callbacks)
-    trainer.fit(module, datamodule=datamodule, ckpt_path=cfg.get("ckpt_path"))
+    # resuming (and the test loop's best checkpoint) reads tensors and plain containers only: no code runs
+    trainer.fit(module, datamodule=datamodule, ckpt_path=cfg.get("ckpt_path"), weights_only=True)
     metrics = {k: float(v) for k, v in trainer.callback_metrics.items() if v.numel() == 1}
     if cfg.get("test_after_fit"):
         ckpt = "best" if trainer.checkpoint_callback and trainer.checkpoint_callback.best_model_path else None
-        for row in trainer.test(module, datamodule=datamodule, ckpt_path=ckpt):
+        for row in trainer.test(module, datamodule=datamodule, ckpt_path=ckpt, weights_only=True):
             metrics.update({k: float(v) for k, v in row.items()})
     if trainer.is_global_zero:
         out = Path(HydraConfig.get().runtime.output_dir)
