@@ -32,8 +32,8 @@ from ems_lightning.evaluation.roots import root_metrics_markdown
 from ems_lightning.evaluation.views import evaluate_config_and_data, iter_views
 from ems_lightning.metrics import root_metrics
 from ems_lightning.pipeline import build_stage
-from ems_lightning.strategies.root_extraction import count_from_integral, extract_roots_2d
-from ems_lightning.strategies.roots import mask_gate, random_mask_points
+from ems_lightning.strategies.root_extraction import count_from_integral
+from ems_lightning.strategies.roots import random_mask_points
 
 RADII = (0.04, 0.02, 0.01)
 
@@ -59,14 +59,13 @@ def main() -> None:
     views = list(iter_views(dm, args.split, args.views))
     for view in views:
         mask = view.orientation[0].numpy() > 0.5
-        predicted = mask_gate(roots.model.density(view.orientation), mask, roots.mask_dilate_px)
+        predicted = roots.gated_density(view.orientation)
         truth = view.item["density"][0].numpy()
         gt_roots = view.item["fibers"][:, 0].double().numpy()
         maps = {"predicted": predicted, "flat in mask": uniform_in_mask(mask, predicted.sum()),
                 "ground truth": truth}
         for name, density in maps.items():
-            uv = extract_roots_2d(density, roots.threshold, "integral", seed=roots.seed,
-                                  weight_power=roots.weight_power)[0]
+            uv = roots.roots_2d(density)[0]  # the density_count rule: integral count, K-Means
             row = root_metrics(roots.lift(view.head, uv, view.camera), gt_roots, RADII)
             rows[name].append({**row, "roots": len(uv), "mse": float(((density - truth) ** 2).mean())})
         uv = random_mask_points(mask, count_from_integral(predicted), rng)

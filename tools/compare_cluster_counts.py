@@ -29,8 +29,7 @@ from ems_lightning.evaluation.roots import root_metrics_markdown
 from ems_lightning.evaluation.views import comma_floats, evaluate_config_and_data, iter_views
 from ems_lightning.metrics import root_metrics
 from ems_lightning.pipeline import build_stage
-from ems_lightning.strategies.root_extraction import extract_roots_2d, kmeans_centres, responding_pixels
-from ems_lightning.strategies.roots import mask_gate
+from ems_lightning.strategies.root_extraction import kmeans_centres, responding_pixels
 
 RADII = (0.04, 0.02, 0.01)
 
@@ -69,14 +68,12 @@ def main() -> None:
     rows: dict[str, list[dict]] = {name: [] for name in variants}
     views = list(iter_views(dm, args.split, args.views))
     for view in views:
-        mask = view.orientation[0].numpy() > 0.5
-        density = mask_gate(roots.model.density(view.orientation), mask, roots.mask_dilate_px)
+        density = roots.gated_density(view.orientation)
         gt = view.item["fibers"][:, 0].double().numpy()
         for name, threshold in variants.items():
             start = time.perf_counter()
             if threshold is None:
-                uv = extract_roots_2d(density, roots.threshold, "integral", seed=roots.seed,
-                                      weight_power=roots.weight_power)[0]
+                uv = roots.roots_2d(density)[0]  # density_count itself
             else:
                 uv = per_cluster_roots(density, threshold, args.eps, args.min_samples, roots.weight_power, roots.seed)
             seconds = time.perf_counter() - start

@@ -150,13 +150,22 @@ class DensityRoots(_Lifting):
         self.mask_dilate_px = int(mask_dilate_px)
         self.weight_power = config_float(weight_power, "pipeline.roots.weight_power", minimum=0.0)
 
+    def gated_density(self, orientation: torch.Tensor) -> np.ndarray:
+        """The RootFinder's density (H, W) for ``orientation`` (3, H, W), zero outside the fiber mask
+        (channel 0) dilated by ``mask_dilate_px``."""
+        mask = orientation[0].cpu().numpy() > 0.5
+        return mask_gate(self.model.density(orientation), mask, self.mask_dilate_px)
+
+    def roots_2d(self, density: np.ndarray) -> tuple[np.ndarray, dict]:
+        """2D roots (n, 2) in pixels of a density map (H, W) by this strategy's count rule (DBSCAN or the
+        integral) and K-Means, with the extraction info (:func:`extract_roots_2d`)."""
+        return extract_roots_2d(density, self.threshold, self.count, self.eps, self.min_samples, self.seed,
+                                self.weight_power)
+
     def __call__(self, view: RootView) -> RootResult:
         if _warn_empty_mask(view):
             return RootResult(np.zeros((0, 3)), np.zeros((0, 2)), {"count_source": self.count, "count": 0})
-        mask = view.orientation[0].cpu().numpy() > 0.5
-        density = mask_gate(self.model.density(view.orientation), mask, self.mask_dilate_px)
-        uv, info = extract_roots_2d(density, self.threshold, self.count, self.eps, self.min_samples, self.seed,
-                                    self.weight_power)
+        uv, info = self.roots_2d(self.gated_density(view.orientation))
         return RootResult(self.lift(view.head, uv, view.camera), uv, info)
 
 
