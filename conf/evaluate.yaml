@@ -22,6 +22,7 @@ split: test
 max_views: null         # evaluate only the first N views of the split
 render_views: 3         # stage=full: PNG renders (3 viewpoints, beside the ground truth) of the first N views
 seed: 0
+device: null            # where the networks of the pipeline run (null = CPU; e.g. cuda)
 # A run whose folder already holds a metrics.json of the same config is not run again (interrupted sweeps
 # complete only the missing rows). false = always recompute.
 resume: true

@@ -18,6 +18,7 @@ out: ???              # the output folder (must not exist unless overwrite=true)
 overwrite: false
 formats: auto         # auto (every available) | a list of hair, ply, obj, npz, usd
 seed: 0
+device: null            # where the networks run (null = CPU; e.g. cuda)
 fiber_thickness: 0.0015   # world units (face width 2) in .hair/.usd
 # Default: the bundled weights (weights/manifest.json, SHA-256 checked); give a path to use your own.
 ckpt:

@@ -105,14 +105,23 @@ def test_resume_continues_from_the_checkpoint_epoch(isolated_env, tmp_path, tiny
     assert "test/loss" in json.loads((run2 / "metrics.json").read_text())
 
 
-def test_resuming_from_a_checkpoint_of_another_module_is_refused(isolated_env, tmp_path, tiny_dataset):
-    other = tmp_path / "ori.ckpt"
-    torch.save({"state_dict": {}, "ems_module_type": "oripredictor"}, other)
-    res = run_cli(["train", "module=rootfinder", f"data.root={tiny_dataset}", f"ckpt_path={other}"],
+@pytest.mark.parametrize(
+    ("module", "key", "kind"),
+    [("rootfinder", "ckpt_path", "oripredictor"),  # resuming from another module's checkpoint
+     ("fiberender", "module.params.pseudo_oripredictor", "rootfinder"),  # read only once fit starts
+     ("fiberender_nope", "module.params.init_from", "rootfinder")],
+)
+def test_a_checkpoint_of_another_module_is_refused_before_any_work(module, key, kind, isolated_env, tmp_path,
+                                                                   tiny_dataset):
+    other = tmp_path / "other.ckpt"
+    torch.save({"state_dict": {}, "ems_module_type": kind}, other)
+    extra = ["module.params.labels=pseudo"] if key.endswith("pseudo_oripredictor") else []
+    res = run_cli(["train", f"module={module}", f"data.root={tiny_dataset}", f"{key}={other}", *extra],
                   env=isolated_env, cwd=tmp_path)
     assert res.returncode == 2
-    assert res.stderr.strip().splitlines()[-1] == (
-        f"ems_lightning: error: ckpt_path: {other} is a checkpoint of module type oripredictor, not rootfinder")
+    expected = module if key == "ckpt_path" else "oripredictor"
+    assert res.stderr.strip().splitlines() == [
+        f"ems_lightning: error: {key}: {other} is a checkpoint of module type {kind}, not {expected}"]
     assert not (tmp_path / "outputs").exists()
 
 

@@ -183,7 +183,7 @@ def test_learned_orienter_matches_the_module_and_encodes_once_per_view(scene, ti
 
 
 def test_learned_orienter_needs_a_checkpoint(tiny_checkpoint, tmp_path):
-    with pytest.raises(ConfigError, match=r"pipeline\.orienter\.checkpoint \(ckpt\.oripredictor\)"):
+    with pytest.raises(ConfigError, match=r"pipeline\.orienter\.params\.checkpoint \(ckpt\.oripredictor\)"):
         ORIENTERS.get("learned")()
     ckpt = torch.load(tiny_checkpoint[0], weights_only=True)
     ckpt[MODULE_TYPE_KEY] = "rootfinder"

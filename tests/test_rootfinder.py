@@ -117,7 +117,7 @@ def test_negative_weight_power_is_an_error():
     with pytest.raises(ValueError, match="weight_power"):
         extract_roots_2d(np.full((10, 10), 0.5), count="integral", weight_power=-1.0)
     for bad in (float("nan"), "two", True):
-        with pytest.raises(ConfigError, match="pipeline.roots.weight_power"):
+        with pytest.raises(ConfigError, match="pipeline.roots.params.weight_power"):
             ROOTS.get("density_count")(module=torch.nn.Identity(), weight_power=bad)
 
 
@@ -249,3 +249,68 @@ def test_random_mask_points_lie_in_mask_pixels_and_repeat_with_the_seed():
     np.testing.assert_array_equal(points, random_mask_points(mask, 500, np.random.default_rng(3)))
     assert random_mask_points(mask, 0, np.random.default_rng(0)).shape == (0, 2)
     assert random_mask_points(np.zeros((4, 4), bool), 5, np.random.default_rng(0)).shape == (0, 2)
+
+
+def test_roots_panel_draws_extracted_roots_red_over_ground_truth_green():
+    from ems_lightning.modules.rootfinder import roots_panel
+
+    gt = np.array([[20.0, 10.0], [60.0, 25.0]])
+    dens = density_map(gt, 40, 80, sigma_min=1.0, sigma_max=1.5)
+    mask = torch.zeros(40, 80)
+    mask[5:35, 10:70] = 1
+    image = roots_panel(mask, torch.as_tensor(dens), torch.as_tensor(gt))
+    assert image.shape == (3, 40, 80) and 0 <= image.min() and image.max() <= 1
+    both = (image[0] == 1) & (image[1] == 1)  # yellow: an extracted root on a ground-truth pixel
+    assert both.sum() == 2 and both[10, 20] and both[25, 60]
+    assert image[2].max() == pytest.approx(0.25) and image[2, 0, 0] == 0  # blue: only the grey mask
+    empty = roots_panel(mask, torch.zeros(40, 80), torch.as_tensor(gt))  # no density: green only
+    assert (empty[0] == 1).sum() == 0 and (empty[1] == 1).sum() == 2
+
+
+def test_validation_logs_orientation_density_and_roots_grid(batch, monkeypatch, one_thread):
+    logged = {}
+
+    class _Experiment:
+        def add_images(self, tag, images, step):
+            logged[tag] = images
+
+    class _Logger:
+        experiment = _Experiment()
+
+    monkeypatch.setattr(RootFinderModule, "logger", property(lambda self: _Logger()))
+    module = RootFinderModule(base_channels=4, depth=2).eval()
+    monkeypatch.setattr(module, "log", lambda *a, **k: None)
+    with torch.no_grad():
+        module.validation_step(batch, 0)
+    b, _, h, w = batch["orientation"].shape
+    grid = logged["val/orientation_pred_gt_roots"]
+    assert grid.shape == (b, 3, 4 * h, w) and 0 <= grid.min() and grid.max() <= 1
+    roots = grid[:, :, 3 * h:]
+    green = (roots[:, 1] == 1).flatten(1).sum(1)
+    assert (green > 0).all()  # every sample shows its ground-truth roots
+
+
+@pytest.mark.parametrize(("key", "value"), [("threshold", 0.0), ("eps", -1.0), ("min_samples", 0),
+                                            ("mask_dilate_px", -2), ("lift_samples", 0)])
+def test_density_strategy_settings_are_checked(key, value):
+    with pytest.raises(ConfigError, match=f"pipeline.roots.params.{key} must be"):
+        ROOTS.get("density")(module=torch.nn.Identity(), **{key: value})
+
+
+def test_extraction_refuses_a_zero_threshold():
+    with pytest.raises(ConfigError, match="threshold must be a finite number > 0"):
+        extract_roots_2d(np.zeros((10, 10)), threshold=0.0)
+
+
+def test_random_density_count_is_the_gated_integral_of_density_count():
+    from ems_lightning.geometry.camera import Camera
+    from ems_lightning.geometry.head import procedural_head
+    from ems_lightning.strategies.roots import RandomRoots, RootView
+
+    dens = np.full((40, 64), 0.02)  # 51.2 roots over the image, 12.8 inside the mask's dilation
+    orientation = torch.zeros(3, 40, 64)
+    orientation[0, 10:20, 16:32] = 1  # a 10x16 mask; dilated by 2 px: 14x20 = 280 px -> 5.6 roots
+    strategy = RandomRoots(count_source="density", lift_samples=2000, module=_FixedDensity(dens))
+    cam = Camera.from_look_at([0, 0.35, 4.95], [0, 0.35, 0.95], 120.0, 64, 40)
+    result = strategy(RootView(orientation, cam, procedural_head()))
+    assert result.info == {"count_source": "density", "count": 6}

@@ -80,13 +80,13 @@ def test_mean_length_fixed_level():
     out = grow(roots, plus_x, ENDERS.get("mean_length")(level=5))
     assert out.counts.tolist() == [6] * 7
     assert torch.allclose(fiber_lengths(out.points, out.counts), torch.full((7,), 5 * S))
-    with pytest.raises(ConfigError, match="pipeline.ender.level"):
+    with pytest.raises(ConfigError, match="pipeline.ender.params.level"):
         MeanLengthEnder(level=0)
 
 
 def test_mean_length_fit_and_unfitted_error():
     ender = MeanLengthEnder()
-    with pytest.raises(ConfigError, match="pipeline.ender.level"):
+    with pytest.raises(ConfigError, match="pipeline.ender.params.level"):
         grow(torch.zeros(2, 3), plus_x, ender)
     a = _straight_gt([3, 4]).numpy()  # lengths 3s̄, 4s̄
     b = _straight_gt([8]).numpy()  # 8s̄ — pooled mean (3 + 4 + 8)/3 = 5 steps
@@ -132,7 +132,7 @@ def test_mesh_cut_step_zero_never_stops_and_needs_gt():
     assert capped.counts.tolist() == [4]
     with pytest.raises(ValueError, match="gt_fibers"):
         grow(far_roots, plus_x, MeshCutEnder(), context={})
-    with pytest.raises(ConfigError, match="pipeline.ender.max_steps"):
+    with pytest.raises(ConfigError, match="pipeline.ender.params.max_steps"):
         MeshCutEnder(max_steps=0)
 
 
@@ -143,7 +143,7 @@ def test_mesh_cut_from_mesh_file(tmp_path):
     brow_mesh(gt).export(path)
     out = grow(gt[:, 0], plus_x, MeshCutEnder(mesh=str(path)), context={})
     assert (out.counts - 1 - torch.tensor(levels)).abs().max() <= 1
-    with pytest.raises(ConfigError, match="pipeline.ender.mesh"):
+    with pytest.raises(ConfigError, match="pipeline.ender.params.mesh"):
         MeshCutEnder(mesh=str(tmp_path / "missing.ply"))
     open_mesh = brow_mesh(gt)
     open_mesh.update_faces(np.arange(len(open_mesh.faces)) > 0)  # drop a face: a hole
@@ -190,7 +190,7 @@ def test_mask_exit_behind_camera_threshold_and_errors():
     assert out.counts.tolist() == [2, 2]
     with pytest.raises(ValueError, match="context"):
         grow(roots, plus_x, MaskExitEnder(), context={"camera": cam})
-    with pytest.raises(ConfigError, match="pipeline.ender.max_steps"):
+    with pytest.raises(ConfigError, match="pipeline.ender.params.max_steps"):
         MaskExitEnder(max_steps=-1)
 
 

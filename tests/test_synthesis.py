@@ -150,7 +150,7 @@ def test_max_steps_ender_counts_and_validation():
     assert torch.equal(out.counts, torch.full((7,), 6))
     assert MaxStepsEnder(5).max_steps == 5
     for bad in (0, -1, 2.5, True, "3"):
-        with pytest.raises(ConfigError, match=r"pipeline\.ender\.steps"):
+        with pytest.raises(ConfigError, match=r"pipeline\.ender\.params\.steps"):
             MaxStepsEnder(bad)
 
 

@@ -37,7 +37,7 @@ case "$PRESET" in
     ;;
   paper)
     COMMON=(data=synth_paper trainer=gpu)
-    EVAL=()
+    EVAL=(device=cuda)  # the paper-size networks also evaluate on the GPU
     RF=(module=rootfinder_paper trainer.max_epochs=300)
     ORI=(module=oripredictor_paper trainer.max_epochs=100)
     FE_EPOCHS=100

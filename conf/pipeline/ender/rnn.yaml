@@ -5,5 +5,5 @@ params:
   checkpoint: ${oc.select:ckpt.fiberender,null}
   threshold: null    # null = the checkpoint's validation-calibrated threshold (val/threshold_best); e.g. 0.5
   max_steps: 64       # upper bound on the steps of any fiber
-  device: null        # null = CPU (where the checkpoint is loaded); e.g. cuda
+  device: ${oc.select:device,null}   # the task's `device` (null = CPU, where the checkpoint is loaded; e.g. cuda)
   module_type: null   # accept only this FiberEnder variant (null = any)

@@ -3,5 +3,5 @@
 name: learned
 params:
   checkpoint: ${oc.select:ckpt.oripredictor,null}
-  device: null        # null = CPU (where the checkpoint is loaded); e.g. cuda
+  device: ${oc.select:device,null}   # the task's `device` (null = CPU, where the checkpoint is loaded; e.g. cuda)
   chunk: 65536        # query points per decoder call

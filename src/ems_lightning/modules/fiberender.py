@@ -174,6 +174,8 @@ class FiberEnderModule(pl.LightningModule):
     """
 
     MODULE_TYPE = "fiberender"
+    CHECKPOINT_PARAMS = {"pseudo_oripredictor": ("oripredictor",), "init_from": ("oripredictor",)}
+    """Parameters naming checkpoints, with the module types they accept (``train`` checks them up front)."""
     USE_PE = True
     RECURRENT = True
 

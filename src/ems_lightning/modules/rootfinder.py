@@ -17,6 +17,8 @@ Optimiser: Adam(lr, weight_decay); the learning rate decays exponentially to
 
 from __future__ import annotations
 
+import warnings
+
 import lightning.pytorch as pl
 import torch
 import torch.nn.functional as F
@@ -89,7 +91,8 @@ class RootFinderModule(pl.LightningModule):
         self._step(batch, "test")
 
     def _log_images(self, batch: dict, pred: torch.Tensor) -> None:
-        """TensorBoard grid per sample: input orientation | predicted | ground-truth density."""
+        """TensorBoard grid per sample, stacked vertically: input orientation | predicted density |
+        ground-truth density | extracted roots (:meth:`roots_panel`)."""
         experiment = getattr(self.logger, "experiment", None)
         if experiment is None or not hasattr(experiment, "add_images"):
             return
@@ -98,8 +101,11 @@ class RootFinderModule(pl.LightningModule):
         target = batch["density"][:4] * self.hparams.density_scale
         peak = target.amax((1, 2, 3), keepdim=True).clamp_min(1e-6)
         dens = [(x / peak).clamp(0, 1).expand(-1, 3, -1, -1) for x in (pred[:4].clamp_min(0), target)]
-        grid = torch.cat([orient, *dens], dim=2)  # stacked vertically per sample
-        experiment.add_images("val/orientation_pred_gt", grid, self.global_step)
+        density = (pred[:4].detach().clamp_min(0) / self.hparams.density_scale)[:, 0]
+        gt_uv = [r[valid, :2] for r, valid in zip(batch["roots2d"][:4], batch["root_valid"][:4], strict=True)]
+        roots = torch.stack([roots_panel(o[i, 0], density[i], gt_uv[i]) for i in range(len(o))])
+        grid = torch.cat([orient, *dens, roots.to(orient)], dim=2)
+        experiment.add_images("val/orientation_pred_gt_roots", grid, self.global_step)
 
     def on_save_checkpoint(self, checkpoint: dict) -> None:
         checkpoint[MODULE_TYPE_KEY] = "rootfinder"
@@ -109,3 +115,25 @@ class RootFinderModule(pl.LightningModule):
         gamma = self.hparams.lr_decay ** (1.0 / max(1, self.hparams.max_epochs))
         sched = torch.optim.lr_scheduler.ExponentialLR(opt, gamma=gamma)
         return {"optimizer": opt, "lr_scheduler": {"scheduler": sched, "interval": "epoch"}}
+
+
+def roots_panel(mask: torch.Tensor, density: torch.Tensor, gt_uv: torch.Tensor) -> torch.Tensor:
+    """An RGB image ``(3, H, W)`` in [0, 1] of the roots extracted from ``density``.
+
+    ``mask (H, W)`` is drawn dark grey, the ground-truth 2D roots ``gt_uv (n, 2)`` (pixels, u right,
+    v down) green, and the roots that the ``density_count`` rule (integral count, K-Means on the
+    responding pixels, :func:`~ems_lightning.strategies.root_extraction.extract_roots_2d`) places on
+    the count-preserving ``density (H, W)`` red; a pixel holding both is yellow.
+    """
+    from ..strategies.root_extraction import extract_roots_2d
+
+    h, w = density.shape
+    image = (mask.detach().float().cpu() > 0.5).float().mul(0.25).expand(3, h, w).clone()
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)  # an empty map simply draws no red roots
+        uv, _ = extract_roots_2d(density.detach().double().cpu().numpy(), count="integral")
+    for channel, points in ((1, gt_uv.detach().cpu()), (0, torch.as_tensor(uv))):
+        pix = points.double().round().long()
+        pix = pix[(pix[:, 0] >= 0) & (pix[:, 0] < w) & (pix[:, 1] >= 0) & (pix[:, 1] < h)]
+        image[channel, pix[:, 1], pix[:, 0]] = 1.0
+    return image

@@ -73,15 +73,15 @@ class MaxStepsEnder(Ender):
     """Stop every fiber after ``steps`` steps: ``steps + 1`` points, length ``steps·s̄`` (length level ``steps``).
 
     Args:
-        steps: number of steps (``≥ 1``); config key ``pipeline.ender.steps``.
+        steps: number of steps (``≥ 1``); config key ``pipeline.ender.params.steps``.
 
     Raises:
-        ConfigError: ``steps`` is not an integer ``≥ 1`` (message names ``pipeline.ender.steps``).
+        ConfigError: ``steps`` is not an integer ``≥ 1`` (message names ``pipeline.ender.params.steps``).
     """
 
     def __init__(self, steps: int = 5) -> None:
         if isinstance(steps, bool) or not isinstance(steps, (int, np.integer)) or steps < 1:
-            raise ConfigError(f"pipeline.ender.steps must be an integer >= 1, got {steps!r}")
+            raise ConfigError(f"pipeline.ender.params.steps must be an integer >= 1, got {steps!r}")
         self.steps = int(steps)
         self.max_steps = self.steps
 

@@ -47,7 +47,9 @@ class MeanDirectionOrienter:
         if direction is not None:
             d = np.asarray(direction, dtype=np.float64).reshape(-1)
             if d.shape != (3,) or not np.isfinite(d).all() or np.linalg.norm(d) == 0:
-                raise ConfigError(f"pipeline.orienter.direction must be 3 finite numbers, not all 0, got {direction!r}")
+                raise ConfigError(
+                    f"pipeline.orienter.params.direction must be 3 finite numbers, not all 0, got {direction!r}"
+                )
             self.direction = d / np.linalg.norm(d)
 
     def fit(self, train_views) -> None:
@@ -58,7 +60,7 @@ class MeanDirectionOrienter:
 
     def bind(self, view=None):
         if self.direction is None:
-            raise ConfigError("mean_direction needs pipeline.orienter.direction or fit() on the training split")
+            raise ConfigError("mean_direction needs pipeline.orienter.params.direction or fit() on the training split")
         m = torch.as_tensor(self.direction, dtype=torch.float32)
 
         def field(points: torch.Tensor) -> torch.Tensor:

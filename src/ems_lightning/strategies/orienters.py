@@ -14,7 +14,7 @@ directions: root → tip.
 =========== ================================================================================
 name        D(p)
 =========== ================================================================================
-learned     the paper's OriPredictor from a checkpoint (``pipeline.orienter.checkpoint``): the
+learned     the paper's OriPredictor from a checkpoint (``pipeline.orienter.params.checkpoint``): the
             image is encoded once per :meth:`bind`, each call only samples features + runs the MLP
 oracle      the direction of the nearest ground-truth fiber segment (needs ``view.gt_fibers``)
 image_lift  rule-based: the image's 2D orientation at ``π(p)`` lifted onto the skin's tangent
@@ -108,13 +108,13 @@ class LearnedOrienter:
         if module is None:
             if not checkpoint:
                 raise ConfigError(
-                    "pipeline.orienter.checkpoint (ckpt.oripredictor) is required for the learned orienter"
+                    "pipeline.orienter.params.checkpoint (ckpt.oripredictor) is required for the learned orienter"
                 )
             module = load_module_checkpoint(checkpoint, "oripredictor")
         if device is not None:
             module = module.to(device)
         if int(chunk) < 1:
-            raise ConfigError(f"pipeline.orienter.chunk must be >= 1, got {chunk!r}")
+            raise ConfigError(f"pipeline.orienter.params.chunk must be >= 1, got {chunk!r}")
         self.module, self.chunk = module, int(chunk)
 
     @torch.no_grad()
@@ -169,7 +169,7 @@ class OracleOrienter:
 
     def __init__(self, candidates: int = 8) -> None:
         if int(candidates) < 1:
-            raise ConfigError(f"pipeline.orienter.candidates must be >= 1, got {candidates!r}")
+            raise ConfigError(f"pipeline.orienter.params.candidates must be >= 1, got {candidates!r}")
         self.candidates = int(candidates)
 
     def bind(self, view: OrientationView) -> Field:
@@ -292,7 +292,7 @@ class ImageLiftOrienter:
     def __init__(self, normal_samples: int = 50_000, seed: int = 0, mask_threshold: float = 0.5,
                  up_weight: float = 0.0) -> None:
         if int(normal_samples) < 3:
-            raise ConfigError(f"pipeline.orienter.normal_samples must be >= 3, got {normal_samples!r}")
+            raise ConfigError(f"pipeline.orienter.params.normal_samples must be >= 3, got {normal_samples!r}")
         self.normal_samples, self.seed = int(normal_samples), int(seed)
         self.mask_threshold, self.up_weight = float(mask_threshold), float(up_weight)
 

@@ -62,23 +62,25 @@ class RNNEnder(Ender):
                  module_type: str | None = None) -> None:
         if module_type is not None and module_type not in FIBERENDER_TYPES:
             raise ConfigError(
-                f"pipeline.ender.module_type must be one of {list(FIBERENDER_TYPES)}, got {module_type!r}"
+                f"pipeline.ender.params.module_type must be one of {list(FIBERENDER_TYPES)}, got {module_type!r}"
             )
         if module is None:
             if not checkpoint:
-                raise ConfigError("pipeline.ender.checkpoint (ckpt.fiberender) is required for the rnn ender")
+                raise ConfigError("pipeline.ender.params.checkpoint (ckpt.fiberender) is required for the rnn ender")
             module = load_fiberender(checkpoint)
         if module_type is not None and module.MODULE_TYPE != module_type:
-            raise ConfigError(f"pipeline.ender.module_type={module_type} but the FiberEnder is a {module.MODULE_TYPE}")
+            raise ConfigError(
+                f"pipeline.ender.params.module_type={module_type} but the FiberEnder is a {module.MODULE_TYPE}"
+            )
         if not isinstance(module, FiberEnderModule):
             raise ConfigError(f"the rnn ender needs a FiberEnder module, got {type(module).__name__}")
         if threshold is None:
             calibrated = float(getattr(module, "calibrated_threshold", float("nan")))
             threshold = calibrated if math.isfinite(calibrated) else 0.5
         if isinstance(threshold, bool) or not 0.0 < float(threshold) < 1.0:
-            raise ConfigError(f"pipeline.ender.threshold must lie in (0, 1), got {threshold!r}")
+            raise ConfigError(f"pipeline.ender.params.threshold must lie in (0, 1), got {threshold!r}")
         if isinstance(max_steps, bool) or not isinstance(max_steps, (int, np.integer)) or max_steps < 0:
-            raise ConfigError(f"pipeline.ender.max_steps must be an integer >= 0, got {max_steps!r}")
+            raise ConfigError(f"pipeline.ender.params.max_steps must be an integer >= 0, got {max_steps!r}")
         if device is not None:
             module = module.to(device)
         self.module = module.eval()

@@ -78,6 +78,7 @@ def extract_roots_2d(
     Returns:
         ``(roots_uv, info)`` with ``info = {"count_source": ..., "count": n, "responding": M}``.
     """
+    threshold = config_float(threshold, "threshold", positive=True)  # 0 would make every pixel respond
     pixels, weights = responding_pixels(density, threshold)
     if count == "dbscan":
         k = dbscan_count(pixels, eps, min_samples)

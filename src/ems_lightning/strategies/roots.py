@@ -13,11 +13,15 @@ density_count  beyond the paper: the count is ``round(Σ density)`` instead of D
                (both density strategies first zero the density outside the fiber mask
                dilated by ``mask_dilate_px``; an empty mask gives zero roots + a warning)
 random         the paper's baseline: uniform pixels of the fiber mask → lift; the count
-               comes from ``count_source`` = ``gt`` (oracle), ``density`` (RootFinder's
-               integral) or ``fixed`` (``fixed_count``), recorded in ``info``
+               comes from ``count_source`` = ``gt`` (oracle), ``density`` (the integral of
+               the RootFinder's density, gated by the mask as for ``density_count``) or
+               ``fixed`` (``fixed_count``), recorded in ``info``
 dense_uniform  the scalp-hair convention: ``num_roots`` area-uniform samples of the whole
                brow-bone region, no image evidence
 ============== ======================================================================
+
+The RootFinder runs on ``device`` (``null``: CPU, where checkpoints are loaded; ``cuda`` for the
+paper's 1500×600 maps); clustering and lifting run on the CPU.
 """
 
 from __future__ import annotations
@@ -33,7 +37,7 @@ from ..geometry.camera import Camera, project
 from ..geometry.head import Head
 from ..modules.checkpoints import load_module_checkpoint
 from ..registry import ROOTS
-from ..utils.checks import config_float
+from ..utils.checks import config_float, config_int
 from .lifting import RootLifter
 from .root_extraction import count_from_integral, extract_roots_2d
 
@@ -65,31 +69,37 @@ class RootResult:
 
 
 class _Lifting:
-    """Shared lifter cache (one dense sample set per head)."""
+    """Shared lifter cache (one dense sample set per head).
+
+    The cache keeps each head it has seen alive beside its lifter, so a head's ``id`` cannot be
+    reused by another head while the entry exists (the check ``entry[0] is head`` guards it anyway).
+    """
 
     def __init__(self, lift_samples: int = 50_000, seed: int = 0) -> None:
-        self.lift_samples = int(lift_samples)
+        self.lift_samples = config_int(lift_samples, "pipeline.roots.params.lift_samples", minimum=1)
         self.seed = int(seed)
-        self._lifters: dict[int, RootLifter] = {}
+        self._lifters: dict[int, tuple[Head, RootLifter]] = {}
 
     def lift(self, head: Head, uv: np.ndarray, camera: Camera) -> np.ndarray:
-        lifter = self._lifters.get(id(head))
-        if lifter is None:
-            lifter = self._lifters[id(head)] = RootLifter(head, num_samples=self.lift_samples, seed=self.seed)
-        points, _ = lifter.lift(uv, camera)
+        entry = self._lifters.get(id(head))
+        if entry is None or entry[0] is not head:
+            entry = self._lifters[id(head)] = (head, RootLifter(head, num_samples=self.lift_samples, seed=self.seed))
+        points, _ = entry[1].lift(uv, camera)
         return points
 
 
 class _DensityModel:
     """A RootFinder: a checkpoint loaded once (weights only), or a module in memory (validation)."""
 
-    def __init__(self, checkpoint: str | None, module=None) -> None:
+    def __init__(self, checkpoint: str | None, module=None, device: str | None = None) -> None:
         if module is not None:
             self.module = module
         elif not checkpoint:
-            raise ConfigError("pipeline.roots.checkpoint (ckpt.rootfinder) is required for this root strategy")
+            raise ConfigError("pipeline.roots.params.checkpoint (ckpt.rootfinder) is required for this root strategy")
         else:
             self.module = load_module_checkpoint(checkpoint, "rootfinder")
+        if device is not None:
+            self.module = self.module.to(device)
 
     def density(self, orientation: torch.Tensor) -> np.ndarray:
         """Predicted count-preserving density (H, W) of one ``(3, H, W)`` orientation map."""
@@ -143,12 +153,14 @@ class DensityRoots(_Lifting):
 
     def __init__(self, checkpoint: str | None = None, threshold: float = 0.01, eps: float = 1.5,
                  min_samples: int = 2, mask_dilate_px: int = 2, weight_power: float = 2.0,
-                 lift_samples: int = 50_000, seed: int = 0, module=None) -> None:
+                 lift_samples: int = 50_000, seed: int = 0, module=None, device: str | None = None) -> None:
         super().__init__(lift_samples, seed)
-        self.model = _DensityModel(checkpoint, module)
-        self.threshold, self.eps, self.min_samples = float(threshold), float(eps), int(min_samples)
-        self.mask_dilate_px = int(mask_dilate_px)
-        self.weight_power = config_float(weight_power, "pipeline.roots.weight_power", minimum=0.0)
+        self.threshold = config_float(threshold, "pipeline.roots.params.threshold", positive=True)
+        self.eps = config_float(eps, "pipeline.roots.params.eps", positive=True)
+        self.min_samples = config_int(min_samples, "pipeline.roots.params.min_samples", minimum=1)
+        self.mask_dilate_px = config_int(mask_dilate_px, "pipeline.roots.params.mask_dilate_px", minimum=-1)
+        self.model = _DensityModel(checkpoint, module, device)
+        self.weight_power = config_float(weight_power, "pipeline.roots.params.weight_power", minimum=0.0)
 
     def gated_density(self, orientation: torch.Tensor) -> np.ndarray:
         """The RootFinder's density (H, W) for ``orientation`` (3, H, W), zero outside the fiber mask
@@ -188,22 +200,25 @@ class RandomRoots(_Lifting):
         return params.get("count_source", "gt") == "density"
 
     def __init__(self, count_source: str = "gt", fixed_count: int = 1000, checkpoint: str | None = None,
-                 lift_samples: int = 50_000, seed: int = 0) -> None:
+                 mask_dilate_px: int = 2, lift_samples: int = 50_000, seed: int = 0,
+                 device: str | None = None, module=None) -> None:
         super().__init__(lift_samples, seed)
         if count_source not in ("gt", "density", "fixed"):
-            raise ConfigError(f"pipeline.roots.count_source must be gt, density or fixed, got {count_source!r}")
+            raise ConfigError(f"pipeline.roots.params.count_source must be gt, density or fixed, got {count_source!r}")
         self.count_source = count_source
-        self.fixed_count = int(fixed_count)
-        self.model = _DensityModel(checkpoint) if count_source == "density" else None
+        self.fixed_count = config_int(fixed_count, "pipeline.roots.params.fixed_count", minimum=0)
+        self.mask_dilate_px = config_int(mask_dilate_px, "pipeline.roots.params.mask_dilate_px", minimum=-1)
+        self.model = _DensityModel(checkpoint, module, device) if count_source == "density" else None
         self.rng = np.random.default_rng(seed)
 
     def _count(self, view: RootView) -> int:
         if self.count_source == "gt":
             if view.gt_count is None:
-                raise ConfigError("pipeline.roots.count_source=gt needs the ground-truth count of the view")
+                raise ConfigError("pipeline.roots.params.count_source=gt needs the ground-truth count of the view")
             return int(view.gt_count)
-        if self.count_source == "density":
-            return count_from_integral(self.model.density(view.orientation))
+        if self.count_source == "density":  # the same gated integral as density_count's
+            mask = view.orientation[0].cpu().numpy() > 0.5
+            return count_from_integral(mask_gate(self.model.density(view.orientation), mask, self.mask_dilate_px))
         return self.fixed_count
 
     def __call__(self, view: RootView) -> RootResult:
@@ -223,7 +238,7 @@ class DenseUniformRoots:
 
     def __init__(self, num_roots: int = 4000, seed: int = 0) -> None:
         if int(num_roots) < 1:
-            raise ConfigError(f"pipeline.roots.num_roots must be >= 1, got {num_roots!r}")
+            raise ConfigError(f"pipeline.roots.params.num_roots must be >= 1, got {num_roots!r}")
         self.num_roots, self.seed = int(num_roots), int(seed)
 
     def __call__(self, view: RootView) -> RootResult:

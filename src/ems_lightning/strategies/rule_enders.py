@@ -45,6 +45,8 @@ from .enders import Ender
 
 __all__ = ["MaskExitEnder", "MeanLengthEnder", "MeshCutEnder", "mean_length_level"]
 
+NO_LEVEL = "mean_length: pipeline.ender.params.level is null and fit() was not called on a training split"
+
 
 def _check_int(value: Any, key: str, minimum: int) -> int:
     if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < minimum:
@@ -78,7 +80,7 @@ def mean_length_level(fibers: list[np.ndarray], step_length: float = STEP_LENGTH
         total += float(fiber_lengths(f).sum())
         count += len(f)
     if count == 0:
-        raise ConfigError("mean_length: the training split has no fibers to average (set pipeline.ender.level)")
+        raise ConfigError("mean_length: the training split has no fibers to average (set pipeline.ender.params.level)")
     mean = total / count
     return max(1, int(math.floor(mean / step_length + 0.5))), mean
 
@@ -90,7 +92,7 @@ class MeanLengthEnder(Ender):
     Args:
         level: the length level (integer ≥ 1); ``None`` (default) to take it from :meth:`fit`: the mean
             ground-truth fiber length of the training split divided by ``step_length``, rounded half up.
-            Config key ``pipeline.ender.level``.
+            Config key ``pipeline.ender.params.level``.
         step_length: ``s̄`` used by :meth:`fit` (> 0; default 0.014; configs pass ``synthesis.step_length``).
 
     Attributes:
@@ -101,8 +103,8 @@ class MeanLengthEnder(Ender):
     """
 
     def __init__(self, level: int | None = None, step_length: float = STEP_LENGTH) -> None:
-        self.level = None if level is None else _check_int(level, "pipeline.ender.level", 1)
-        self.step_length = _check_positive(step_length, "pipeline.ender.step_length")
+        self.level = None if level is None else _check_int(level, "pipeline.ender.params.level", 1)
+        self.step_length = _check_positive(step_length, "pipeline.ender.params.step_length")
         self.mean_length: float | None = None
         self.max_steps = self.level
 
@@ -119,14 +121,14 @@ class MeanLengthEnder(Ender):
 
     def start(self, roots: torch.Tensor, context: dict[str, Any]) -> None:
         if self.level is None:
-            raise ConfigError("mean_length: pipeline.ender.level is null and fit() was not called on a training split")
+            raise ConfigError(NO_LEVEL)
         self.max_steps = self.level
 
     def should_stop(
         self, points: torch.Tensor, directions: torch.Tensor, step: int, active: torch.Tensor
     ) -> torch.Tensor:
         if self.level is None:
-            raise ConfigError("mean_length: pipeline.ender.level is null and fit() was not called on a training split")
+            raise ConfigError(NO_LEVEL)
         return torch.full(active.shape, step >= self.level, dtype=torch.bool, device=active.device)
 
 
@@ -165,7 +167,7 @@ class MeshCutEnder(Ender):
       mesh for every eyebrow grown with this ender; inside iff :meth:`trimesh.Trimesh.contains`.
 
     Args:
-        mesh: ``"gt"`` or a mesh file path (config key ``pipeline.ender.mesh``).
+        mesh: ``"gt"`` or a mesh file path (config key ``pipeline.ender.params.mesh``).
         grid_spacing: sets the default particle spacing ``grid_spacing / 2`` (as in :func:`brow_mesh`).
         kernel_radius: Zhu–Bridson kernel support ``R``.
         particle_radius: particle radius ``r``.
@@ -189,16 +191,16 @@ class MeshCutEnder(Ender):
         remove_outside_roots: bool = False,
     ) -> None:
         if not isinstance(mesh, (str, Path)) or not str(mesh):
-            raise ConfigError(f"pipeline.ender.mesh must be 'gt' or a mesh file path, got {mesh!r}")
+            raise ConfigError(f"pipeline.ender.params.mesh must be 'gt' or a mesh file path, got {mesh!r}")
         self.mesh = str(mesh)
-        self.grid_spacing = _check_positive(grid_spacing, "pipeline.ender.grid_spacing")
-        self.kernel_radius = _check_positive(kernel_radius, "pipeline.ender.kernel_radius")
-        self.particle_radius = _check_positive(particle_radius, "pipeline.ender.particle_radius")
-        self.step_length = _check_positive(step_length, "pipeline.ender.step_length")
-        self.max_steps = _check_int(max_steps, "pipeline.ender.max_steps", 1)
+        self.grid_spacing = _check_positive(grid_spacing, "pipeline.ender.params.grid_spacing")
+        self.kernel_radius = _check_positive(kernel_radius, "pipeline.ender.params.kernel_radius")
+        self.particle_radius = _check_positive(particle_radius, "pipeline.ender.params.particle_radius")
+        self.step_length = _check_positive(step_length, "pipeline.ender.params.step_length")
+        self.max_steps = _check_int(max_steps, "pipeline.ender.params.max_steps", 1)
         if not isinstance(remove_outside_roots, bool):
             raise ConfigError(
-                f"pipeline.ender.remove_outside_roots must be true or false, got {remove_outside_roots!r}"
+                f"pipeline.ender.params.remove_outside_roots must be true or false, got {remove_outside_roots!r}"
             )
         self.drop_at_root = remove_outside_roots
         self._field: ParticleField | None = None
@@ -209,15 +211,17 @@ class MeshCutEnder(Ender):
         import trimesh
 
         if not Path(path).is_file():
-            raise ConfigError(f"pipeline.ender.mesh: no mesh file {path!r} (or use 'gt')")
+            raise ConfigError(f"pipeline.ender.params.mesh: no mesh file {path!r} (or use 'gt')")
         try:
             mesh = trimesh.load(path, force="mesh")
         except Exception as exc:  # any loader failure means a bad file
-            raise ConfigError(f"pipeline.ender.mesh: cannot read {path!r}: {exc}") from None
+            raise ConfigError(f"pipeline.ender.params.mesh: cannot read {path!r}: {exc}") from None
         if len(mesh.faces) == 0:
-            raise ConfigError(f"pipeline.ender.mesh: {path!r} has no faces")
+            raise ConfigError(f"pipeline.ender.params.mesh: {path!r} has no faces")
         if not mesh.is_watertight:
-            raise ConfigError(f"pipeline.ender.mesh: {path!r} is not watertight (inside tests need a closed mesh)")
+            raise ConfigError(
+                f"pipeline.ender.params.mesh: {path!r} is not watertight (inside tests need a closed mesh)"
+            )
         return mesh
 
     def start(self, roots: torch.Tensor, context: dict[str, Any]) -> None:
@@ -275,9 +279,9 @@ class MaskExitEnder(Ender):
     """
 
     def __init__(self, max_steps: int = 64, threshold: float = 0.5) -> None:
-        self.max_steps = _check_int(max_steps, "pipeline.ender.max_steps", 1)
+        self.max_steps = _check_int(max_steps, "pipeline.ender.params.max_steps", 1)
         if isinstance(threshold, bool) or not isinstance(threshold, (int, float)) or not math.isfinite(threshold):
-            raise ConfigError(f"pipeline.ender.threshold must be a finite number, got {threshold!r}")
+            raise ConfigError(f"pipeline.ender.params.threshold must be a finite number, got {threshold!r}")
         self.threshold = float(threshold)
         self._inside: torch.Tensor | None = None
         self._P: torch.Tensor | None = None
