@@ -253,3 +253,36 @@ def test_a_new_metrics_format_changes_the_run_identity(tmp_path, monkeypatch):
     current = evaluate.config_sha256(cfg)
     monkeypatch.setattr(evaluate, "METRICS_FORMAT", evaluate.METRICS_FORMAT - 1)
     assert evaluate.config_sha256(cfg) != current
+
+
+def test_a_dataset_regenerated_in_place_is_recomputed(tiny_dataset, isolated_env, tmp_path):
+    """Same config, same ``data.root``, other data (here: another seed's dataset in the same folder)."""
+    import shutil
+
+    data = tmp_path / "data"
+    shutil.copytree(tiny_dataset, data)
+    env = {**isolated_env, "OMP_NUM_THREADS": "1"}
+    args = ["evaluate", "stage=roots", "pipeline/roots=random", f"data.root={data}", "max_views=2",
+            f"hydra.run.dir={tmp_path / 'run'}"]
+    first = run_cli(args, env=env, cwd=tmp_path)
+    assert first.returncode == 0, first.stderr[-2000:]
+    before = _metrics(tmp_path / "run/metrics.json")
+    shutil.rmtree(data)
+    regen = run_cli(["synth", f"out={data}", "data.num_identities=3", "data.val_identities=1",
+                     "data.test_identities=1", "data.views_per_model=1", "seed=9"], env=env, cwd=tmp_path)
+    assert regen.returncode == 0, regen.stderr[-2000:]
+    again = run_cli(args, env=env, cwd=tmp_path)
+    assert again.returncode == 0 and "already complete" not in again.stdout, again.stdout
+    assert _metrics(tmp_path / "run/metrics.json")["dcd@0.04"] != before["dcd@0.04"]
+
+
+def test_dataset_identity_is_the_content_hash_or_the_index_bytes(tmp_path):
+    from ems_lightning.tasks.evaluate import dataset_identity
+
+    (tmp_path / "dataset.json").write_text(json.dumps({"format": "ems-ebstore", "content_hash": "abc"}))
+    assert dataset_identity(tmp_path) == "abc"
+    (tmp_path / "dataset.json").write_text(json.dumps({"format": "ems-ebstore", "splits": {}}))
+    first = dataset_identity(tmp_path)
+    assert first.startswith("dataset.json:") and len(first) == len("dataset.json:") + 64
+    (tmp_path / "dataset.json").write_text(json.dumps({"format": "ems-ebstore", "splits": {"test": []}}))
+    assert dataset_identity(tmp_path) != first

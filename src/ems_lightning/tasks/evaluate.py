@@ -19,7 +19,9 @@ such a pooled mean (``Σ_i Σ_j s̄·|l − l*| / Σ_i n_i``), not a mean of per
 are written atomically in the run folder, ``metrics.json`` last: a run killed halfway leaves no ``metrics.json``.
 
 **Resuming.** ``metrics.json`` also records ``config_sha256``, the hash of the run's resolved config
-(everything but ``resume`` and Hydra's own node) and of the bytes of every checkpoint it names. With
+(everything but ``resume`` and Hydra's own node), of the bytes of every checkpoint it names and of the
+dataset it reads (:func:`dataset_identity`: the ``content_hash`` of its ``dataset.json``, so a dataset
+regenerated at the same ``data.root`` is not mistaken for the old one). With
 ``resume=true`` (default) a run whose folder already holds a ``metrics.json`` with the same hash returns
 it without recomputing, so re-running an interrupted sweep in the same folder (the paper-table
 experiments use fixed folders) completes only the rows that have none. A folder with a ``metrics.json``
@@ -104,17 +106,30 @@ metric changes meaning, so that resuming recomputes runs made before. 2: ``mle``
 pooled over fibers (before: means of per-view values)."""
 
 
-def config_sha256(cfg) -> str:
+def dataset_identity(dataset_dir: Path) -> str:
+    """What identifies the dataset in ``dataset_dir``: the ``content_hash`` of its ``dataset.json`` (every
+    generated dataset has one: SHA-256 over every file), else the SHA-256 of ``dataset.json`` itself (a
+    hand-made dataset without one)."""
+    index = dataset_dir / "dataset.json"
+    try:
+        content = json.loads(index.read_text()).get("content_hash")
+    except (OSError, ValueError, AttributeError):
+        content = None
+    return str(content) if content else f"dataset.json:{sha256_file(index)}"
+
+
+def config_sha256(cfg, dataset: str | None = None) -> str:
     """SHA-256 of the run's identity: the resolved task config without ``resume`` (and Hydra's node), plus
     the SHA-256 of every checkpoint file it names (:func:`checkpoint_files`), so that a checkpoint retrained
-    in place is not mistaken for the one a stored ``metrics.json`` was computed with, and
-    :data:`METRICS_FORMAT`."""
+    in place is not mistaken for the one a stored ``metrics.json`` was computed with, ``dataset`` (its
+    :func:`dataset_identity`) and :data:`METRICS_FORMAT`."""
     from omegaconf import OmegaConf
 
     data = OmegaConf.to_container(cfg, resolve=True)
     data.pop("resume", None)
     data.pop("hydra", None)
-    identity = {"config": data, "checkpoint_sha256": checkpoint_files(data), "metrics_format": METRICS_FORMAT}
+    identity = {"config": data, "checkpoint_sha256": checkpoint_files(data), "dataset": dataset,
+                "metrics_format": METRICS_FORMAT}
     return hashlib.sha256(json.dumps(identity, sort_keys=True, default=str).encode()).hexdigest()
 
 
@@ -154,15 +169,15 @@ def run_evaluate(cfg) -> dict:
 
     load_config_plugins(cfg.get("plugins"))
     out = Path(HydraConfig.get().runtime.output_dir)
-    digest = config_sha256(cfg)
+    dm = EyebrowDataModule.from_config(cfg.data)
+    dm.prepare_data()  # generates the embedded dataset on first use; a cached one is only checked
+    digest = config_sha256(cfg, dataset_identity(dm.dataset_dir))
     if cfg.get("resume", True) and (done := _finished(out, digest)) is not None:
         print(f"{out / 'metrics.json'}: already complete for this config (resume=true), not recomputed")
         return done
     for partial in ("renders", "tensorboard"):  # leftovers of an interrupted run of this folder
         shutil.rmtree(out / partial, ignore_errors=True)
     stage = importlib.import_module(f"..evaluation.{cfg.stage}", __package__)
-    dm = EyebrowDataModule.from_config(cfg.data)
-    dm.prepare_data()
     built = stage.build(cfg, dm)
     split = dm.splits.get(cfg.split, cfg.split)
     rows = []
