@@ -61,6 +61,17 @@ def test_user_errors_are_one_line_exit_2(args, needle, isolated_env, tmp_path):
     assert not (tmp_path / "outputs").exists()  # nothing half-written
 
 
+def test_synth_into_a_file_is_a_one_line_error_before_any_work(isolated_env, tmp_path):
+    (tmp_path / "afile").write_text("x")
+    for out, needle in (("afile", "out=afile is a file, not a folder"),
+                        ("afile/sub", f"out=afile/sub: {tmp_path / 'afile'} is a file, not a folder")):
+        args = ["synth", f"out={out}", "data.num_identities=3", "data.val_identities=1", "data.test_identities=1",
+                "overwrite=true"]
+        res = run_cli(args, env=isolated_env, cwd=tmp_path)
+        assert res.returncode == 2 and res.stderr.strip().splitlines() == [f"ems_lightning: error: {needle}"]
+    assert (tmp_path / "afile").read_text() == "x"
+
+
 @pytest.mark.parametrize(
     "args,needle",
     [

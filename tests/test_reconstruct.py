@@ -159,6 +159,15 @@ def test_folder_with_a_bad_image_writes_the_good_ones_and_exits_2(tmp_path, isol
     assert res.returncode == 2
     assert res.stderr.strip().splitlines()[-1].startswith("ems_lightning: error: 1 of 2 images failed")
     assert (out / "a_astronaut/eyebrow.hair").is_file() and not (out / "b_wall").exists()
+    # Replacing the output: an image that now fails leaves none of the earlier run's files behind.
+    (folder / "a_astronaut.jpg").write_text("no longer an image")
+    _write(folder / "c_astronaut.png", skimage.data.astronaut())
+    res = run_cli(["reconstruct", f"input={folder}", f"out={out}", "formats=[hair]", "overwrite=true"],
+                  env=_env(isolated_env), cwd=tmp_path)
+    assert res.returncode == 2 and "2 of 3 images failed" in res.stderr.strip().splitlines()[-1]
+    assert sorted(p.name for p in out.iterdir()) == ["c_astronaut", "summary.json"]
+    assert json.loads((out / "summary.json").read_text())["done"] == [str(folder / "c_astronaut.png")]
+    assert not [p for p in tmp_path.iterdir() if ".partial-" in p.name or ".old-" in p.name]
 
 
 def test_existing_output_and_unknown_format_stop_before_any_work(tmp_path, isolated_env):
@@ -170,6 +179,13 @@ def test_existing_output_and_unknown_format_stop_before_any_work(tmp_path, isola
     res = run_cli(["reconstruct", f"input={photo}", f"out={tmp_path / 'o'}", "formats=[gltf]"],
                   env=_env(isolated_env), cwd=tmp_path)
     assert res.returncode == 2 and "unknown export format 'gltf'" in res.stderr and not (tmp_path / "o").exists()
+    (tmp_path / "afile").write_text("x")
+    for out, needle in ((tmp_path / "afile", f"out={tmp_path / 'afile'} is a file, not a folder"),
+                        (tmp_path / "afile" / "sub",
+                         f"out={tmp_path / 'afile' / 'sub'}: {tmp_path / 'afile'} is a file, not a folder")):
+        res = run_cli(["reconstruct", f"input={photo}", f"out={out}", "overwrite=true"], env=_env(isolated_env),
+                      cwd=tmp_path)
+        assert res.returncode == 2 and res.stderr.strip().splitlines() == [f"ems_lightning: error: {needle}"]
 
 
 def test_bundled_weights_are_small_verified_and_weights_only(tmp_path, monkeypatch):

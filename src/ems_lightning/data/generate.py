@@ -162,6 +162,8 @@ def generate_dataset(
         DataError: if ``out`` already holds a finished dataset and ``overwrite`` is False.
     """
     out = Path(out)
+    if out.exists() and not out.is_dir():
+        raise DataError(f"{out}: is a file, not a dataset folder")
     if (out / "dataset.json").exists() and not overwrite:
         raise DataError(f"{out}: a dataset already exists here (pass overwrite=true to replace it)")
     if out.exists() and not (out / "dataset.json").exists() and any(out.iterdir()) and not overwrite:

@@ -29,7 +29,7 @@ import torch
 
 from ..errors import ConfigError, DataError, EMSUserError
 from ..plugins import load_config_plugins
-from ..utils.checks import config_float, config_int
+from ..utils.checks import check_output_folder, config_float, config_int
 
 IMAGE_SUFFIXES = (".jpg", ".jpeg", ".png", ".bmp", ".tif", ".tiff", ".webp", ".jp2", ".pgm", ".ppm")
 
@@ -78,7 +78,7 @@ def validate_reconstruct(cfg) -> None:
     from ..synthesis import synthesis_settings
 
     output_names(list_inputs(Path(str(cfg.input))))
-    out = Path(str(cfg.out))
+    out = check_output_folder(cfg.out, "out")
     if out.exists() and not cfg.get("overwrite", False):
         raise ConfigError(f"out={out} already exists (overwrite=true replaces it)")
     _formats(cfg)
@@ -180,20 +180,24 @@ def run_reconstruct(cfg) -> dict:
         info = reconstruct_one(inputs[0], out, prep, pipe, cfg, formats)
         print(f"{info['num_fibers']} fibers in {info['seconds']['total']:.2f} s -> {out}")
         return {"results": [info], "failed": []}
+    from ..utils.atomic import atomic_directory, write_json_atomic
+
     results, failed = [], []
     names = output_names(inputs)
-    for path in tqdm(inputs, desc="reconstruct", unit="image"):
-        try:
-            results.append(reconstruct_one(path, out / names[path], prep, pipe, cfg, formats))
-        except EMSUserError as err:
-            failed.append(str(err))
-            tqdm.write(f"ems_lightning: skipped: {err}")
-    summary = {"results": results, "failed": failed}
-    if results:
-        from ..utils.atomic import write_json_atomic
-
-        write_json_atomic(out / "summary.json", {"done": [r["source"] for r in results], "failed": failed})
+    # The whole folder is built beside ``out`` and moved into place at the end, so a replaced ``out``
+    # (overwrite=true) never mixes this run's results with an earlier run's, e.g. for an image that now
+    # fails; when every image fails, nothing is moved and an existing ``out`` stays as it was.
+    with atomic_directory(out, overwrite=bool(cfg.get("overwrite", False))) as tmp:
+        for path in tqdm(inputs, desc="reconstruct", unit="image"):
+            try:
+                results.append(reconstruct_one(path, tmp / names[path], prep, pipe, cfg, formats))
+            except EMSUserError as err:
+                failed.append(str(err))
+                tqdm.write(f"ems_lightning: skipped: {err}")
+        if not results:
+            raise DataError(f"all {len(inputs)} images failed (first: {json.dumps(failed[0])}); {out} not written")
+        write_json_atomic(tmp / "summary.json", {"done": [r["source"] for r in results], "failed": failed})
     print(f"{len(results)} of {len(inputs)} images reconstructed -> {out}")
     if failed:
         raise DataError(f"{len(failed)} of {len(inputs)} images failed (first: {json.dumps(failed[0])})")
-    return summary
+    return {"results": results, "failed": failed}

@@ -11,11 +11,13 @@ from ..data.format import read_dataset_index
 from ..data.generate import generate_dataset, synth_dataset, synth_dataset_path
 from ..data.synth_config import SynthConfig
 from ..plugins import load_config_plugins
-from ..utils.checks import config_int
+from ..utils.checks import check_output_folder, config_int
 
 
 def validate_synth(cfg) -> None:
     SynthConfig.from_cfg(cfg.data, prefix="data")
+    if cfg.get("out"):
+        check_output_folder(cfg.out, "out")
     config_int(cfg.data.get("generation_workers", 1), "data.generation_workers", minimum=1)
 
 

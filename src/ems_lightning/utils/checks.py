@@ -5,6 +5,8 @@ from __future__ import annotations
 import math
 import numbers
 import operator
+import os
+from pathlib import Path
 from typing import Any
 
 from ..errors import ConfigError
@@ -54,3 +56,24 @@ def config_float(value: Any, key: str, minimum: float | None = None, positive: b
     if not ok or (positive and value <= 0) or (minimum is not None and value < minimum):
         raise ConfigError(f"{key} must be a finite number{bound}, got {value!r}")
     return float(value)
+
+
+def check_output_folder(path: Any, key: str) -> Path:
+    """``path`` as a :class:`~pathlib.Path` a task can build a folder at: not an existing file, and under a
+    writable folder (the nearest existing ancestor; outputs are built beside ``path`` and moved into place).
+
+    Raises:
+        ConfigError: ``"<key>=<path> is a file, not a folder"``, ``"<key>=<path>: <ancestor> is a file, not a
+            folder"`` or ``"<key>=<path>: <ancestor> is not writable"``.
+    """
+    path = Path(str(path))
+    if path.exists() and not path.is_dir():
+        raise ConfigError(f"{key}={path} is a file, not a folder")
+    ancestor = path.absolute().parent
+    while not ancestor.exists() and ancestor != ancestor.parent:
+        ancestor = ancestor.parent
+    if not ancestor.is_dir():
+        raise ConfigError(f"{key}={path}: {ancestor} is a file, not a folder")
+    if not os.access(ancestor, os.W_OK | os.X_OK):
+        raise ConfigError(f"{key}={path}: {ancestor} is not writable")
+    return path
