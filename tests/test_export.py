@@ -356,6 +356,7 @@ def test_usd_basis_curves_round_trip(tmp_path):
     path = write_usd(tmp_path / "f.usda", fibers, width=0.002)
     stage = Usd.Stage.Open(str(path))
     assert UsdGeom.GetStageUpAxis(stage) == UsdGeom.Tokens.y
+    assert UsdGeom.GetStageMetersPerUnit(stage) == pytest.approx(0.07)  # face width 2 units = 14 cm
     curves = UsdGeom.BasisCurves(stage.GetDefaultPrim().GetChild("fibers"))
     assert curves.GetTypeAttr().Get() == UsdGeom.Tokens.linear
     assert list(curves.GetCurveVertexCountsAttr().Get()) == np.maximum(counts, 2).tolist()

@@ -71,6 +71,15 @@ def test_astronaut_reconstructs_fibers_inside_the_brow_region(astronaut_run):
     polygon = np.asarray(prepared["polygon"], np.float32)
     dist = np.array([cv2.pointPolygonTest(polygon, (float(x), float(y)), True) for x, y in in_photo[::25]])
     assert (dist >= -0.5).all()
+    # The crop is the brow region by construction, so also hold the roots to hand-drawn boxes around the
+    # astronaut's two eyebrows (photo pixels, drawn on the 512x512 image). 93 % of them lie there with the
+    # bundled weights; the rest sit in the hair fringe above the glabella, which the brow mask keeps.
+    roots_uv, _ = project(points[:, 0].astype(np.float64), camera.P)
+    roots_photo = roots_uv @ to_photo[:, :2].T + to_photo[:, 2]
+    x, y = roots_photo.T
+    left = (x >= 184) & (x <= 218) & (y >= 81) & (y <= 97)
+    right = (x >= 234) & (x <= 268) & (y >= 84) & (y <= 101)
+    assert (left | right).mean() >= 0.9 and left.mean() >= 0.35 and right.mean() >= 0.35
 
 
 def test_astronaut_exports_reload(astronaut_run):

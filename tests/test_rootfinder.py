@@ -80,9 +80,10 @@ def test_loading_never_executes_code_from_the_file(tmp_path, capsys):
     evil = tmp_path / "evil.ckpt"
     with open(evil, "wb") as fh:
         pickle.dump({"state_dict": {}, "ems_module_type": "rootfinder", "x": _Payload()}, fh)
-    with pytest.raises(DataError, match="cannot load checkpoint safely"):
+    with pytest.raises(DataError, match="cannot load checkpoint safely") as err:
         load_module_checkpoint(evil, "rootfinder")
     assert "code from the checkpoint ran" not in capsys.readouterr().out
+    assert "weights-only read refused it" in str(err.value) and "weights_only" not in str(err.value)  # no unsafe advice
     with pytest.raises(DataError, match="checkpoint not found"):
         load_module_checkpoint(tmp_path / "missing.ckpt", "rootfinder")
 

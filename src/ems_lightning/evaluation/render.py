@@ -48,9 +48,10 @@ def _draw(fibers: PaddedFibers, camera: Camera) -> np.ndarray:
     img = np.full((camera.height, camera.width, 3), 255, np.uint8)
     lines, counts = _polylines(fibers, camera)
     top = max(int(counts.max()) if len(counts) else 1, 2)
-    for i in np.argsort(-counts, kind="stable"):  # long fibers first, short ones on top
-        shade = int(200 - 170 * min(1.0, (int(counts[i]) - 1) / (top - 1)))
-        cv2.polylines(img, [lines[i]], False, (shade, shade // 2, 40), 1, cv2.LINE_AA, shift=2)
+    for count in sorted(set(counts.tolist()), reverse=True):  # long fibers first, short ones on top
+        shade = int(200 - 170 * min(1.0, (count - 1) / (top - 1)))
+        same = [lines[i] for i in np.flatnonzero(counts == count)]  # one call per length, in fiber order
+        cv2.polylines(img, same, False, (shade, shade // 2, 40), 1, cv2.LINE_AA, shift=2)
     return img
 
 

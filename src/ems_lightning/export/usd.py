@@ -6,7 +6,8 @@ The stage has a default prim ``/Eyebrow`` (an Xform) holding ``/Eyebrow/fibers``
 interpolation for one width, ``uniform`` for one per fiber) and ``extent``. Linear curves need at
 least two vertices, so a single-point fiber is written as a zero-length curve of its root twice.
 The stage's up axis is Y: points are in the project's world frame as they are (right-handed, +y up,
-+z out of the face, face width 2); ``metersPerUnit`` is not set, since world units have no fixed metric scale.
++z out of the face, face width 2). ``metersPerUnit`` is :data:`METERS_PER_UNIT` (0.07: the nominal 14 cm face
+width over 2 units), so DCC tools import the eyebrow at life size instead of USD's default centimetres.
 The file format follows the suffix: ``.usd`` / ``.usdc`` binary crate, ``.usda`` text.
 """
 
@@ -22,6 +23,8 @@ from ..utils.atomic import atomic_path
 from ._common import DEFAULT_THICKNESS, fiber_arrays, flat_points
 
 SUFFIXES = (".usd", ".usda", ".usdc")
+METERS_PER_UNIT = 0.07
+"""Metres per world unit written to the stage: a face width of 2 units is taken as 14 cm."""
 INSTALL_HINT = "install the 'usd' extra (pip install 'ems_lightning[usd]')"
 
 
@@ -61,6 +64,7 @@ def write_usd(path: str | Path, fibers, counts=None, width=DEFAULT_THICKNESS) ->
 
     stage = Usd.Stage.CreateInMemory()
     UsdGeom.SetStageUpAxis(stage, UsdGeom.Tokens.y)
+    UsdGeom.SetStageMetersPerUnit(stage, METERS_PER_UNIT)
     root = UsdGeom.Xform.Define(stage, "/Eyebrow")
     stage.SetDefaultPrim(root.GetPrim())
     curves = UsdGeom.BasisCurves.Define(stage, "/Eyebrow/fibers")

@@ -25,10 +25,21 @@ def read_checkpoint(path: str | Path, mmap: bool = False) -> dict:
     try:
         ckpt = torch.load(path, map_location="cpu", weights_only=True, mmap=mmap)
     except Exception as err:  # pickle errors, truncated files, refused globals
-        raise DataError(f"{path}: cannot load checkpoint safely ({str(err).splitlines()[0]})") from None
+        raise DataError(f"{path}: cannot load checkpoint safely ({_load_failure(err)})") from None
     if not isinstance(ckpt, dict) or "state_dict" not in ckpt:
         raise DataError(f"{path}: not a Lightning checkpoint")
     return ckpt
+
+
+def _load_failure(err: Exception) -> str:
+    """The line of a ``torch.load`` error that says what failed. A refused global's message starts with
+    torch's advice to load with ``weights_only=False``, which would run the file's code: that advice is
+    dropped, and the refusal kept."""
+    lines = [line.strip() for line in str(err).splitlines() if line.strip()]
+    if lines and lines[0].startswith("Weights only load failed"):
+        detail = next((line for line in lines[1:] if "GLOBAL" in line or "Unsupported" in line), None)
+        return f"a weights-only read refused it: {detail or type(err).__name__}"
+    return lines[0] if lines else type(err).__name__
 
 
 def checkpoint_module_type(path: str | Path) -> str | None:
