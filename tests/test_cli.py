@@ -227,7 +227,7 @@ def test_synth_into_the_cache_is_reused(isolated_env, tmp_path):
 def test_bad_strategy_params_are_one_line_and_leave_no_run_folder(tiny_dataset, isolated_env, tmp_path):
     """A parameter the strategy cannot convert surfaces when it is built: one line, its run folder removed."""
     res = run_cli(["evaluate", "stage=roots", "pipeline/roots=random", f"data.root={tiny_dataset}",
-                   "pipeline.roots.params.lift_samples=abc"], env=isolated_env, cwd=tmp_path)
+                   "pipeline.roots.params.seed=abc"], env=isolated_env, cwd=tmp_path)
     assert res.returncode == 2, res.stderr
     assert res.stderr.strip().splitlines()[-1] == (
         "ems_lightning: error: pipeline/roots=random: bad params under pipeline.roots.params "
@@ -251,3 +251,13 @@ def test_reconstruct_refuses_bad_numbers_before_any_work(override, needle, isola
     assert res.returncode == 2, res.stderr
     assert res.stderr.strip().splitlines() == [f"ems_lightning: error: {needle}"]
     assert not (tmp_path / "result").exists()
+
+
+def test_an_error_raised_in_a_dataloader_worker_keeps_only_its_message():
+    from ems_lightning.__main__ import worker_message
+
+    wrapped = ("Caught DataError in DataLoader worker process 0.\nOriginal Traceback (most recent call last):\n"
+               '  File "worker.py", line 349, in _worker_loop\n    data = fetcher.fetch(index)\n'
+               "ems_lightning.errors.DataError: /data/models/m/views/0/orientation.png: cannot decode image\n")
+    assert worker_message(wrapped) == "/data/models/m/views/0/orientation.png: cannot decode image"
+    assert worker_message("out=x: plain message") == "out=x: plain message"

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import importlib
 import os
+import re
 import shutil
 import sys
 from pathlib import Path
@@ -52,8 +53,21 @@ def _usage() -> str:
 
 def fail(message: str, code: int = 2) -> None:
     """Print one line on stderr and exit."""
-    print(f"ems_lightning: error: {' '.join(str(message).split())}", file=sys.stderr)
+    print(f"ems_lightning: error: {' '.join(worker_message(str(message)).split())}", file=sys.stderr)
     raise SystemExit(code)
+
+
+def worker_message(message: str) -> str:
+    """The error's own message when it was raised in a DataLoader worker process.
+
+    PyTorch re-raises a worker's exception as ``"Caught DataError in DataLoader worker process 0.\nOriginal
+    Traceback (most recent call last): ... ems_lightning.errors.DataError: <message>"``; only ``<message>``
+    (which names the file) is kept. Other messages pass unchanged.
+    """
+    if "Original Traceback" not in message:
+        return message
+    last = [line.strip() for line in message.splitlines() if line.strip()][-1]
+    return re.sub(r"^[\w.]*(Error|Exception): ", "", last)
 
 
 def _resolve(ref: str):
