@@ -123,9 +123,9 @@ HEADER="$OUT/header.md"
 {
   echo "# Reproduction results: preset \`$PRESET\`"
   echo
-  echo "Made by \`tools/reproduce.sh $PRESET $OUT${EXTRA[*]:+ ${EXTRA[*]}}\` at commit" \
-       "\`$(git rev-parse HEAD 2>/dev/null || echo unknown)\`$(git diff --quiet HEAD 2>/dev/null || echo ' (with uncommitted changes)')" \
-       "on $(date -u +%Y-%m-%d). The script resumes: each stage below ran at the commit in its row."
+  # the commit this invocation started at (HEAD may move while it runs); each stage row has its own
+  echo "Made by \`tools/reproduce.sh $PRESET $OUT${EXTRA[*]:+ ${EXTRA[*]}}\` started at commit" \
+       "\`$COMMIT\` on $(date -u +%Y-%m-%d). The script resumes: each stage below ran at the commit in its row."
   echo "Machine: $(nproc --all) CPU cores ($(grep -m1 'model name' /proc/cpuinfo 2>/dev/null | cut -d: -f2 | xargs || uname -m))," \
        "torch $("$PYTHON" -c 'import torch; print(torch.__version__)')," \
        "GPU: $("$PYTHON" -c 'import torch; print(torch.cuda.get_device_name(0) if torch.cuda.is_available() else "none")')."
