@@ -32,8 +32,12 @@ def test_default_dataset_matches_the_paper_length_table(tmp_path):
 
 
 def test_wheel_carries_the_configs(tmp_path):
-    subprocess.run([sys.executable, "-m", "pip", "wheel", "--no-deps", "-q", "-w", str(tmp_path / "dist"), str(REPO)],
-                   check=True, capture_output=True)
+    import importlib.util
+
+    # with the build backend at hand, build without an isolated environment (which pip fills from the index)
+    offline = ["--no-build-isolation"] if importlib.util.find_spec("hatchling") else []
+    subprocess.run([sys.executable, "-m", "pip", "wheel", "--no-deps", *offline, "-q", "-w", str(tmp_path / "dist"),
+                    str(REPO)], check=True, capture_output=True)
     wheel = next((tmp_path / "dist").glob("ems_lightning-*.whl"))
     names = zipfile.ZipFile(wheel).namelist()
     assert "ems_lightning/conf/train.yaml" in names and "ems_lightning/conf/data/synth.yaml" in names

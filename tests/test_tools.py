@@ -77,3 +77,16 @@ def test_comma_floats_parses_a_list_option_without_taking_the_overrides():
 
     assert comma_floats("0,1, 1.5,") == [0.0, 1.0, 1.5]
     assert comma_floats("2") == [2.0]
+
+
+def test_export_weights_reads_the_command_and_commit_that_reproduce_sh_writes():
+    provenance = _tool("export_weights").reproduction_provenance
+    script = (TOOLS / "reproduce.sh").read_text()
+    assert 'started at commit" \\\n       "\\`$COMMIT\\`' in script  # the header line parsed below
+    header = ("# Reproduction results: preset `cpu`\n\nMade by `tools/reproduce.sh cpu outputs/reproduce/cpu` started "
+              "at commit `4c02d6e00b82` on 2026-12-13. The script resumes: each stage below ran at the commit "
+              "in its row.")
+    assert provenance(header) == ("tools/reproduce.sh cpu outputs/reproduce/cpu", "4c02d6e00b82")
+    assert provenance(header.replace("4c02d6e00b82", "4c02d6e00b82+dirty"))[1] == "4c02d6e00b82+dirty"
+    assert provenance("Made by `x` at commit `abc123`") == ("x", "abc123")  # headers before the change
+    assert provenance("# no provenance line") is None

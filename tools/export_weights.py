@@ -20,6 +20,14 @@ from pathlib import Path
 from ems_lightning.weights import WEIGHT_NAMES, slim_checkpoint, write_manifest
 
 LIMIT_BYTES = 30 * 1024 * 1024
+MADE_BY = re.compile(r"Made by `([^`]*)` (?:started )?at commit\s+`([0-9a-f]+(?:\+dirty)?)`")
+"""The provenance line of ``reproduce.sh``'s ``header.md``: its command and the commit the run started at."""
+
+
+def reproduction_provenance(header_text: str) -> tuple[str, str] | None:
+    """``(command, commit)`` from the text of a reproduction's ``header.md``, or None without that line."""
+    made_by = MADE_BY.search(header_text)
+    return (made_by.group(1), made_by.group(2)) if made_by else None
 
 
 def main() -> int:
@@ -30,9 +38,9 @@ def main() -> int:
     args = parser.parse_args()
     header = args.run / "header.md"
     text = header.read_text() if header.is_file() else ""
-    made_by = re.search(r"Made by `([^`]*)` at commit\s+`([0-9a-f]+)`", text)
-    command = args.command or (made_by.group(1) if made_by else "unknown")
-    commit = made_by.group(2) if made_by else subprocess.run(
+    made_by = reproduction_provenance(text)
+    command = args.command or (made_by[0] if made_by else "unknown")
+    commit = made_by[1] if made_by else subprocess.run(
         ["git", "rev-parse", "HEAD"], capture_output=True, text=True).stdout.strip()
     args.to.mkdir(parents=True, exist_ok=True)
     files = {}
