@@ -179,6 +179,18 @@ def test_folder_with_a_bad_image_writes_the_good_ones_and_exits_2(tmp_path, isol
     assert not [p for p in tmp_path.iterdir() if ".partial-" in p.name or ".old-" in p.name]
 
 
+def test_folder_whose_images_all_fail_writes_nothing(tmp_path, isolated_env):
+    folder = tmp_path / "photos"
+    folder.mkdir()
+    (folder / "a.jpg").write_text("not an image")
+    (folder / "b.png").write_bytes(b"")
+    res = run_cli(["reconstruct", f"input={folder}", f"out={tmp_path / 'out'}"], env=_env(isolated_env), cwd=tmp_path)
+    assert res.returncode == 2
+    assert res.stderr.strip().splitlines()[-1].startswith("ems_lightning: error: all 2 images failed (first: ")
+    left = [p.name for p in tmp_path.iterdir() if p.name not in ("photos", "cache")]  # cache: isolated_env's
+    assert left == []  # no out, no .partial-* folder
+
+
 def test_existing_output_and_unknown_format_stop_before_any_work(tmp_path, isolated_env):
     photo = _write(tmp_path / "p.png", skimage.data.astronaut())
     (tmp_path / "taken").mkdir()
