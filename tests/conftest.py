@@ -64,3 +64,24 @@ def batch(tiny_dataset):
     dm = EyebrowDataModule(root=str(tiny_dataset), batch_size=2, augment={"enabled": False})
     dm.setup("fit")
     return collate_views([dm.datasets["train"][0], dm.datasets["train"][4]])
+
+
+@pytest.fixture()
+def logged_images(monkeypatch):
+    """Record the images a LightningModule logs: ``images = logged_images(ModuleClass)`` gives every instance
+    of the class a stand-in TensorBoard logger whose ``add_images(tag, images, step)`` stores
+    ``images[tag] = images``."""
+    images: dict = {}
+
+    class _Experiment:
+        def add_images(self, tag, image, step):
+            images[tag] = image
+
+    class _Logger:
+        experiment = _Experiment()
+
+    def patch(module_class) -> dict:
+        monkeypatch.setattr(module_class, "logger", property(lambda self: _Logger()))
+        return images
+
+    return patch

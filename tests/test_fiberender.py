@@ -399,17 +399,8 @@ def test_the_threshold_grid_metric_and_the_calibrated_threshold_reach_the_ender(
 # --- logging, configs, CLI -----------------------------------------------------------------------
 
 
-def test_validation_logs_metrics_and_a_length_error_image(batch, monkeypatch, one_thread):
-    logged, images = {}, {}
-
-    class _Experiment:
-        def add_images(self, tag, img, step):
-            images[tag] = img
-
-    class _Logger:
-        experiment = _Experiment()
-
-    monkeypatch.setattr(FiberEnderModule, "logger", property(lambda self: _Logger()))
+def test_validation_logs_metrics_and_a_length_error_image(batch, monkeypatch, one_thread, logged_images):
+    logged, images = {}, logged_images(FiberEnderModule)
     module = FiberEnderModule(**TINY).eval()
     monkeypatch.setattr(module, "log", lambda name, value, **k: logged.__setitem__(name, value))
     with torch.no_grad():

@@ -183,17 +183,8 @@ def test_direction_image_colours_projected_points(batch):
     assert lit.any() and (lit & (batch["mask"][0, 0] > 0)).sum() > 0.5 * lit.sum()
 
 
-def test_validation_logs_a_pred_gt_image(batch, monkeypatch, one_thread):
-    logged = {}
-
-    class _Experiment:
-        def add_images(self, tag, images, step):
-            logged[tag] = images
-
-    class _Logger:
-        experiment = _Experiment()
-
-    monkeypatch.setattr(OriPredictorModule, "logger", property(lambda self: _Logger()))
+def test_validation_logs_a_pred_gt_image(batch, monkeypatch, one_thread, logged_images):
+    logged = logged_images(OriPredictorModule)
     module = OriPredictorModule(**TINY).eval()
     monkeypatch.setattr(module, "log", lambda *a, **k: None)
     with torch.no_grad():

@@ -268,17 +268,8 @@ def test_roots_panel_draws_extracted_roots_red_over_ground_truth_green():
     assert (empty[0] == 1).sum() == 0 and (empty[1] == 1).sum() == 2
 
 
-def test_validation_logs_orientation_density_and_roots_grid(batch, monkeypatch, one_thread):
-    logged = {}
-
-    class _Experiment:
-        def add_images(self, tag, images, step):
-            logged[tag] = images
-
-    class _Logger:
-        experiment = _Experiment()
-
-    monkeypatch.setattr(RootFinderModule, "logger", property(lambda self: _Logger()))
+def test_validation_logs_orientation_density_and_roots_grid(batch, monkeypatch, one_thread, logged_images):
+    logged = logged_images(RootFinderModule)
     module = RootFinderModule(base_channels=4, depth=2).eval()
     monkeypatch.setattr(module, "log", lambda *a, **k: None)
     with torch.no_grad():
