@@ -166,3 +166,18 @@ def pixels_to_grid(uv, width: int, height: int):
     """Pixel coordinates (..., 2) → ``grid_sample`` coordinates in [-1, 1] for ``align_corners=True``."""
     scale = uv.new_tensor([2.0 / max(width - 1, 1), 2.0 / max(height - 1, 1)])
     return uv * scale - 1.0
+
+
+def nearest_pixels(uv: torch.Tensor, width: int, height: int) -> tuple[torch.Tensor, torch.Tensor]:
+    """The pixel each 2D point falls on, for drawing points into a flattened ``(C, H·W)`` image.
+
+    Args:
+        uv: ``(M, 2)`` pixel coordinates (u right, v down, pixel centres on integers).
+
+    Returns:
+        ``(index, inside)``: ``inside (M,)`` bool marks the points whose nearest pixel lies in the image,
+        ``index (K,)`` the flat index ``v·W + u`` of those pixels (``K = inside.sum()``).
+    """
+    px = uv.round().long()
+    inside = (px[:, 0] >= 0) & (px[:, 0] < width) & (px[:, 1] >= 0) & (px[:, 1] < height)
+    return px[inside, 1] * width + px[inside, 0], inside

@@ -12,7 +12,7 @@ from dataclasses import dataclass
 import torch
 import torch.nn.functional as F
 
-from ..geometry.camera import project
+from ..geometry.camera import nearest_pixels, project
 from ..geometry.fibers import STEP_LENGTH, fiber_lengths, length_levels, resample_arclength
 
 
@@ -155,7 +155,7 @@ def length_error_image(
     colour = _error_colour(err)[:, None, None].expand(-1, L - 1, samples, 3)
     pts, col = dense[keep], colour[keep]
     uv, depth = project(pts, P.to(pts.dtype))
-    px = uv.round().long()
-    inside = (px[:, 0] >= 0) & (px[:, 0] < width) & (px[:, 1] >= 0) & (px[:, 1] < height) & (depth > 0)
-    img[:, px[inside, 1] * width + px[inside, 0]] = col[inside].T.to(img.dtype)
+    front = depth > 0
+    idx, inside = nearest_pixels(uv[front], width, height)
+    img[:, idx] = col[front][inside].T.to(img.dtype)
     return img.view(3, height, width)

@@ -48,7 +48,7 @@ import torch.nn.functional as F
 from torchmetrics import MeanMetric
 
 from ..errors import ConfigError
-from ..geometry.camera import project
+from ..geometry.camera import nearest_pixels, project
 from ..geometry.encoding import positional_encoding, positional_encoding_dim
 from ..nets.hourglass import StackedHourglass
 from ..nets.mlp import PointMLP
@@ -149,10 +149,8 @@ def direction_image(
     uv, _ = project(points, P)
     uv2, _ = project(points + eps * directions, P)
     d2 = uv2 - uv
-    px = uv.round().long()
-    inside = (px[:, 0] >= 0) & (px[:, 0] < width) & (px[:, 1] >= 0) & (px[:, 1] < height)
+    idx, inside = nearest_pixels(uv, width, height)
     img = points.new_zeros(3, height * width)
-    idx = px[inside, 1] * width + px[inside, 0]
     img[:, idx] = _hue(torch.atan2(d2[inside, 1], d2[inside, 0])).T.to(img.dtype)
     return img.view(3, height, width)
 

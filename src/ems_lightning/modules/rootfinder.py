@@ -23,6 +23,7 @@ import lightning.pytorch as pl
 import torch
 import torch.nn.functional as F
 
+from ..geometry.camera import nearest_pixels
 from ..nets.unet import UNet
 from ..registry import MODULES
 from .checkpoints import MODULE_TYPE_KEY
@@ -128,12 +129,10 @@ def roots_panel(mask: torch.Tensor, density: torch.Tensor, gt_uv: torch.Tensor) 
     from ..strategies.root_extraction import extract_roots_2d
 
     h, w = density.shape
-    image = (mask.detach().float().cpu() > 0.5).float().mul(0.25).expand(3, h, w).clone()
+    image = (mask.detach().float().cpu() > 0.5).float().mul(0.25).expand(3, h, w).reshape(3, h * w).clone()
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", RuntimeWarning)  # an empty map simply draws no red roots
         uv, _ = extract_roots_2d(density.detach().double().cpu().numpy(), count="integral")
     for channel, points in ((1, gt_uv.detach().cpu()), (0, torch.as_tensor(uv))):
-        pix = points.double().round().long()
-        pix = pix[(pix[:, 0] >= 0) & (pix[:, 0] < w) & (pix[:, 1] >= 0) & (pix[:, 1] < h)]
-        image[channel, pix[:, 1], pix[:, 0]] = 1.0
-    return image
+        image[channel, nearest_pixels(points.double(), w, h)[0]] = 1.0
+    return image.view(3, h, w)
