@@ -79,6 +79,23 @@ def check_stage_checkpoint(strategy, label: str, params) -> None:
         )
 
 
+def check_checkpoint_param(key: str, path, accepted: tuple[str, ...]) -> None:
+    """Check the checkpoint named by config ``key`` (e.g. ``ckpt_path``, ``module.params.init_from``): it
+    must be readable weights-only and of a module type in ``accepted``. The counterpart of
+    :func:`check_stage_checkpoint` for the task-level keys, run before any folder is made or work done.
+
+    Raises:
+        ConfigError: ``"<key>: <read_checkpoint's message>"`` (e.g. ``"<path>: checkpoint not found"``) or
+            ``"<key>: <path> is a checkpoint of module type <kind>, not <accepted>"``.
+    """
+    try:
+        kind = checkpoint_module_type(path)
+    except DataError as err:
+        raise ConfigError(f"{key}: {err}") from None
+    if kind not in accepted:
+        raise ConfigError(f"{key}: {path} is a checkpoint of module type {kind}, not {' or '.join(accepted)}")
+
+
 def load_module_checkpoint(path: str | Path, expected: str | tuple[str, ...]):
     """Rebuild a registered module from a Lightning checkpoint written by this project.
 

@@ -34,30 +34,14 @@ def validate_train(cfg) -> None:
         value = cfg.trainer.get(key)
         if value is not None and (not isinstance(value, int) or value < -1 or value == 0):
             raise ConfigError(f"trainer.{key} must be a positive integer or -1, got {value!r}")
+    from ..modules.checkpoints import check_checkpoint_param
+
     if cfg.get("ckpt_path") is not None:  # resuming: a checkpoint of the module being trained
         check_checkpoint_param("ckpt_path", cfg.ckpt_path, (cfg.module.name,))
     params = cfg.module.get("params") or {}
     for key, accepted in getattr(MODULES.get(cfg.module.name), "CHECKPOINT_PARAMS", {}).items():
         if params.get(key):  # e.g. the FiberEnder's pseudo-label OriPredictor, read only once fit starts
             check_checkpoint_param(f"module.params.{key}", params[key], accepted)
-
-
-def check_checkpoint_param(key: str, value, accepted: tuple[str, ...]) -> None:
-    """Check that the checkpoint ``value`` of config ``key`` exists and is of a module type in ``accepted``
-    (a weights-only read of its type key), before any folder is made or any work is done.
-
-    Raises:
-        ConfigError: ``"<key>: <path>: checkpoint not found"`` or ``"<key>: <path> is a checkpoint of module
-            type <kind>, not <accepted>"``.
-    """
-    from ..modules.checkpoints import checkpoint_module_type
-
-    path = Path(str(value))
-    if not path.is_file():
-        raise ConfigError(f"{key}: {path}: checkpoint not found")
-    kind = checkpoint_module_type(path)
-    if kind not in accepted:
-        raise ConfigError(f"{key}: {path} is a checkpoint of module type {kind}, not {' or '.join(accepted)}")
 
 
 def build_module(cfg):
