@@ -106,6 +106,12 @@ class _DensityModel:
         dens = self.module.predict_density(orientation[None].to(next(self.module.parameters())))
         return dens[0, 0].cpu().numpy()
 
+    def gated_density(self, orientation: torch.Tensor, dilate_px: int) -> np.ndarray:
+        """:meth:`density`, zero outside the fiber mask (channel 0 of ``orientation``) dilated by
+        ``dilate_px`` (:func:`mask_gate`)."""
+        mask = orientation[0].cpu().numpy() > 0.5
+        return mask_gate(self.density(orientation), mask, dilate_px)
+
 
 def _warn_empty_mask(view: RootView) -> bool:
     """Warn and return True when the view's fiber mask is empty (no eyebrow: zero roots)."""
@@ -165,8 +171,7 @@ class DensityRoots(_Lifting):
     def gated_density(self, orientation: torch.Tensor) -> np.ndarray:
         """The RootFinder's density (H, W) for ``orientation`` (3, H, W), zero outside the fiber mask
         (channel 0) dilated by ``mask_dilate_px``."""
-        mask = orientation[0].cpu().numpy() > 0.5
-        return mask_gate(self.model.density(orientation), mask, self.mask_dilate_px)
+        return self.model.gated_density(orientation, self.mask_dilate_px)
 
     def roots_2d(self, density: np.ndarray) -> tuple[np.ndarray, dict]:
         """2D roots (n, 2) in pixels of a density map (H, W) by this strategy's count rule (DBSCAN or the
@@ -217,8 +222,7 @@ class RandomRoots(_Lifting):
                 raise ConfigError("pipeline.roots.params.count_source=gt needs the ground-truth count of the view")
             return int(view.gt_count)
         if self.count_source == "density":  # the same gated integral as density_count's
-            mask = view.orientation[0].cpu().numpy() > 0.5
-            return count_from_integral(mask_gate(self.model.density(view.orientation), mask, self.mask_dilate_px))
+            return count_from_integral(self.model.gated_density(view.orientation, self.mask_dilate_px))
         return self.fixed_count
 
     def __call__(self, view: RootView) -> RootResult:
