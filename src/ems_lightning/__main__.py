@@ -138,13 +138,12 @@ def compose_config(spec: TaskSpec, overrides: list[str]):
     for key, values in config_sweep.items():
         if key not in swept:
             swept[key] = _split_sweeps([f"{key}={values}"])[1].get(key, [f"{key}={values}"])
-    if not swept:
-        return _compose_one(spec, fixed)[0]
     firsts = {key: values[0] for key, values in swept.items()}
-    for key, values in swept.items():
+    task_cfg = _compose_one(spec, [*fixed, *firsts.values()])[0]  # the first run (the only one without sweeps)
+    for key, values in swept.items():  # then each other value of each key, the rest at their first
         others = [first for k, first in firsts.items() if k != key]
-        for value in values:
-            task_cfg = _compose_one(spec, [*fixed, *others, value])[0]
+        for value in values[1:]:
+            _compose_one(spec, [*fixed, *others, value])
     return task_cfg
 
 
