@@ -42,6 +42,7 @@ def validate_train(cfg) -> None:
     for key, accepted in getattr(MODULES.get(cfg.module.name), "CHECKPOINT_PARAMS", {}).items():
         if params.get(key):  # e.g. the FiberEnder's pseudo-label OriPredictor, read only once fit starts
             check_checkpoint_param(f"module.params.{key}", params[key], accepted)
+    build_module(cfg)  # the module's own parameter checks (cheap: no checkpoint is read), before any folder
 
 
 def build_module(cfg):
