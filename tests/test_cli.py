@@ -81,6 +81,9 @@ def test_synth_into_a_file_is_a_one_line_error_before_any_work(isolated_env, tmp
         (["module=fiberender", "module.params.fiber_chunk=abc"], "module.params.fiber_chunk must be an integer >= 1"),
         (["module=oripredictor", "module.params.point_jitter=abc"], "module.params.point_jitter must be a finite"),
         (["module=rootfinder", "+module.params.no_such=1"], "module.params: "),
+        (["experiment=paper_fiberender", "trainer=cpu"],
+         "module.params.labels=pseudo needs module.params.pseudo_oripredictor (a checkpoint)"),
+        (["module=fiberender", "module.params.mlp_channels=[10,1]"], "module.params.mlp_channels must start with"),
         (["module=rootfinder", "trainer.devices=0"], "trainer: `Trainer(devices=0)` value is not a valid input"),
         (["module=rootfinder", "ckpt_path=/no/such.ckpt"], "ckpt_path: /no/such.ckpt: checkpoint not found"),
     ],
@@ -94,6 +97,8 @@ def test_bad_module_trainer_and_resume_settings_are_one_line_exit_2(args, needle
     assert "Traceback" not in res.stderr
     runs = tmp_path / "outputs" / "train" / "runs"
     assert not runs.exists() or not any(runs.iterdir())  # no run folder left behind
+    if needle.startswith("module.params"):  # the module's own checks run before Hydra makes any folder
+        assert not (tmp_path / "outputs").exists()
 
 
 def test_resume_continues_from_the_checkpoint_epoch(isolated_env, tmp_path, tiny_dataset):
@@ -211,6 +216,32 @@ def test_configs_compose_for_every_option():
         assert cfg.trainer.fast_dev_run is True
         paper = compose("train", overrides=["data=synth_paper", "module=custom", "module.name=x"])
         assert (paper.data.num_identities, paper.data.image_width, paper.data.image_height) == (400, 1500, 600)
+
+
+def test_paper_training_recipes_carry_the_papers_schedules():
+    """``experiment=paper_*`` sets what the supplementary gives: module preset, 1500x600 data, GPU, epochs,
+    no 2D augmentation, FiberEnder pseudo-labels and encoder from the OriPredictor; validation never runs
+    on the test split. Command-line choices still win over the recipe's."""
+    from hydra import compose, initialize_config_dir
+
+    from ems_lightning.config_paths import config_dir
+
+    with initialize_config_dir(str(config_dir()), version_base="1.3"):
+        rf = compose("train", overrides=["experiment=paper_rootfinder"])
+        ori = compose("train", overrides=["experiment=paper_oripredictor"])
+        fe = compose("train", overrides=["experiment=paper_fiberender", "module.params.pseudo_oripredictor=/o.ckpt"])
+        nope = compose("train", overrides=["experiment=paper_fiberender", "module=fiberender_nope_paper"])
+        cpu = compose("train", overrides=["experiment=paper_rootfinder", "trainer=cpu", "trainer.max_epochs=3"])
+    for cfg, name, epochs in ((rf, "rootfinder", 300), (ori, "oripredictor", 100), (fe, "fiberender", 100)):
+        assert cfg.module.name == name and cfg.trainer.max_epochs == epochs and cfg.trainer.accelerator == "gpu"
+        assert (cfg.data.image_width, cfg.data.image_height, cfg.data.num_identities) == (1500, 600, 400)
+        assert cfg.data.augment.enabled is False and cfg.data.splits.val != "test"
+    assert (rf.module.params.base_channels, rf.module.params.lr, rf.module.params.lr_decay) == (64, 1e-5, 0.01)
+    assert rf.data.batch_size == ori.data.batch_size == 4 and fe.data.batch_size == 1
+    assert list(ori.module.params.lr_milestones) == [60] and list(fe.module.params.lr_milestones) == [50]
+    assert fe.module.params.labels == "pseudo" and fe.module.params.init_from == "/o.ckpt"
+    assert nope.module.name == "fiberender_nope" and nope.module.params.labels == "pseudo"
+    assert (cpu.trainer.accelerator, cpu.trainer.max_epochs, cpu.module.params.max_epochs) == ("cpu", 3, 3)
 
 
 def test_synth_into_the_cache_is_reused(isolated_env, tmp_path):

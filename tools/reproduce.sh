@@ -15,6 +15,10 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
+if [[ "${1:-}" == -h || "${1:-}" == --help ]]; then  # the header above is the usage
+  sed -n '2,/^set -euo/p' "$0" | sed '$d' | sed 's/^# \{0,1\}//'
+  exit 0
+fi
 PRESET=${1:-cpu}
 OUT=${2:-outputs/reproduce/$PRESET}
 shift $(( $# > 2 ? 2 : $# ))
@@ -38,8 +42,9 @@ case "$PRESET" in
   paper)
     COMMON=(data=synth_paper trainer=gpu)
     EVAL=(device=cuda)  # the paper-size networks also evaluate on the GPU
-    RF=(module=rootfinder_paper trainer.max_epochs=300)
-    ORI=(module=oripredictor_paper trainer.max_epochs=100)
+    RF=(experiment=paper_rootfinder)      # conf/experiment/paper_*.yaml: the paper's training recipes
+    ORI=(experiment=paper_oripredictor)
+    FE_EXPERIMENT=(experiment=paper_fiberender)
     FE_EPOCHS=100
     FE_SUFFIX="_paper"
     RESULTS=docs/results_paper.md
@@ -102,7 +107,7 @@ stage dataset "${EMS[@]}" synth "${COMMON[0]}" ${DATA_EXTRA[@]+"${DATA_EXTRA[@]}
 train rootfinder "${RF[@]}"
 train oripredictor "${ORI[@]}"
 ORI_CKPT="$OUT/train/oripredictor/checkpoints/best.ckpt"
-FE_RECIPE=(trainer.max_epochs=$FE_EPOCHS ${FE_LIMITS[@]+"${FE_LIMITS[@]}"} module.params.labels=pseudo
+FE_RECIPE=(${FE_EXPERIMENT[@]+"${FE_EXPERIMENT[@]}"} trainer.max_epochs=$FE_EPOCHS ${FE_LIMITS[@]+"${FE_LIMITS[@]}"} module.params.labels=pseudo
            module.params.pseudo_oripredictor="$ORI_CKPT" module.params.init_from="$ORI_CKPT")
 train fiberender module=fiberender$FE_SUFFIX "${FE_RECIPE[@]}"
 train fiberender_nope module=fiberender_nope$FE_SUFFIX "${FE_RECIPE[@]}"

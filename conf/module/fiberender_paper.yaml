@@ -1,9 +1,10 @@
 # The paper's FiberEnder (supplementary "Implementation Details"): one Hourglass stack (encoder initialised from
 # a trained OriPredictor), RNN hidden code 256, MLP 277-1024-512-256-128-1, Adam lr 1e-4 decayed by 0.1 at
-# epoch 50 of 100, all fibers of an eyebrow in one batch, 1500x600 input, pseudo-labels from OriPredictor fibers:
-#   python -m ems_lightning train module=fiberender_paper data=synth_paper trainer=gpu trainer.max_epochs=100 \
-#     module.params.labels=pseudo module.params.pseudo_oripredictor=PATH module.params.init_from=PATH
-# (data.batch_size=1 gives exactly one eyebrow per batch.) Not stated in the paper: the GRU layer count (2) and
+# epoch 50 of 100, all fibers of an eyebrow in one batch, 1500x600 input, pseudo-labels from OriPredictor fibers.
+# This preset sets the network and optimiser; the whole recipe (data, one eyebrow per batch, GPU, epochs,
+# pseudo-labels, encoder initialisation) is
+#   python -m ems_lightning train experiment=paper_fiberender module.params.pseudo_oripredictor=PATH
+# Not stated in the paper: the GRU layer count (2) and
 # the hourglass depth (4, as oripredictor_paper, so that init_from matches that checkpoint's first stack).
 defaults:
   - fiberender

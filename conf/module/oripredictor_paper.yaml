@@ -1,6 +1,7 @@
 # The paper's OriPredictor (supplementary "Implementation Details"): Hourglass with four stacks,
 # MLP 277-1024-512-256-128-3, Adam lr 1e-4 decayed by 0.1 at epoch 60, batch 4, 100 epochs, 1500x600 input.
-#   python -m ems_lightning train module=oripredictor_paper data=synth_paper trainer=gpu trainer.max_epochs=100
+# This preset sets the network and optimiser; the whole recipe (data, GPU, epochs) is
+#   python -m ems_lightning train experiment=paper_oripredictor
 # The hourglass depth is not stated in the paper: 4 (Newell et al.) here.
 defaults:
   - oripredictor

@@ -1,5 +1,6 @@
 # The paper's RootFinder schedule: Adam lr 1e-5 decayed by 0.01, batch 4, 300 epochs, 1500x600 input.
-#   python -m ems_lightning train module=rootfinder_paper data=synth_paper trainer=gpu trainer.max_epochs=300
+# This preset sets the network and optimiser; the whole recipe (data, GPU, epochs) is
+#   python -m ems_lightning train experiment=paper_rootfinder
 defaults:
   - rootfinder
   - _self_
