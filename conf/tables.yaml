@@ -56,9 +56,12 @@ tables:
     better: {iou: higher, fdo: lower}
     rows:
       baseline: {label: Baseline (random roots + mean length), paper: {iou: 0.5665, fdo: 0.2425}}
-      rootfinder: {label: Baseline + RootFinder, paper: {iou: 0.8440, fdo: 0.2655}}
+      rootfinder: {label: "Baseline + RootFinder (integral count)", paper: {iou: 0.8440, fdo: 0.2655}}
       fiberender: {label: Baseline + FiberEnder, paper: {iou: 0.5918, fdo: 0.2338}}
-      full: {label: Full, paper: {iou: 0.8756, fdo: 0.2480}}
+      full: {label: "Full (RootFinder integral count)", paper: {iou: 0.8756, fdo: 0.2480}}
+      rootfinder_dbscan: {label: "Baseline + RootFinder (paper's DBSCAN count)", paper: {iou: 0.8440, fdo: 0.2655}}
+      full_dbscan: {label: "Full (paper's DBSCAN count)", paper: {iou: 0.8756, fdo: 0.2480}}
     orderings:
       - {rows: [full, rootfinder, fiberender, baseline], metrics: [iou]}
       - {rows: [fiberender, baseline, full, rootfinder], metrics: [fdo], note: "the paper's FDO order"}
+      - {rows: [full_dbscan, rootfinder_dbscan, fiberender, baseline], metrics: [iou], note: "the paper's DBSCAN count"}

@@ -11,4 +11,4 @@ hydra:
     subdir: ${table_row}
   sweeper:
     params:
-      row: ablation_baseline,ablation_rootfinder,ablation_fiberender,ablation_full
+      row: ablation_baseline,ablation_rootfinder,ablation_fiberender,ablation_full,ablation_rootfinder_dbscan,ablation_full_dbscan
