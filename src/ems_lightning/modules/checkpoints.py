@@ -96,6 +96,38 @@ def check_checkpoint_param(key: str, path, accepted: tuple[str, ...]) -> None:
         raise ConfigError(f"{key}: {path} is a checkpoint of module type {kind}, not {' or '.join(accepted)}")
 
 
+RESUME_KEYS = ("pytorch-lightning_version", "optimizer_states", "loops")
+"""Keys of a Lightning checkpoint that training can resume from (bundled weights have none of them)."""
+
+
+def check_resume_checkpoint(path, module, module_type: str) -> None:
+    """Check that ``ckpt_path`` can resume training of ``module``: a Lightning training checkpoint (with
+    its optimiser and loop state, not exported weights) of ``module_type`` whose weights fit ``module``'s
+    architecture (``module`` is built from the run's ``module.params``). Read weights-only, before any folder is made.
+
+    Raises:
+        ConfigError: ``"ckpt_path: <path>: ..."`` naming what does not fit.
+    """
+    key = "ckpt_path"
+    try:
+        ckpt = read_checkpoint(path, mmap=True)
+    except DataError as err:
+        raise ConfigError(f"{key}: {err}") from None
+    kind = ckpt.get(MODULE_TYPE_KEY)
+    if kind != module_type:
+        raise ConfigError(f"{key}: {path} is a checkpoint of module type {kind}, not {module_type}")
+    missing = [k for k in RESUME_KEYS if k not in ckpt]
+    if missing:
+        raise ConfigError(f"{key}: {path} holds weights only (no {', '.join(missing)}), so training cannot resume "
+                          "from it")
+    try:
+        module.load_state_dict(ckpt["state_dict"])
+    except (KeyError, RuntimeError) as err:
+        lines = [line.strip() for line in str(err).strip().splitlines() if line.strip()]
+        detail = lines[1] if len(lines) > 1 else lines[0]  # torch's first line only says "Error(s) in loading"
+        raise ConfigError(f"{key}: {path}: its weights do not fit module.params ({detail})") from None
+
+
 def load_module_checkpoint(path: str | Path, expected: str | tuple[str, ...]):
     """Rebuild a registered module from a Lightning checkpoint written by this project.
 

@@ -34,15 +34,15 @@ def validate_train(cfg) -> None:
         value = cfg.trainer.get(key)
         if value is not None and (not isinstance(value, int) or value < -1 or value == 0):
             raise ConfigError(f"trainer.{key} must be a positive integer or -1, got {value!r}")
-    from ..modules.checkpoints import check_checkpoint_param
+    from ..modules.checkpoints import check_checkpoint_param, check_resume_checkpoint
 
-    if cfg.get("ckpt_path") is not None:  # resuming: a checkpoint of the module being trained
-        check_checkpoint_param("ckpt_path", cfg.ckpt_path, (cfg.module.name,))
     params = cfg.module.get("params") or {}
     for key, accepted in getattr(MODULES.get(cfg.module.name), "CHECKPOINT_PARAMS", {}).items():
         if params.get(key):  # e.g. the FiberEnder's pseudo-label OriPredictor, read only once fit starts
             check_checkpoint_param(f"module.params.{key}", params[key], accepted)
-    build_module(cfg)  # the module's own parameter checks (cheap: no checkpoint is read), before any folder
+    module = build_module(cfg)  # the module's own parameter checks (cheap: no checkpoint is read)
+    if cfg.get("ckpt_path") is not None:  # resuming: a training checkpoint of this module, weights that fit
+        check_resume_checkpoint(cfg.ckpt_path, module, cfg.module.name)
 
 
 def build_module(cfg):
@@ -79,7 +79,7 @@ def run_train(cfg) -> dict:
     from ..data.datamodule import EyebrowDataModule
 
     load_config_plugins(cfg.get("plugins"))
-    pl.seed_everything(cfg.seed, workers=True)
+    pl.seed_everything(cfg.seed, workers=True, verbose=False)  # the seed is in .hydra/config.yaml
     datamodule = EyebrowDataModule.from_config(cfg.data)
     module = build_module(cfg)
     loggers = [instantiate(c) for c in (cfg.get("logger") or {}).values() if c]
