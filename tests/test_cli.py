@@ -49,6 +49,15 @@ def test_help_lists_every_task(isolated_env):
         (["synth", "data.generation_workers=abc"], "data.generation_workers must be an integer >= 1, got 'abc'"),
         (["tables", "dir=runs", "digits=abc"], "digits must be an integer >= 1, got 'abc'"),
         (["plugins", "plugins=[no_such_pkg_xyz]"], "plugins: cannot import 'no_such_pkg_xyz'"),
+        (["evaluate", "+max_view=2"], "+max_view: no such config key (+ adds a key that nothing reads"),
+        (["synth", "+data.foo=1"], "+data.foo: no such config key"),
+        (["evaluate", "max_view=2"], "max_view: no such config key for this task"),
+        (["synth", "out=x", "overwrite=no"], "overwrite must be true or false, got 'no'"),
+        (["synth", "out=x", "preview=off"], "preview must be true or false, got 'off'"),
+        (["evaluate", "resume=maybe"], "resume must be true or false, got 'maybe'"),
+        (["train", "module=custom", "module.name=x", "test_after_fit=maybe"], "test_after_fit must be true or false"),
+        (["evaluate", "pipeline/roots=random", "hydra.run.dir=/dev/null/run"],
+         "hydra.run.dir (paths.log_dir): cannot make /dev/null/run: /dev/null is a file"),
     ],
 )
 def test_user_errors_are_one_line_exit_2(args, needle, isolated_env, tmp_path):
@@ -119,6 +128,18 @@ def test_resume_continues_from_the_checkpoint_epoch(isolated_env, tmp_path, tiny
     (run2,) = [r for r in (tmp_path / "outputs/train/runs").iterdir() if r != run1]
     assert torch.load(run2 / "checkpoints" / "last.ckpt", weights_only=True)["epoch"] == 1
     assert "test/loss" in json.loads((run2 / "metrics.json").read_text())
+    # the same checkpoint with another architecture, and exported weights, are refused before any folder
+    wider = run_cli([*common, "module.params.base_channels=8", f"ckpt_path={last}"], env=isolated_env, cwd=tmp_path)
+    assert wider.returncode == 2 and wider.stderr.strip().splitlines()[-1].startswith(
+        f"ems_lightning: error: ckpt_path: {last}: its weights do not fit module.params (size mismatch for net.")
+    weights = tmp_path / "weights.ckpt"
+    state = torch.load(last, weights_only=True)
+    torch.save({k: state[k] for k in ("state_dict", "hyper_parameters", "ems_module_type", "epoch")}, weights)
+    exported = run_cli([*common, f"ckpt_path={weights}"], env=isolated_env, cwd=tmp_path)
+    assert exported.returncode == 2 and exported.stderr.strip().splitlines() == [
+        f"ems_lightning: error: ckpt_path: {weights} holds weights only (no pytorch-lightning_version, "
+        "optimizer_states, loops), so training cannot resume from it"]
+    assert len(list((tmp_path / "outputs/train/runs").iterdir())) == 2
 
 
 @pytest.mark.parametrize(

@@ -16,6 +16,7 @@ import os
 import re
 import shutil
 import sys
+import tempfile
 from pathlib import Path
 
 from .errors import EMSUserError
@@ -101,12 +102,93 @@ def _split_sweeps(overrides: list[str]) -> tuple[list[str], dict[str, list[str]]
         fail(_one_line_hydra_error(err))
     fixed, swept = [], {}
     for raw, ov in zip(overrides, parsed, strict=True):
+        if ov.is_add() and _closed_parent(ov.key_or_group):
+            fail(_unknown_added_key(ov.key_or_group))
         if ov.is_sweep_override():
             key = ov.get_key_element()
             swept[key] = [f"{key}={v}" for v in ov.sweep_string_iterator()]
         else:
             fixed.append(raw)
     return fixed, swept
+
+
+# Config nodes whose keys are fixed: ``+key=...`` can only add a key that no code reads (e.g. a typo
+# of ``max_views``). Nodes whose additions are checked by their consumer (``+trainer.*`` by Lightning,
+# ``+module.params.*`` and ``+pipeline.*.params.*`` by the classes they build) or that legitimately take
+# new entries (``+callbacks.*``, ``+logger.*``, ``+hydra.*``, ``+paths.*``) are left open.
+_CLOSED_NODES = ("", "data")
+
+# Top-level switches of the tasks: a string such as ``overwrite=no`` would otherwise count as true.
+_BOOLEAN_KEYS = ("overwrite", "preview", "resume", "test_after_fit", "deterministic")
+
+
+def _closed_parent(key: str) -> bool:
+    return key.rpartition(".")[0] in _CLOSED_NODES and key.partition("/")[0] == key
+
+
+def _unknown_added_key(key: str) -> str:
+    return f"+{key}: no such config key (+ adds a key that nothing reads; set an existing key without +)"
+
+
+def check_top_level_switches(cfg) -> None:
+    """Each of ``_BOOLEAN_KEYS`` present at the top of the task config is true or false
+    (``deterministic`` may also be Lightning's ``warn``).
+
+    Raises:
+        ConfigError: ``"overwrite must be true or false, got 'no'"``.
+    """
+    from .errors import ConfigError
+
+    for key in _BOOLEAN_KEYS:
+        if key not in cfg:
+            continue
+        value = cfg[key]
+        if isinstance(value, bool) or (key == "deterministic" and value == "warn"):
+            continue
+        also = " (or warn)" if key == "deterministic" else ""
+        raise ConfigError(f"{key} must be true or false{also}, got {value!r}")
+
+
+def os_error_message(err: OSError) -> str:
+    """``"<path>: <reason>"`` for a file-system error (permission, missing folder, name too long, ...)."""
+    reason = err.strerror or type(err).__name__
+    if err.filename is None:
+        return f"{reason}: {err}" if str(err) and str(err) != reason else reason
+    target = f"{err.filename} -> {err.filename2}" if err.filename2 else str(err.filename)
+    return f"{target}: {reason}"
+
+
+def check_run_folder(cfg) -> None:
+    """The folder Hydra will make for this run (``hydra.run.dir``, or ``hydra.sweep.dir`` of a multirun)
+    must be creatable: its nearest existing ancestor must be a folder in which a folder can be made (tried
+    with a probe folder, removed at once). Hydra would otherwise fail with a traceback when it makes it.
+
+    Raises:
+        ConfigError: naming the key (``paths.log_dir`` sets both by default) and the folder.
+    """
+    from omegaconf import OmegaConf
+
+    from .errors import ConfigError
+
+    multirun = OmegaConf.select(cfg, "hydra.mode", default=None)
+    key = "hydra.sweep.dir" if str(multirun).endswith("MULTIRUN") else "hydra.run.dir"
+    folder = OmegaConf.select(cfg, key, default=None)
+    if folder is None:
+        return
+    path = Path(str(folder)).absolute()
+    where = f"{key} (paths.log_dir)"
+    too_long = [part for part in path.parts if len(os.fsencode(part)) > 255]
+    if too_long:
+        raise ConfigError(f"{where}: the folder name {too_long[0][:40]}... is longer than 255 bytes")
+    existing = next((p for p in (path, *path.parents) if p.exists()), None)
+    if existing is None:
+        return
+    if not existing.is_dir():
+        raise ConfigError(f"{where}: cannot make {path}: {existing} is a file")
+    try:  # a probe folder, removed at once: os.access says yes to root even where mkdir fails (/proc)
+        os.rmdir(tempfile.mkdtemp(prefix=".ems_lightning-probe-", dir=existing))
+    except OSError as err:
+        raise ConfigError(f"{where}: cannot make {path}: {existing}: {err.strerror or err}") from None
 
 
 def _one_line_hydra_error(err: Exception) -> str:
@@ -117,6 +199,9 @@ def _one_line_hydra_error(err: Exception) -> str:
         group = missing.rsplit("/", 1)[0] if "/" in missing else missing
         return f"config option '{missing}' does not exist; available options in '{group}': {err.options}"
     text = str(err).split("\nConfig search path")[0]
+    unknown = re.match(r"Could not override '([^']+)'\.\s+To append to your config use \+", text)
+    if unknown:  # Hydra's advice to add the key with + would make it a key that nothing reads
+        return f"{unknown.group(1)}: no such config key for this task"
     return " ".join(text.replace("\t", " ").split())
 
 
@@ -173,6 +258,11 @@ def _compose_one(spec: TaskSpec, overrides: list[str], validate: bool = True):
                 raise ValueError(f"missing value for {', '.join(missing)} (give {missing[0]}=...)")
             params = OmegaConf.select(cfg, "hydra.sweeper.params", default=None)
             sweep_params = {str(k): str(v) for k, v in (params or {}).items()}
+            if validate:
+                check_top_level_switches(task_cfg)
+                check_run_folder(cfg)
+    except EMSUserError as err:
+        fail(str(err))
     except Exception as err:  # hydra and omegaconf raise several types
         fail(_one_line_hydra_error(err))
     finally:
@@ -208,10 +298,10 @@ def _run_with_hydra(spec: TaskSpec, args: list[str], original_argv: list[str]) -
         )
         try:
             return task_fn(cfg)
-        except EMSUserError as err:
+        except (EMSUserError, OSError) as err:  # OSError: a file or folder the task could not read or write
             if fresh:
                 shutil.rmtree(out_dir, ignore_errors=True)
-            fail(str(err))
+            fail(str(err) if isinstance(err, EMSUserError) else os_error_message(err))
 
     sys.argv = [original_argv[0], *args]
     try:
