@@ -30,6 +30,7 @@ def test_help_lists_every_task(isolated_env):
         (["train"], "You must specify 'module'"),
         (["synth", "data.num_identities=-3"], "data.num_identities must be >= 1, got -3"),
         (["synth", "data.image_width=0"], "data.image_width must be >= 16, got 0"),
+        (["synth", "data.camera_radius=inf"], "data.camera_radius must be a finite number, got inf"),
         (["synth", "data.num_identities=abc"], "data.num_identities must be of type int"),
         (["train", "module=custom", "module.name=nope"], "unknown modules 'nope'"),
         (["train", "module=custom", "module.name=x", "data.orientation_source=video"], "data.orientation_source"),

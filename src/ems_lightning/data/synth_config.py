@@ -11,6 +11,7 @@ from __future__ import annotations
 import dataclasses
 import hashlib
 import json
+import math
 from dataclasses import dataclass, fields
 from typing import Any
 
@@ -63,6 +64,10 @@ class SynthConfig:
             if not ok:
                 raise ConfigError(f"{prefix}.{key} must be {rule}, got {getattr(self, key)!r}")
 
+        for f in dataclasses.fields(self):  # inf passes "> 1.5" and would break the cameras much later
+            value = getattr(self, f.name)
+            if isinstance(value, float):
+                need(math.isfinite(value), f.name, "a finite number")
         need(self.seed >= 0, "seed", ">= 0")
         need(self.num_identities >= 1, "num_identities", ">= 1")
         need(self.val_identities >= 0, "val_identities", ">= 0")
