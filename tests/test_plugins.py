@@ -4,6 +4,8 @@ import json
 import re
 from pathlib import Path
 
+import pytest
+
 from conftest import REPO, run_cli
 
 
@@ -54,6 +56,29 @@ def test_config_list_plugin_is_loaded(tmp_path, isolated_env):
     text = run_cli(["plugins", "plugins=[my_brows]"], env=env).stdout
     line = next(ln for ln in text.splitlines() if "tiny_density" in ln)
     assert "my_brows" in line and "entry-point" not in line
+
+
+def test_plugins_given_as_a_string_is_a_one_line_error(tmp_path, isolated_env):
+    res = run_cli(["plugins", "plugins=nonexistent_mod"], env=isolated_env, cwd=tmp_path)
+    assert res.returncode == 2 and "Traceback" not in res.stderr
+    assert res.stderr.strip() == ("ems_lightning: error: plugins must be a list of module names, got "
+                                  "'nonexistent_mod' (write plugins=[nonexistent_mod])")
+
+
+def test_load_config_plugins_takes_a_list_of_module_names():
+    from omegaconf import OmegaConf
+
+    from ems_lightning.errors import ConfigError
+    from ems_lightning.plugins import load_config_plugins
+
+    load_config_plugins(None)
+    load_config_plugins(OmegaConf.create(["json"]))  # a config list, as composed by Hydra
+    for bad in ["json", "", 5, OmegaConf.create({"json": 1})]:
+        with pytest.raises(ConfigError, match="^plugins must be a list of module names, got "):
+            load_config_plugins(bad)
+    for entry in [5, "", ".relative"]:  # each entry is checked before any module is imported
+        with pytest.raises(ConfigError, match="^plugins: entries must be module names, got "):
+            load_config_plugins(["nonexistent_mod", entry])
 
 
 def test_readme_command_trains_the_plugin_module(tmp_path, isolated_env, tiny_dataset):

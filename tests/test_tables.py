@@ -125,6 +125,84 @@ def test_tables_task_without_rows_is_a_one_line_error(tmp_path, isolated_env):
     assert len(res.stderr.strip().splitlines()) == 1
 
 
+def _one_line_error(res) -> str:
+    """The single stderr line of a user error (exit code 2, no traceback)."""
+    assert res.returncode == 2, res.stderr[-2000:]
+    lines = res.stderr.strip().splitlines()
+    assert len(lines) == 1 and "Traceback" not in res.stderr, res.stderr[-2000:]
+    return lines[0]
+
+
+def test_tables_out_that_is_a_folder_stops_before_any_work(tmp_path, isolated_env):
+    runs = tmp_path / "runs"
+    _fake_row(runs, "ablation", "full", iou=0.5, fdo=0.19)
+    folder = tmp_path / "docs"
+    folder.mkdir()
+    res = run_cli(["tables", f"dir={runs}", f"out={folder}"], env=isolated_env, cwd=tmp_path)
+    assert _one_line_error(res) == f"ems_lightning: error: out: {folder} is a folder, not a file"
+    assert not list(folder.iterdir())  # no temporary file left beside it
+    blocked = tmp_path / "notes.txt"
+    blocked.write_text("a file where out's folder would go\n")
+    res = run_cli(["tables", f"dir={runs}", f"out={blocked / 'results.md'}"], env=isolated_env, cwd=tmp_path)
+    assert _one_line_error(res).startswith(f"ems_lightning: error: out: {blocked} is a file, not a folder")
+
+
+@pytest.mark.parametrize("key", ["header", "footer"])
+@pytest.mark.parametrize("kind", ["not_utf8", "folder"])
+def test_tables_header_or_footer_that_is_not_a_text_file_is_a_one_line_error(tmp_path, isolated_env, key, kind):
+    runs = tmp_path / "runs"
+    _fake_row(runs, "ablation", "full", iou=0.5, fdo=0.19)
+    given = tmp_path / f"{key}.md"
+    if kind == "folder":
+        given.mkdir()
+        expected = f"{given}: {key} is a folder, not a file"
+    else:
+        given.write_bytes(b"\xff\xfe# R\x00e\x00s\x00")  # UTF-16 with its byte-order mark
+        expected = f"{given}: {key} file is not UTF-8 text"
+    out = tmp_path / "results.md"
+    res = run_cli(["tables", f"dir={runs}", f"out={out}", f"{key}={given}"], env=isolated_env, cwd=tmp_path)
+    assert _one_line_error(res).startswith(f"ems_lightning: error: {expected}")
+    assert not out.exists() and not list(tmp_path.glob(".results.md*"))  # nothing half-written
+
+
+@pytest.mark.parametrize("value", ["abc", [0.4]])
+def test_tables_non_numeric_metric_names_the_file_and_the_key(tmp_path, isolated_env, value):
+    runs = tmp_path / "runs"
+    _fake_row(runs, "ablation", "baseline", iou=0.40, fdo=0.21)
+    _fake_row(runs, "ablation", "full", iou=value, fdo=0.19)
+    out = tmp_path / "results.md"
+    res = run_cli(["tables", f"dir={runs}", f"out={out}"], env=isolated_env, cwd=tmp_path)
+    bad = runs / "ablation/full/metrics.json"
+    assert _one_line_error(res) == (
+        f"ems_lightning: error: {bad}: metric 'iou' must be a number or null, got {value!r}")
+    assert not out.exists()
+
+
+def test_tables_null_and_nan_metrics_are_missing_and_other_types_are_errors(tmp_path):
+    from ems_lightning.errors import DataError
+    from ems_lightning.tasks.tables import check_metrics, collect_runs, render_table
+
+    spec = {"columns": ["iou", "fdo"], "better": {"iou": "higher"},
+            "orderings": [{"rows": ["full", "baseline"], "metrics": ["iou", "fdo"]}]}
+    runs_dir = tmp_path / "runs"
+    _fake_row(runs_dir, "ablation", "baseline", iou=0.40, fdo=0.21)
+    run = runs_dir / "ablation/full/metrics.json"
+    run.parent.mkdir(parents=True)
+    run.write_text('{"table": "ablation", "table_row": "full", "num_views": 36, "iou": null, "fdo": NaN}')
+    runs, _ = collect_runs([runs_dir])
+    check_metrics(runs, {"ablation": spec})  # null and NaN pass: they are missing values
+    text, checks = render_table("ablation", spec, runs, 4)
+    assert "| full |  | n/a |" in text and [c["held"] for c in checks] == [None, None]
+    for key, value in [("iou", True), ("fdo", {"mean": 0.2})]:  # a shown and an ordered-only metric
+        runs[("ablation", "full")].metrics[key] = value
+        with pytest.raises(DataError, match=rf"{run}: metric '{key}' must be a number or null"):
+            check_metrics(runs, {"ablation": {"columns": ["iou"], "orderings": spec["orderings"]}})
+        runs[("ablation", "full")].metrics[key] = None
+    run.write_text('{"table": "ablation", "table_row": "full", "num_views": "36"}')
+    with pytest.raises(DataError, match=rf"{run}: num_views must be an integer >= 0 or null, got '36'"):
+        collect_runs([runs_dir])
+
+
 def _evaluate_args(tiny_dataset, run_dir, *extra):
     return ["evaluate", "stage=full", f"data.root={tiny_dataset}", "max_views=3", "render_views=3",
             "pipeline/roots=random", "pipeline/orienter=oracle", "pipeline/ender=mean_length",

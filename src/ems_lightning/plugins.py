@@ -11,7 +11,7 @@ Two routes, both tag their entries with an origin shown by ``plugins``:
 from __future__ import annotations
 
 import importlib
-from collections.abc import Iterable
+from collections.abc import Iterable, Mapping
 from importlib.metadata import entry_points
 
 from .errors import ConfigError
@@ -56,13 +56,25 @@ def load_entry_point_plugins() -> list[str]:
 def load_config_plugins(modules: Iterable[str] | None) -> None:
     """Import the modules listed in the config key ``plugins``.
 
+    ``plugins`` is a list of absolute module names (``plugins=[my_pkg.brows]``; ``null`` or ``[]`` for
+    none). A single name without the brackets (``plugins=my_pkg.brows``) is an error that says to write
+    the list: a string is not taken character by character.
+
     Raises:
-        ConfigError: naming ``plugins`` and the module that cannot be imported.
+        ConfigError: naming ``plugins`` when it is not a list of module names, or the module that cannot
+            be imported.
     """
-    load_entry_point_plugins()
-    for name in modules or []:
-        if not isinstance(name, str) or not name:
+    if modules is None:
+        modules = []
+    if isinstance(modules, str | bytes | Mapping) or not isinstance(modules, Iterable):
+        hint = f" (write plugins=[{modules}])" if isinstance(modules, str) and modules.strip() else ""
+        raise ConfigError(f"plugins must be a list of module names, got {modules!r}{hint}")
+    modules = list(modules)
+    for name in modules:  # every entry is checked before any is imported
+        if not isinstance(name, str) or not name.strip() or name.startswith("."):
             raise ConfigError(f"plugins: entries must be module names, got {name!r}")
+    load_entry_point_plugins()
+    for name in modules:
         try:
             with registration_origin(f"config plugins: {name}"):
                 importlib.import_module(name)

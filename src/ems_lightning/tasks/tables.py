@@ -7,12 +7,22 @@ each cell prints the measured value beside the paper's, and each ordering is che
 values (``✓`` held, ``✗`` failed, ``–`` a row is missing) and listed under its table.
 
 Two runs of the same row (e.g. two sweep folders) keep the newest ``metrics.json`` and say so.
+
+Bad input stops with one :class:`~ems_lightning.errors.EMSUserError` line before anything is written:
+``out`` that is a folder (or lies under a file), a ``header`` / ``footer`` that is missing, a folder or
+not UTF-8 text, an unreadable ``metrics.json``, or a row whose metric is not a number. A metric a table
+shows or orders (its ``columns`` and ``orderings``) must be a number or ``null``; ``null`` and ``NaN``
+(which ``evaluate`` writes for a metric it could not compute) count as missing: an empty cell / ``n/a``,
+and ``–`` for an ordering through it. ``num_views`` and ``views_without_roots`` must be integers
+>= 0 (or absent). Other keys of ``metrics.json`` are not read and may hold anything.
 """
 
 from __future__ import annotations
 
 import json
 import math
+import numbers
+from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -58,6 +68,8 @@ def collect_runs(dirs: list[Path]) -> tuple[dict[tuple[str, str], RowRun], list[
                 raise DataError(f"{path}: unreadable metrics ({err})") from None
             if not isinstance(metrics, dict) or not metrics.get("table"):
                 continue
+            for count in ("num_views", "views_without_roots"):
+                _check_count(metrics, count, path)
             key = (str(metrics["table"]), str(metrics.get("table_row")))
             old = runs.get(key)
             if old is not None:
@@ -77,6 +89,37 @@ def collect_runs(dirs: list[Path]) -> tuple[dict[tuple[str, str], RowRun], list[
                 "and FDO are means over the other views (its IoU counts them as 0)"
             )
     return runs, notes
+
+
+def _check_count(metrics: dict, key: str, path: Path) -> None:
+    """``metrics[key]`` is absent, null or an integer >= 0 (a DataError naming ``path`` and ``key``)."""
+    value = metrics.get(key)
+    if value is None:
+        return
+    if isinstance(value, bool) or not isinstance(value, int) or value < 0:
+        raise DataError(f"{path}: {key} must be an integer >= 0 or null, got {value!r}")
+
+
+def _is_metric(value) -> bool:
+    """A metric value the tables can show: a number (NaN included) or None; not a bool, string or list."""
+    return value is None or (isinstance(value, numbers.Real) and not isinstance(value, bool))
+
+
+def check_metrics(runs: dict[tuple[str, str], RowRun], tables: dict) -> None:
+    """Every metric a table shows or orders is a number or null in each of its rows' ``metrics.json``.
+
+    Raises:
+        DataError: naming the ``metrics.json`` and the metric key, e.g. ``.../metrics.json: metric 'iou'
+            must be a number or null, got 'abc'``.
+    """
+    for (table, _), run in sorted(runs.items()):
+        spec = tables.get(table) or {}
+        keys = list(spec.get("columns") or [])
+        keys += [m for ordering in spec.get("orderings") or [] for m in ordering.get("metrics") or []]
+        for key in dict.fromkeys(keys):
+            value = run.metrics.get(key)
+            if not _is_metric(value):
+                raise DataError(f"{run.path}: metric '{key}' must be a number or null, got {value!r}")
 
 
 def _fmt(value, digits: int) -> str:
@@ -139,27 +182,65 @@ def render_table(name: str, spec: dict, runs: dict[tuple[str, str], RowRun], dig
             )
             note = f" — {c['note']}" if c["note"] else ""
             lines.append(f"- {mark} {c['metric']}: {chain}{note}")
-    n_views = sorted({runs[(name, r)].metrics.get("num_views") for r in order})
-    lines += ["", f"Views per row: {', '.join(map(str, n_views))}."]
+    n_views = {runs[(name, r)].metrics.get("num_views") for r in order}
+    shown = [str(n) for n in sorted(n for n in n_views if n is not None)] + ["unknown"] * (None in n_views)
+    lines += ["", f"Views per row: {', '.join(shown)}."]
     return "\n".join(lines) + "\n", checks
 
 
 def _markdown_file(cfg, key: str) -> str | None:
-    """The text of the ``header`` / ``footer`` file, if one is given (a missing file is a DataError)."""
+    """The text of the ``header`` / ``footer`` file, if one is given.
+
+    Raises:
+        DataError: naming the file and ``key`` when it is missing, a folder, unreadable or not UTF-8 text.
+    """
     if not cfg.get(key):
         return None
     path = Path(str(cfg[key]))
+    if path.is_dir():
+        raise DataError(f"{path}: {key} is a folder, not a file")
     if not path.is_file():
         raise DataError(f"{path}: {key} file not found")
-    return path.read_text().rstrip() + "\n"
+    try:
+        text = path.read_text(encoding="utf-8")
+    except UnicodeDecodeError as err:
+        raise DataError(f"{path}: {key} file is not UTF-8 text (byte {err.start}: {err.reason})") from None
+    except OSError as err:
+        raise DataError(f"{path}: cannot read the {key} file ({err.strerror or err})") from None
+    return text.rstrip() + "\n"
+
+
+def _tables_config(cfg) -> dict:
+    """``cfg.tables`` as a dict of table name → mapping (a ConfigError naming ``tables`` otherwise)."""
+    value = cfg.get("tables")
+    tables = OmegaConf.to_container(value, resolve=True) if OmegaConf.is_config(value) else value
+    if tables is None:
+        return {}
+    if not isinstance(tables, Mapping) or any(not isinstance(t, Mapping | None) for t in tables.values()):
+        raise ConfigError(f"tables must map each table name to its columns, rows and orderings, got {value!r}")
+    return {str(name): dict(spec or {}) for name, spec in tables.items()}
+
+
+def _out_path(cfg) -> Path | None:
+    """The ``out`` file, checked before any work: not a folder, and no file where its folders go."""
+    if not cfg.get("out"):
+        return None
+    out = Path(str(cfg.out))
+    if out.is_dir():
+        raise ConfigError(f"out: {out} is a folder, not a file")
+    for parent in out.parents:
+        if parent.exists() and not parent.is_dir():
+            raise ConfigError(f"out: {parent} is a file, not a folder (in {out})")
+    return out
 
 
 def build_markdown(cfg) -> tuple[str, list[dict], list[str]]:
     digits = config_int(cfg.get("digits", 4), "digits", minimum=1)
-    tables = OmegaConf.to_container(cfg.tables, resolve=True)
-    runs, notes = collect_runs(_dirs(cfg.dir))
-    parts, checks = [], []
+    tables = _tables_config(cfg)
     header, footer = _markdown_file(cfg, "header"), _markdown_file(cfg, "footer")
+    runs, notes = collect_runs(_dirs(cfg.dir))
+    check_metrics(runs, tables)
+    parts, checks = [], []
     if header:
         parts.append(header)
     names = [t for t in tables if any(table == t for table, _ in runs)]
@@ -176,11 +257,14 @@ def build_markdown(cfg) -> tuple[str, list[dict], list[str]]:
 
 
 def run_tables(cfg) -> dict:
+    out = _out_path(cfg)
     markdown, checks, _ = build_markdown(cfg)
-    if cfg.get("out"):
-        out = Path(str(cfg.out))
-        with atomic_path(out) as tmp:
-            tmp.write_text(markdown)
+    if out is not None:
+        try:
+            with atomic_path(out) as tmp:
+                tmp.write_text(markdown, encoding="utf-8")
+        except OSError as err:
+            raise ConfigError(f"out: cannot write {out} ({err.strerror or err})") from None
         print(f"wrote {out}")
     print(markdown)
     failed = [c for c in checks if c["held"] is False]
