@@ -29,7 +29,14 @@ import torch
 
 from ..errors import ConfigError, DataError, EMSUserError
 from ..plugins import load_config_plugins
-from ..utils.checks import check_output_folder, config_float, config_int
+from ..utils.checks import (
+    check_device,
+    check_output_folder,
+    check_pipeline_params,
+    config_float,
+    config_int,
+    config_path_key,
+)
 
 IMAGE_SUFFIXES = (".jpg", ".jpeg", ".png", ".bmp", ".tif", ".tiff", ".webp", ".jp2", ".pgm", ".ppm")
 
@@ -72,11 +79,36 @@ def _formats(cfg):
     return resolve_formats(value)
 
 
+def check_paths_and_devices(cfg) -> None:
+    """The path keys (``input``, ``out``, ``ckpt.*`` and the stages' ``checkpoint``) and the devices
+    (``device`` and the stages' ``device``). A path Hydra parsed as an int (``ckpt.rootfinder=123``) is
+    written back into ``cfg`` as a string, so run it on the task's config too.
+
+    Raises:
+        ConfigError: e.g. ``"ckpt.rootfinder must be a path, got ['a']"``, ``"device must be a torch device
+            such as cpu or cuda, got 'cudaa'"`` or ``"device=cuda: CUDA is not available on this machine"``.
+    """
+    from omegaconf import OmegaConf
+
+    from ..pipeline import STAGE_REGISTRIES
+
+    config_path_key(cfg, "input")
+    config_path_key(cfg, "out")
+    ckpt = cfg.get("ckpt")
+    if ckpt is not None and not OmegaConf.is_dict(ckpt):
+        raise ConfigError(f"ckpt must be a mapping of checkpoint paths, got {ckpt!r}")
+    for key in ckpt or ():
+        config_path_key(cfg, f"ckpt.{key}", optional=True)
+    check_device(cfg.get("device"), "device")
+    check_pipeline_params(cfg, STAGE_REGISTRIES)
+
+
 def validate_reconstruct(cfg) -> None:
     from ..pipeline import check_stage_checkpoints
     from ..prepare import Preparation
     from ..synthesis import synthesis_settings
 
+    check_paths_and_devices(cfg)
     output_names(list_inputs(Path(str(cfg.input))))
     out = check_output_folder(cfg.out, "out")
     if out.exists() and not cfg.get("overwrite", False):
@@ -166,6 +198,7 @@ def run_reconstruct(cfg) -> dict:
     from ..prepare import Preparation
 
     load_config_plugins(cfg.get("plugins"))
+    check_paths_and_devices(cfg)  # an int path (ckpt.rootfinder=123) becomes the string the run reads
     torch.manual_seed(int(cfg.seed))
     inputs = list_inputs(Path(str(cfg.input)))
     single = Path(str(cfg.input)).is_file()

@@ -77,3 +77,122 @@ def check_output_folder(path: Any, key: str) -> Path:
     if not os.access(ancestor, os.W_OK | os.X_OK):
         raise ConfigError(f"{key}={path}: {ancestor} is not writable")
     return path
+
+
+def config_path(value: Any, key: str, optional: bool = False) -> str | None:
+    """A config value as a path string, for the file and folder keys (``ckpt.*``, ``input``, ``out``,
+    ``data.root``...).
+
+    Hydra parses ``key=123`` as an int, so an int is a path too (``"123"``: a file named 123 is found);
+    a float, a bool, a list or a mapping is refused (a float's digits may not round-trip: quote the path).
+    ``optional`` accepts null (and ``''``) and returns None.
+
+    Usage (e.g. ``train``): ``root = config_path(cfg.data.get("root"), "data.root", optional=True)``.
+
+    Raises:
+        ConfigError: ``"<key> must be a path, got ['a']"`` (names the config key).
+    """
+    if value is None or (optional and value == ""):
+        if optional:
+            return None
+        raise ConfigError(f"{key} must be a path, got null")
+    if isinstance(value, os.PathLike):
+        value = os.fspath(value)
+    if isinstance(value, str) and value:
+        return value
+    if isinstance(value, int) and not isinstance(value, bool):
+        return str(value)
+    value = _shown(value)
+    hint = f" (quote a path that looks like a number: {key}='{value}')" if isinstance(value, float) else ""
+    raise ConfigError(f"{key} must be a path, got {value!r}{hint}")
+
+
+def _shown(value: Any) -> Any:
+    """A config value as the user wrote it (a DictConfig or ListConfig as a plain dict or list)."""
+    from omegaconf import OmegaConf
+
+    return OmegaConf.to_container(value, resolve=False) if OmegaConf.is_config(value) else value
+
+
+def config_path_key(cfg: Any, key: str, optional: bool = False) -> str | None:
+    """:func:`config_path` of the dotted ``key`` of ``cfg`` (a DictConfig), written back as a string when
+    it was an int, so that whatever reads the key later gets the same path (``ckpt.rootfinder=123``)."""
+    from omegaconf import OmegaConf
+
+    value = OmegaConf.select(cfg, key, default=None)
+    path = config_path(value, key, optional=optional)
+    if path is not None and isinstance(value, int):
+        OmegaConf.update(cfg, key, path, merge=False)
+    return path
+
+
+def check_device(value: Any, key: str) -> Any:
+    """A config value as a ``torch.device`` this machine can run on; null (CPU, where checkpoints load) is
+    None. Strings as torch parses them (``cpu``, ``cuda``, ``cuda:1``, ``mps``); an int is an index of the
+    machine's accelerator (as ``torch.device(0)``).
+
+    Raises:
+        ConfigError: ``"<key> must be a torch device such as cpu or cuda, got 'cudaa'"``, or
+            ``"<key>=cuda: CUDA is not available on this machine"`` (also ``mps`` and other accelerators),
+            or ``"<key>=cuda:3: this machine has 1 CUDA device(s)"``.
+    """
+    import torch
+
+    if value is None:
+        return None
+    bad = ConfigError(f"{key} must be a torch device such as cpu or cuda, got {_shown(value)!r}")
+    if isinstance(value, bool) or not isinstance(value, (str, int)):
+        raise bad
+    if isinstance(value, int):
+        if value < 0:
+            raise bad
+        accel = getattr(torch, "accelerator", None)
+        current = accel.current_accelerator() if accel is not None and accel.is_available() else None
+        if current is None:
+            raise ConfigError(f"{key}={value}: no accelerator (e.g. CUDA) is available on this machine")
+        device = torch.device(current.type, value)
+    else:
+        try:
+            device = torch.device(value)
+        except (RuntimeError, ValueError, TypeError):
+            raise bad from None
+    if device.type == "cpu":
+        return device
+    count = _device_count(device.type)
+    name = device.type.upper() if device.type in ("cuda", "mps", "xpu", "hpu") else device.type
+    if count == 0:
+        raise ConfigError(f"{key}={value}: {name} is not available on this machine")
+    if device.index is not None and device.index >= count:
+        raise ConfigError(f"{key}={value}: this machine has {count} {name} device(s)")
+    return device
+
+
+def _device_count(kind: str) -> int:
+    """How many devices of torch device type ``kind`` this machine can run on (0: none, or unknown)."""
+    import torch
+
+    if kind == "mps":
+        return int(torch.backends.mps.is_available())
+    backend = getattr(torch, kind, None)
+    available = getattr(backend, "is_available", None)
+    if not callable(available) or not available():
+        return 0
+    counter = getattr(backend, "device_count", None)
+    return int(counter()) if callable(counter) else 1
+
+
+def check_pipeline_params(cfg: Any, stages: Any) -> None:
+    """The ``checkpoint`` (a path or null, :func:`config_path_key`) and ``device`` (:func:`check_device`)
+    parameters of each ``pipeline.<stage>.params`` of ``cfg`` in ``stages``, where a stage has them: they
+    default to ``ckpt.*`` and the task's ``device`` but can be set directly."""
+    from omegaconf import OmegaConf
+
+    for stage in stages:
+        params = OmegaConf.select(cfg, f"pipeline.{stage}.params", default=None)
+        if not OmegaConf.is_dict(params):
+            continue
+        prefix = f"pipeline.{stage}.params"
+        if "checkpoint" in params:
+            config_path_key(cfg, f"{prefix}.checkpoint", optional=True)
+        if "device" in params:
+            check_device(OmegaConf.select(cfg, f"{prefix}.device", default=None), f"{prefix}.device")
