@@ -96,6 +96,7 @@ def test_synth_into_a_file_is_a_one_line_error_before_any_work(isolated_env, tmp
         (["module=fiberender", "module.params.mlp_channels=[10,1]"], "module.params.mlp_channels must start with"),
         (["module=rootfinder", "trainer.devices=0"], "trainer: `Trainer(devices=0)` value is not a valid input"),
         (["module=rootfinder", "ckpt_path=/no/such.ckpt"], "ckpt_path: /no/such.ckpt: checkpoint not found"),
+        (["module=rootfinder", "ckpt_path=[a]"], "ckpt_path must be a path, got ['a']"),
     ],
 )
 def test_bad_module_trainer_and_resume_settings_are_one_line_exit_2(args, needle, isolated_env, tmp_path,

@@ -209,6 +209,26 @@ def test_existing_output_and_unknown_format_stop_before_any_work(tmp_path, isola
         assert res.returncode == 2 and res.stderr.strip().splitlines() == [f"ems_lightning: error: {needle}"]
 
 
+def test_out_that_is_or_holds_the_input_is_refused_and_the_photos_survive(tmp_path, isolated_env):
+    """``overwrite=true`` replaces ``out`` as a whole: an ``out`` that is the input folder, or holds the input
+    image, would delete the user's photos. It is refused; an ``out`` inside the input folder is fine."""
+    from ems_lightning.tasks.reconstruct import check_out_spares_input
+
+    photos = tmp_path / "photos"
+    photos.mkdir()
+    photo = _write(photos / "me.png", skimage.data.astronaut())
+    for source, out, what in ((photos, photos, "is the input"), (photo, photos, "holds the input"),
+                              (photo, tmp_path, "holds the input"), (photo, photo, "is the input")):
+        with pytest.raises(ConfigError, match=f"out={out} {what} {source.resolve()}: writing it would delete"):
+            check_out_spares_input(source, out)
+    check_out_spares_input(photos, photos / "results")
+    check_out_spares_input(photo, tmp_path / "elsewhere")
+    res = run_cli(["reconstruct", f"input={photos}", f"out={photos}", "overwrite=true"], env=_env(isolated_env),
+                  cwd=tmp_path)
+    assert res.returncode == 2 and "writing it would delete the input" in res.stderr
+    assert sorted(p.name for p in photos.iterdir()) == ["me.png"]
+
+
 def test_bundled_weights_are_small_verified_and_weights_only(tmp_path, monkeypatch):
     manifest = load_manifest()
     assert set(manifest["files"]) == set(WEIGHT_NAMES) and manifest["commit"] and manifest["command"]

@@ -103,6 +103,20 @@ def check_paths_and_devices(cfg) -> None:
     check_pipeline_params(cfg, STAGE_REGISTRIES)
 
 
+def check_out_spares_input(source: Path, out: Path) -> None:
+    """``out`` is replaced as a whole (``overwrite=true``), so it must not be the input, nor a folder that
+    holds it (``input=photos/me.jpg out=photos`` would delete the photos). ``out`` inside an input folder
+    is fine: only the folder's own images are read.
+
+    Raises:
+        ConfigError: naming ``out`` and ``input``.
+    """
+    source, target = source.resolve(), out.resolve()
+    if target == source or target in source.parents:
+        what = "is the input" if target == source else "holds the input"
+        raise ConfigError(f"out={out} {what} {source}: writing it would delete the input; choose another out")
+
+
 def validate_reconstruct(cfg) -> None:
     from ..pipeline import check_stage_checkpoints
     from ..prepare import Preparation
@@ -111,6 +125,7 @@ def validate_reconstruct(cfg) -> None:
     check_paths_and_devices(cfg)
     output_names(list_inputs(Path(str(cfg.input))))
     out = check_output_folder(cfg.out, "out")
+    check_out_spares_input(Path(str(cfg.input)), out)
     if out.exists() and not cfg.get("overwrite", False):
         raise ConfigError(f"out={out} already exists (overwrite=true replaces it)")
     _formats(cfg)
