@@ -123,7 +123,13 @@ _BOOLEAN_KEYS = ("overwrite", "preview", "resume", "test_after_fit", "determinis
 
 
 def _closed_parent(key: str) -> bool:
-    return key.rpartition(".")[0] in _CLOSED_NODES and key.partition("/")[0] == key
+    """True when ``+key`` would add a key under a closed node; ``+group=option`` (a config group, e.g.
+    ``+prepare=default``) adds a config, not a key, and stays allowed."""
+    from .config_paths import config_dir
+
+    if "/" in key or ("." not in key and (config_dir() / key).is_dir()):
+        return False
+    return key.rpartition(".")[0] in _CLOSED_NODES
 
 
 def _unknown_added_key(key: str) -> str:
