@@ -26,6 +26,8 @@ def test_help_lists_every_task(isolated_env):
         (["tables"], "missing value for dir (give dir=...)"),
         (["synth", "data.no_such_key=1"], "data.no_such_key"),
         (["train", "module=nope"], "config option 'module/nope' does not exist"),
+        (["train", "module=rootfindr"], "available options in 'module': ['custom', 'fiberender',"),
+        (["train", "module=rootfindr"], "; did you mean 'rootfinder'?"),
         (["train", "trainer=tpu", "module=custom", "module.name=x"], "trainer/tpu"),
         (["train"], "You must specify 'module'"),
         (["synth", "data.num_identities=-3"], "data.num_identities must be >= 1, got -3"),
@@ -162,6 +164,25 @@ def test_a_checkpoint_of_another_module_is_refused_before_any_work(module, key, 
     assert res.stderr.strip().splitlines() == [
         f"ems_lightning: error: {key}: {other} is a checkpoint of module type {kind}, not {expected}"]
     assert not (tmp_path / "outputs").exists()
+
+
+def test_ctrl_c_is_one_line_and_exit_130(monkeypatch, capsys):
+    import ems_lightning.__main__ as cli
+
+    def interrupted():
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(cli, "main", interrupted)
+    assert cli.run_main() == 130
+    assert capsys.readouterr().err == "ems_lightning: interrupted\n"
+
+
+def test_a_folder_given_as_a_checkpoint_says_so(tmp_path):
+    from ems_lightning.errors import DataError
+    from ems_lightning.modules.checkpoints import read_checkpoint
+
+    with pytest.raises(DataError, match="is a folder, not a checkpoint file"):
+        read_checkpoint(tmp_path)
 
 
 def test_plugins_json_lists_registries(isolated_env):

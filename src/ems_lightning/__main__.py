@@ -201,9 +201,13 @@ def _one_line_hydra_error(err: Exception) -> str:
     from hydra.errors import MissingConfigException
 
     if isinstance(err, MissingConfigException) and err.options is not None:
+        import difflib
+
         missing = (err.missing_cfg_file or "").strip("'")
         group = missing.rsplit("/", 1)[0] if "/" in missing else missing
-        return f"config option '{missing}' does not exist; available options in '{group}': {err.options}"
+        close = difflib.get_close_matches(missing.rsplit("/", 1)[-1], [str(o) for o in err.options], n=1)
+        hint = f"; did you mean '{close[0]}'?" if close else ""
+        return f"config option '{missing}' does not exist; available options in '{group}': {err.options}{hint}"
     text = str(err).split("\nConfig search path")[0]
     unknown = re.match(r"Could not override '([^']+)'\.\s+To append to your config use \+", text)
     if unknown:  # Hydra's advice to add the key with + would make it a key that nothing reads
@@ -340,5 +344,14 @@ def main(argv: list[str] | None = None) -> int:
     return 0
 
 
+def run_main() -> int:
+    """``main`` with Ctrl-C as one line and exit code 130 (writes are atomic: nothing half-written stays)."""
+    try:
+        return main()
+    except KeyboardInterrupt:
+        print("ems_lightning: interrupted", file=sys.stderr)
+        return 130
+
+
 if __name__ == "__main__":
-    sys.exit(main())
+    sys.exit(run_main())

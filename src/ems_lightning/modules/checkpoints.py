@@ -20,6 +20,8 @@ def read_checkpoint(path: str | Path, mmap: bool = False) -> dict:
         DataError: missing or unreadable file, or not a Lightning checkpoint.
     """
     path = Path(path)
+    if path.is_dir():
+        raise DataError(f"{path}: is a folder, not a checkpoint file")
     if not path.is_file():
         raise DataError(f"{path}: checkpoint not found")
     try:
