@@ -50,6 +50,32 @@ def run_cli(args: list[str], env: dict | None = None, cwd: Path | None = None, t
 
 
 @pytest.fixture()
+def cli_check(tmp_path, monkeypatch, capsys):
+    """Run the CLI's checks in this process: ``cli_check(args, cwd=None)`` composes and validates like
+    ``python -m ems_lightning`` (no interpreter start-up, ~50x faster than :func:`run_cli`) and returns
+    ``(returncode, stderr)``. Only for commands that must stop before the task runs: one that passes
+    every check fails the test instead of running (its task would start in this process)."""
+    import ems_lightning.__main__ as cli
+
+    def passed(*_args, **_kwargs):
+        raise AssertionError("the command passed every check: test it with run_cli")
+
+    monkeypatch.setattr(cli, "_run_with_hydra", passed)
+    monkeypatch.setenv("EMS_LIGHTNING_CACHE", str(tmp_path / "cache"))
+
+    def check(args: list[str], cwd: Path | None = None) -> tuple[int, str]:
+        monkeypatch.chdir(cwd or tmp_path)
+        capsys.readouterr()
+        try:
+            code = cli.main(list(args))
+        except SystemExit as exit_:
+            code = exit_.code
+        return code, capsys.readouterr().err
+
+    return check
+
+
+@pytest.fixture()
 def one_thread():
     """Two-thread OpenMP on a shared 2-core machine can be 50x slower than one thread."""
     before = torch.get_num_threads()

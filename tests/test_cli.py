@@ -38,7 +38,6 @@ def test_help_lists_every_task(isolated_env):
         (["train", "module=custom", "module.name=x", "data.orientation_source=video"], "data.orientation_source"),
         (["train", "module=custom", "module.name=x", "data.augment.rotation_deg=-2"], "data.augment.rotation_deg"),
         (["train", "module=custom", "module.name=x", "data.name=nope"], "unknown datasets 'nope'"),
-        (["plugins", "format=xml"], "format must be one of"),
         (["evaluate", "max_views=abc"], "max_views (or null) must be an integer >= 1, got 'abc'"),
         (["evaluate", "radii=[0.04,abc]"], "radii must be a finite number > 0, got 'abc'"),
         (["evaluate", "seed=1.5"], "seed must be an integer, got 1.5"),
@@ -50,8 +49,6 @@ def test_help_lists_every_task(isolated_env):
          "data.density.sigma_max must be >= sigma_min (1.5), got 0.5"),
         (["evaluate", "pipeline/roots=random", "data.batch_size=abc"], "data.batch_size must be an integer >= 1"),
         (["synth", "data.generation_workers=abc"], "data.generation_workers must be an integer >= 1, got 'abc'"),
-        (["tables", "dir=runs", "digits=abc"], "digits must be an integer >= 1, got 'abc'"),
-        (["plugins", "plugins=[no_such_pkg_xyz]"], "plugins: cannot import 'no_such_pkg_xyz'"),
         (["evaluate", "+max_view=2"], "+max_view: no such config key (+ adds a key that nothing reads"),
         (["synth", "+data.foo=1"], "+data.foo: no such config key"),
         (["evaluate", "max_view=2"], "max_view: no such config key for this task"),
@@ -63,14 +60,37 @@ def test_help_lists_every_task(isolated_env):
          "hydra.run.dir (paths.log_dir): cannot make /dev/null/run: /dev/null is a file"),
     ],
 )
-def test_user_errors_are_one_line_exit_2(args, needle, isolated_env, tmp_path):
-    res = run_cli(args, env=isolated_env, cwd=tmp_path)
-    assert res.returncode == 2, res.stderr
-    lines = [ln for ln in res.stderr.splitlines() if ln.strip()]
-    assert len(lines) == 1, res.stderr
+def test_user_errors_are_one_line_exit_2(args, needle, cli_check, tmp_path):
+    code, stderr = cli_check(args)
+    assert code == 2, stderr
+    lines = [ln for ln in stderr.splitlines() if ln.strip()]
+    assert len(lines) == 1, stderr
     assert needle in lines[0]
-    assert "Traceback" not in res.stderr
+    assert "Traceback" not in stderr
     assert not (tmp_path / "outputs").exists()  # nothing half-written
+
+
+@pytest.mark.parametrize(
+    "args,needle",
+    [
+        (["plugins", "format=xml"], "format must be one of"),
+        (["tables", "dir=runs", "digits=abc"], "digits must be an integer >= 1, got 'abc'"),
+        (["plugins", "plugins=[no_such_pkg_xyz]"], "plugins: cannot import 'no_such_pkg_xyz'"),
+    ],
+)
+def test_errors_of_tasks_without_a_validator_are_one_line_exit_2(args, needle, isolated_env, tmp_path):
+    """The plugins and tables tasks check their settings when they run: the same one line."""
+    res = run_cli(args, env=isolated_env, cwd=tmp_path)
+    lines = [ln for ln in res.stderr.splitlines() if ln.strip()]
+    assert res.returncode == 2 and len(lines) == 1 and needle in lines[0], res.stderr
+    assert not (tmp_path / "outputs").exists()
+
+
+def test_the_in_process_checks_match_the_command_line(isolated_env, tmp_path, cli_check):
+    """``cli_check`` (used above) gives the same line and code as a real ``python -m ems_lightning``."""
+    args = ["evaluate", "+max_view=2"]
+    res = run_cli(args, env=isolated_env, cwd=tmp_path)
+    assert (res.returncode, res.stderr) == cli_check(args)
 
 
 def test_synth_into_a_file_is_a_one_line_error_before_any_work(isolated_env, tmp_path):
@@ -102,12 +122,17 @@ def test_synth_into_a_file_is_a_one_line_error_before_any_work(isolated_env, tmp
     ],
 )
 def test_bad_module_trainer_and_resume_settings_are_one_line_exit_2(args, needle, isolated_env, tmp_path,
-                                                                     tiny_dataset):
-    res = run_cli(["train", *args, f"data.root={tiny_dataset}"], env=isolated_env, cwd=tmp_path)
-    assert res.returncode == 2, res.stderr[-2000:]
-    errors = [ln for ln in res.stderr.splitlines() if ln.startswith("ems_lightning: error:")]
-    assert len(errors) == 1 and needle in errors[0], res.stderr[-2000:]
-    assert "Traceback" not in res.stderr
+                                                                     tiny_dataset, cli_check):
+    command = ["train", *args, f"data.root={tiny_dataset}"]
+    if needle.startswith("trainer"):  # Lightning checks the trainer settings once the task runs
+        res = run_cli(command, env=isolated_env, cwd=tmp_path)
+        code, stderr = res.returncode, res.stderr
+    else:  # the module's and the checkpoint's checks run before the task
+        code, stderr = cli_check(command)
+    assert code == 2, stderr[-2000:]
+    errors = [ln for ln in stderr.splitlines() if ln.startswith("ems_lightning: error:")]
+    assert len(errors) == 1 and needle in errors[0], stderr[-2000:]
+    assert "Traceback" not in stderr
     runs = tmp_path / "outputs" / "train" / "runs"
     assert not runs.exists() or not any(runs.iterdir())  # no run folder left behind
     if needle.startswith("module.params"):  # the module's own checks run before Hydra makes any folder

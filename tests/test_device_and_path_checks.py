@@ -108,10 +108,12 @@ def test_config_path_key_writes_an_int_back_as_a_string():
 
 
 def _one_line_error(res, needle, tmp_path):
-    assert res.returncode == 2, res.stderr[-3000:]
-    lines = [ln for ln in res.stderr.splitlines() if ln.strip()]
-    assert lines == [f"ems_lightning: error: {needle}"], res.stderr[-3000:]
-    assert "Traceback" not in res.stderr
+    """``res``: a completed process of :func:`run_cli`, or ``(returncode, stderr)`` of ``cli_check``."""
+    code, stderr = (res.returncode, res.stderr) if hasattr(res, "returncode") else res
+    assert code == 2, stderr[-3000:]
+    lines = [ln for ln in stderr.splitlines() if ln.strip()]
+    assert lines == [f"ems_lightning: error: {needle}"], stderr[-3000:]
+    assert "Traceback" not in stderr
     assert not (tmp_path / "outputs").exists()  # no run folder
 
 
@@ -146,15 +148,14 @@ DEVICE_ERRORS = [
     (["out=[a]"], "out must be a path, got ['a']"),
     (["out="], "out must be a path, got ''"),
 ])
-def test_reconstruct_bad_device_and_path_values_are_one_line_errors(args, needle, photo, tmp_path, isolated_env):
+def test_reconstruct_bad_device_and_path_values_are_one_line_errors(args, needle, photo, tmp_path, cli_check):
     base = [f"input={photo}", f"out={tmp_path / 'out'}"]
-    res = run_cli(["reconstruct", *base, *args], env={**isolated_env, "OMP_NUM_THREADS": "1"}, cwd=tmp_path)
-    _one_line_error(res, needle, tmp_path)
+    _one_line_error(cli_check(["reconstruct", *base, *args]), needle, tmp_path)
     assert sorted(p.name for p in tmp_path.iterdir()) == []  # no out (nor "['a']"), no cache
 
 
-def test_reconstruct_input_must_be_a_path(tmp_path, isolated_env):
-    res = run_cli(["reconstruct", "input=[a,b]", f"out={tmp_path / 'out'}"], env=isolated_env, cwd=tmp_path)
+def test_reconstruct_input_must_be_a_path(tmp_path, cli_check):
+    res = cli_check(["reconstruct", "input=[a,b]", f"out={tmp_path / 'out'}"])
     _one_line_error(res, "input must be a path, got ['a', 'b']", tmp_path)
 
 
@@ -182,10 +183,11 @@ def _evaluate(args, tiny_dataset, cwd, env):
     (["data.root=5"], "5: dataset folder not found"),
     (["data.root=true"], "data.root must be a path, got True"),
 ])
-def test_evaluate_bad_device_and_path_values_are_one_line_errors(args, needle, tiny_dataset, tmp_path, isolated_env):
+def test_evaluate_bad_device_and_path_values_are_one_line_errors(args, needle, tiny_dataset, tmp_path, cli_check):
     ckpt = [] if any(a.startswith("ckpt.rootfinder=") for a in args) else [
         f"ckpt.rootfinder={weights_dir() / 'rootfinder.ckpt'}"]
-    _one_line_error(_evaluate([*ckpt, *args], tiny_dataset, tmp_path, isolated_env), needle, tmp_path)
+    base = ["evaluate", "stage=roots", "pipeline/roots=density_count", f"data.root={tiny_dataset}", "max_views=1"]
+    _one_line_error(cli_check([*base, *ckpt, *args]), needle, tmp_path)
 
 
 def test_evaluate_checks_the_devices_of_the_selected_stages_only(tiny_dataset, tmp_path, isolated_env):
