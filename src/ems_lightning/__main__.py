@@ -16,7 +16,6 @@ import os
 import re
 import shutil
 import sys
-import tempfile
 from pathlib import Path
 
 from .errors import EMSUserError
@@ -166,8 +165,8 @@ def os_error_message(err: OSError) -> str:
 
 def check_run_folder(cfg) -> None:
     """The folder Hydra will make for this run (``hydra.run.dir``, or ``hydra.sweep.dir`` of a multirun)
-    must be creatable: its nearest existing ancestor must be a folder in which a folder can be made (tried
-    with a probe folder, removed at once). Hydra would otherwise fail with a traceback when it makes it.
+    must be creatable (:func:`~ems_lightning.utils.checks.folder_problem`). Hydra would otherwise fail with
+    a traceback when it makes it.
 
     Raises:
         ConfigError: naming the key (``paths.log_dir`` sets both by default) and the folder.
@@ -175,26 +174,14 @@ def check_run_folder(cfg) -> None:
     from omegaconf import OmegaConf
 
     from .errors import ConfigError
+    from .utils.checks import folder_problem
 
     multirun = OmegaConf.select(cfg, "hydra.mode", default=None)
     key = "hydra.sweep.dir" if str(multirun).endswith("MULTIRUN") else "hydra.run.dir"
     folder = OmegaConf.select(cfg, key, default=None)
-    if folder is None:
-        return
-    path = Path(str(folder)).absolute()
-    where = f"{key} (paths.log_dir)"
-    too_long = [part for part in path.parts if len(os.fsencode(part)) > 255]
-    if too_long:
-        raise ConfigError(f"{where}: the folder name {too_long[0][:40]}... is longer than 255 bytes")
-    existing = next((p for p in (path, *path.parents) if p.exists()), None)
-    if existing is None:
-        return
-    if not existing.is_dir():
-        raise ConfigError(f"{where}: cannot make {path}: {existing} is a file")
-    try:  # a probe folder, removed at once: os.access says yes to root even where mkdir fails (/proc)
-        os.rmdir(tempfile.mkdtemp(prefix=".ems_lightning-probe-", dir=existing))
-    except OSError as err:
-        raise ConfigError(f"{where}: cannot make {path}: {existing}: {err.strerror or err}") from None
+    problem = None if folder is None else folder_problem(folder)
+    if problem:
+        raise ConfigError(f"{key} (paths.log_dir): cannot make {Path(str(folder)).absolute()}: {problem}")
 
 
 def _one_line_hydra_error(err: Exception) -> str:

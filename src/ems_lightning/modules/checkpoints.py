@@ -81,21 +81,26 @@ def check_stage_checkpoint(strategy, label: str, params) -> None:
         )
 
 
-def check_checkpoint_param(key: str, path, accepted: tuple[str, ...]) -> None:
+def check_checkpoint_param(key: str, path, accepted: tuple[str, ...]) -> dict:
     """Check the checkpoint named by config ``key`` (e.g. ``ckpt_path``, ``module.params.init_from``): it
     must be readable weights-only and of a module type in ``accepted``. The counterpart of
     :func:`check_stage_checkpoint` for the task-level keys, run before any folder is made or work done.
+
+    Returns:
+        the checkpoint (memory-mapped), for checks that need more of it.
 
     Raises:
         ConfigError: ``"<key>: <read_checkpoint's message>"`` (e.g. ``"<path>: checkpoint not found"``) or
             ``"<key>: <path> is a checkpoint of module type <kind>, not <accepted>"``.
     """
     try:
-        kind = checkpoint_module_type(path)
+        ckpt = read_checkpoint(path, mmap=True)
     except DataError as err:
         raise ConfigError(f"{key}: {err}") from None
+    kind = ckpt.get(MODULE_TYPE_KEY)
     if kind not in accepted:
         raise ConfigError(f"{key}: {path} is a checkpoint of module type {kind}, not {' or '.join(accepted)}")
+    return ckpt
 
 
 RESUME_KEYS = ("pytorch-lightning_version", "optimizer_states", "loops")
@@ -111,13 +116,7 @@ def check_resume_checkpoint(path, module, module_type: str) -> None:
         ConfigError: ``"ckpt_path: <path>: ..."`` naming what does not fit.
     """
     key = "ckpt_path"
-    try:
-        ckpt = read_checkpoint(path, mmap=True)
-    except DataError as err:
-        raise ConfigError(f"{key}: {err}") from None
-    kind = ckpt.get(MODULE_TYPE_KEY)
-    if kind != module_type:
-        raise ConfigError(f"{key}: {path} is a checkpoint of module type {kind}, not {module_type}")
+    ckpt = check_checkpoint_param(key, path, (module_type,))
     missing = [k for k in RESUME_KEYS if k not in ckpt]
     if missing:
         raise ConfigError(f"{key}: {path} holds weights only (no {', '.join(missing)}), so training cannot resume "

@@ -46,7 +46,14 @@ import numpy as np
 from ..errors import ConfigError
 from ..plugins import load_config_plugins
 from ..utils.atomic import atomic_path, write_json_atomic
-from ..utils.checks import check_device, check_pipeline_params, config_float, config_int, config_path_key
+from ..utils.checks import (
+    check_ckpt_paths,
+    check_device,
+    check_pipeline_params,
+    config_float,
+    config_int,
+    config_path_key,
+)
 from ..utils.hashing import sha256_file
 
 STAGES = ("roots", "orientation", "length", "full")
@@ -64,13 +71,7 @@ def check_paths_and_devices(cfg) -> None:
         ConfigError: e.g. ``"ckpt.rootfinder must be a path, got ['a']"``, ``"device must be a torch device
             such as cpu or cuda, got 'cudaa'"`` or ``"device=cuda: CUDA is not available on this machine"``.
     """
-    from omegaconf import OmegaConf
-
-    ckpt = cfg.get("ckpt")
-    if ckpt is not None and not OmegaConf.is_dict(ckpt):
-        raise ConfigError(f"ckpt must be a mapping of checkpoint paths, got {ckpt!r}")
-    for key in ckpt or ():
-        config_path_key(cfg, f"ckpt.{key}", optional=True)
+    check_ckpt_paths(cfg)
     config_path_key(cfg, "data.root", optional=True)
     if "cache_dir" in cfg.data:
         config_path_key(cfg, "data.cache_dir")

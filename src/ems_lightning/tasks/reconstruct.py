@@ -30,6 +30,7 @@ import torch
 from ..errors import ConfigError, DataError, EMSUserError
 from ..plugins import load_config_plugins
 from ..utils.checks import (
+    check_ckpt_paths,
     check_device,
     check_output_folder,
     check_pipeline_params,
@@ -88,17 +89,11 @@ def check_paths_and_devices(cfg) -> None:
         ConfigError: e.g. ``"ckpt.rootfinder must be a path, got ['a']"``, ``"device must be a torch device
             such as cpu or cuda, got 'cudaa'"`` or ``"device=cuda: CUDA is not available on this machine"``.
     """
-    from omegaconf import OmegaConf
-
     from ..pipeline import STAGE_REGISTRIES
 
     config_path_key(cfg, "input")
     config_path_key(cfg, "out")
-    ckpt = cfg.get("ckpt")
-    if ckpt is not None and not OmegaConf.is_dict(ckpt):
-        raise ConfigError(f"ckpt must be a mapping of checkpoint paths, got {ckpt!r}")
-    for key in ckpt or ():
-        config_path_key(cfg, f"ckpt.{key}", optional=True)
+    check_ckpt_paths(cfg)
     check_device(cfg.get("device"), "device")
     check_pipeline_params(cfg, STAGE_REGISTRIES)
 

@@ -30,7 +30,7 @@ from omegaconf import OmegaConf
 
 from ..errors import ConfigError, DataError
 from ..utils.atomic import atomic_path
-from ..utils.checks import config_int
+from ..utils.checks import config_int, folder_problem
 
 
 @dataclass
@@ -228,9 +228,9 @@ def _out_path(cfg) -> Path | None:
     out = Path(str(cfg.out))
     if out.is_dir():
         raise ConfigError(f"out: {out} is a folder, not a file")
-    for parent in out.parents:
-        if parent.exists() and not parent.is_dir():
-            raise ConfigError(f"out: {parent} is a file, not a folder (in {out})")
+    problem = folder_problem(out.absolute().parent)
+    if problem:
+        raise ConfigError(f"out: {problem} (in {out})")
     return out
 
 

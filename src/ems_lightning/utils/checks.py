@@ -6,6 +6,7 @@ import math
 import numbers
 import operator
 import os
+import tempfile
 from pathlib import Path
 from typing import Any
 
@@ -58,24 +59,42 @@ def config_float(value: Any, key: str, minimum: float | None = None, positive: b
     return float(value)
 
 
+def folder_problem(path: Any) -> str | None:
+    """Why no folder can be made (or used) at ``path``, or None: a name over 255 bytes, a file at ``path`` or
+    at its nearest existing ancestor, or an ancestor in which no folder can be made. The last is tried with
+    a probe folder, removed at once: ``os.access`` says yes to root even where ``mkdir`` fails (``/proc``).
+    Used for every folder a task writes: ``out`` of ``synth`` / ``reconstruct``, the run folder Hydra makes,
+    the folder of ``tables out=``."""
+    path = Path(str(path)).absolute()
+    too_long = [part for part in path.parts if len(os.fsencode(part)) > 255]
+    if too_long:
+        return f"the name {too_long[0][:40]}... is longer than 255 bytes"
+    existing = next((p for p in (path, *path.parents) if p.exists()), None)
+    if existing is None:
+        return None
+    if not existing.is_dir():
+        return f"{existing} is a file, not a folder"
+    try:
+        os.rmdir(tempfile.mkdtemp(prefix=".ems_lightning-probe-", dir=existing))
+    except OSError as err:
+        return f"{existing} is not writable ({err.strerror or err})"
+    return None
+
+
 def check_output_folder(path: Any, key: str) -> Path:
-    """``path`` as a :class:`~pathlib.Path` a task can build a folder at: not an existing file, and under a
-    writable folder (the nearest existing ancestor; outputs are built beside ``path`` and moved into place).
+    """``path`` as a :class:`~pathlib.Path` a task can build a folder at (:func:`folder_problem`: not an
+    existing file, under a writable folder; outputs are built beside ``path`` and moved into place).
 
     Raises:
         ConfigError: ``"<key>=<path> is a file, not a folder"``, ``"<key>=<path>: <ancestor> is a file, not a
-            folder"`` or ``"<key>=<path>: <ancestor> is not writable"``.
+            folder"`` or ``"<key>=<path>: <ancestor> is not writable (...)"``.
     """
     path = Path(str(path))
     if path.exists() and not path.is_dir():
         raise ConfigError(f"{key}={path} is a file, not a folder")
-    ancestor = path.absolute().parent
-    while not ancestor.exists() and ancestor != ancestor.parent:
-        ancestor = ancestor.parent
-    if not ancestor.is_dir():
-        raise ConfigError(f"{key}={path}: {ancestor} is a file, not a folder")
-    if not os.access(ancestor, os.W_OK | os.X_OK):
-        raise ConfigError(f"{key}={path}: {ancestor} is not writable")
+    problem = folder_problem(path.absolute().parent if path.is_dir() else path)
+    if problem:
+        raise ConfigError(f"{key}={path}: {problem}")
     return path
 
 
@@ -124,6 +143,23 @@ def config_path_key(cfg: Any, key: str, optional: bool = False) -> str | None:
     if path is not None and isinstance(value, int):
         OmegaConf.update(cfg, key, path, merge=False)
     return path
+
+
+def check_ckpt_paths(cfg: Any) -> None:
+    """Each ``ckpt.*`` key of ``cfg`` (the checkpoints ``evaluate`` and ``reconstruct`` name) is a path or
+    null (:func:`config_path_key`, an int written back as a string).
+
+    Raises:
+        ConfigError: ``"ckpt must be a mapping of checkpoint paths, got ..."`` or
+            ``"ckpt.rootfinder must be a path, got ['a']"``.
+    """
+    from omegaconf import OmegaConf
+
+    ckpt = cfg.get("ckpt")
+    if ckpt is not None and not OmegaConf.is_dict(ckpt):
+        raise ConfigError(f"ckpt must be a mapping of checkpoint paths, got {ckpt!r}")
+    for key in ckpt or ():
+        config_path_key(cfg, f"ckpt.{key}", optional=True)
 
 
 def check_device(value: Any, key: str) -> Any:
