@@ -133,10 +133,19 @@ def test_bad_module_trainer_and_resume_settings_are_one_line_exit_2(args, needle
     errors = [ln for ln in stderr.splitlines() if ln.startswith("ems_lightning: error:")]
     assert len(errors) == 1 and needle in errors[0], stderr[-2000:]
     assert "Traceback" not in stderr
-    runs = tmp_path / "outputs" / "train" / "runs"
-    assert not runs.exists() or not any(runs.iterdir())  # no run folder left behind
-    if needle.startswith("module.params"):  # the module's own checks run before Hydra makes any folder
-        assert not (tmp_path / "outputs").exists()
+    # no run folder left behind, nor the outputs/train/runs/ that Hydra made for it
+    assert not (tmp_path / "outputs").exists(), sorted(str(p) for p in (tmp_path / "outputs").rglob("*"))
+
+
+def test_a_failed_run_removes_only_the_folders_it_made(isolated_env, tmp_path, tiny_dataset):
+    """A task that stops on a user error removes its run folder and the empty ``<task>/runs/`` Hydra made for
+    it, but not a folder that was there before (an empty ``outputs/``, another task's runs)."""
+    (tmp_path / "outputs" / "evaluate" / "runs" / "earlier").mkdir(parents=True)
+    res = run_cli(["train", "module=rootfinder", "trainer.devices=0", f"data.root={tiny_dataset}"],
+                  env=isolated_env, cwd=tmp_path)
+    assert res.returncode == 2, res.stderr[-2000:]
+    assert sorted(str(p.relative_to(tmp_path)) for p in (tmp_path / "outputs").rglob("*")) == [
+        "outputs/evaluate", "outputs/evaluate/runs", "outputs/evaluate/runs/earlier"]
 
 
 def test_resume_continues_from_the_checkpoint_epoch(isolated_env, tmp_path, tiny_dataset):

@@ -182,6 +182,28 @@ def check_run_folder(cfg) -> None:
     problem = None if folder is None else folder_problem(folder)
     if problem:
         raise ConfigError(f"{key} (paths.log_dir): cannot make {Path(str(folder)).absolute()}: {problem}")
+    if folder is not None and key == "hydra.run.dir":
+        folder = Path(str(folder)).absolute()
+        _FOLDER_BEFORE_RUN[:] = [next(p for p in (folder, *folder.parents) if p.exists()).resolve()]
+
+
+# the nearest ancestor of the run folder that existed before Hydra ran (set by check_run_folder; the run
+# folder's own name holds the time, so only its ancestors are known in advance): the folders below it are
+# this run's own, and are removed with the run folder when the task stops on a user error
+_FOLDER_BEFORE_RUN: list[Path] = []
+
+
+def _remove_fresh_run_folder(out_dir: Path) -> None:
+    """Remove a run folder that holds only Hydra's ``.hydra/`` and log, and the empty folders above it
+    that Hydra made for it (``outputs/<task>/runs/``), up to the nearest one that existed before."""
+    shutil.rmtree(out_dir, ignore_errors=True)
+    for parent in out_dir.parents:
+        if not _FOLDER_BEFORE_RUN or _FOLDER_BEFORE_RUN[0] not in parent.parents:
+            break  # reached the folder that existed before (or nothing is known)
+        try:
+            parent.rmdir()  # only if empty
+        except OSError:
+            break
 
 
 def _one_line_hydra_error(err: Exception) -> str:
@@ -297,7 +319,7 @@ def _run_with_hydra(spec: TaskSpec, args: list[str], original_argv: list[str]) -
             return task_fn(cfg)
         except (EMSUserError, OSError) as err:  # OSError: a file or folder the task could not read or write
             if fresh:
-                shutil.rmtree(out_dir, ignore_errors=True)
+                _remove_fresh_run_folder(out_dir)
             fail(str(err) if isinstance(err, EMSUserError) else os_error_message(err))
 
     sys.argv = [original_argv[0], *args]
