@@ -1,9 +1,12 @@
 # One-command entry points. Each target creates .venv if it is missing.
-# TORCH_SPEC pins the CPU build available on CPU-only machines; override it
-# (e.g. `make venv TORCH_SPEC="torch==2.13.0 --index-url <your CUDA index>"`) on GPU boxes.
+# torch: by default the CPU build, torch==2.13.0+cpu, from the configured indexes / find-links if they
+# have it, else from TORCH_CPU_INDEX (plain PyPI only has the multi-GB CUDA build on Linux). On GPU boxes
+# set TORCH_SPEC, e.g. `make venv TORCH_SPEC="torch==2.13.0 --index-url <your CUDA index>"`.
 PYTHON ?= python3
 VENV   ?= .venv
-TORCH_SPEC ?= torch==2.13.0
+TORCH_CPU ?= torch==2.13.0+cpu
+TORCH_CPU_INDEX ?= https://download.pytorch.org/whl/cpu
+TORCH_SPEC ?=
 PY := $(VENV)/bin/python
 PYTEST_ARGS ?=
 
@@ -12,7 +15,12 @@ PYTEST_ARGS ?=
 $(VENV)/.installed: pyproject.toml
 	$(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install -q --upgrade pip
+ifeq ($(strip $(TORCH_SPEC)),)
+	$(PY) -m pip install -q "$(TORCH_CPU)" 2>/dev/null || \
+	  $(PY) -m pip install -q "$(TORCH_CPU)" --extra-index-url $(TORCH_CPU_INDEX)
+else
 	$(PY) -m pip install -q $(TORCH_SPEC)
+endif
 	$(PY) -m pip install -q -e ".[dev]"
 	touch $@
 

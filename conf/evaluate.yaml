@@ -1,5 +1,5 @@
 # Evaluate a strategy on a split. Example (roots, the paper's RootFinder table):
-#   python -m ems_lightning evaluate stage=roots pipeline/roots=density ckpt.rootfinder=PATH
+#   python -m ems_lightning evaluate stage=roots pipeline/roots=density ckpt.rootfinder=PATH   (the paper's DBSCAN count)
 #   python -m ems_lightning evaluate stage=orientation pipeline/orienter=learned ckpt.oripredictor=PATH
 #   python -m ems_lightning evaluate stage=length pipeline/ender=rnn ckpt.fiberender=PATH ckpt.oripredictor=PATH
 # The paper's tables, one Hydra multirun each (rows in conf/row/, tables in conf/experiment/table_*.yaml):
@@ -8,7 +8,7 @@ defaults:
   - paths: default
   - hydra: default
   - data: synth
-  - pipeline/roots: density
+  - pipeline/roots: density_count   # the recommended roots (the paper's DBSCAN count, `density`, finds ~5 per view here)
   - pipeline/orienter: learned
   - pipeline/ender: rnn
   - _self_

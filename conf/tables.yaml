@@ -1,5 +1,5 @@
 # Aggregate paper-table runs (evaluate -m experiment=table_*) into markdown, beside the paper's numbers.
-#   python -m ems_lightning tables dir=outputs/tables/default [out=docs/results.md] [header=FILE]
+#   python -m ems_lightning tables dir=outputs/tables/default [out=results.md [overwrite=true]] [header=FILE]
 defaults:
   - _self_
   - hydra: quiet
@@ -7,6 +7,7 @@ defaults:
 task_name: tables
 dir: ???          # a folder (or a list [a,b]) searched recursively for metrics.json of table rows
 out: null         # write the markdown here (atomically); null = print it only
+overwrite: false  # true: replace an existing `out` (false: an existing `out` is an error)
 header: null      # a markdown file put first (e.g. the reproduction's command, commit and timings)
 footer: null      # a markdown file put last (e.g. hand-written notes on the orderings that fail)
 digits: 4         # significant digits of the measured values

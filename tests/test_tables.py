@@ -147,6 +147,21 @@ def test_tables_out_that_is_a_folder_stops_before_any_work(tmp_path, isolated_en
     assert _one_line_error(res).startswith(f"ems_lightning: error: out: {blocked} is a file, not a folder")
 
 
+def test_tables_out_that_exists_is_kept_unless_overwrite(tmp_path, isolated_env):
+    """Like ``synth`` and ``reconstruct``: the README's ``out=docs/results.md`` in a checkout must not replace
+    the committed results by accident."""
+    runs = tmp_path / "runs"
+    _fake_row(runs, "ablation", "full", iou=0.5, fdo=0.19)
+    out = tmp_path / "results.md"
+    out.write_text("committed results\n")
+    res = run_cli(["tables", f"dir={runs}", f"out={out}"], env=isolated_env, cwd=tmp_path)
+    assert _one_line_error(res) == f"ems_lightning: error: out={out} already exists (overwrite=true replaces it)"
+    assert out.read_text() == "committed results\n"
+    res = run_cli(["tables", f"dir={runs}", f"out={out}", "overwrite=true"], env=isolated_env, cwd=tmp_path)
+    assert res.returncode == 0, res.stderr[-2000:]
+    assert "| Full (RootFinder integral count) | 0.5 |" in out.read_text()
+
+
 @pytest.mark.parametrize("key", ["header", "footer"])
 @pytest.mark.parametrize("kind", ["not_utf8", "folder"])
 def test_tables_header_or_footer_that_is_not_a_text_file_is_a_one_line_error(tmp_path, isolated_env, key, kind):

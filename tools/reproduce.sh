@@ -154,7 +154,7 @@ HEADER="$OUT/header.md"
 } > "$HEADER"
 FOOTER=()  # hand-written notes on the orderings that fail, appended when present
 if [[ -f "docs/results_${PRESET}_notes.md" ]]; then FOOTER=(footer="docs/results_${PRESET}_notes.md"); fi
-"${EMS[@]}" tables dir="$OUT/tables/$PRESET" header="$HEADER" out="$RESULTS" ${FOOTER[@]+"${FOOTER[@]}"}
+"${EMS[@]}" tables dir="$OUT/tables/$PRESET" header="$HEADER" out="$RESULTS" overwrite=true ${FOOTER[@]+"${FOOTER[@]}"}
 rm -f "$TIMINGS.new"
 if [[ "$PRESET" == cpu ]]; then  # the default weights of `reconstruct` (weights/, with their manifest)
   "$PYTHON" tools/export_weights.py "$OUT" --to weights

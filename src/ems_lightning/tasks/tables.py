@@ -9,7 +9,7 @@ values (``✓`` held, ``✗`` failed, ``–`` a row is missing) and listed under
 Two runs of the same row (e.g. two sweep folders) keep the newest ``metrics.json`` and say so.
 
 Bad input stops with one :class:`~ems_lightning.errors.EMSUserError` line before anything is written:
-``out`` that is a folder (or lies under a file), a ``header`` / ``footer`` that is missing, a folder or
+``out`` that is a folder (or lies under a file) or an existing file without ``overwrite=true``, a ``header`` / ``footer`` that is missing, a folder or
 not UTF-8 text, an unreadable ``metrics.json``, or a row whose metric is not a number. A metric a table
 shows or orders (its ``columns`` and ``orderings``) must be a number or ``null``; ``null`` and ``NaN``
 (which ``evaluate`` writes for a metric it could not compute) count as missing: an empty cell / ``n/a``,
@@ -222,12 +222,15 @@ def _tables_config(cfg) -> dict:
 
 
 def _out_path(cfg) -> Path | None:
-    """The ``out`` file, checked before any work: not a folder, and no file where its folders go."""
+    """The ``out`` file, checked before any work: not a folder, not an existing file unless
+    ``overwrite=true`` (e.g. the committed ``docs/results.md``), and no file where its folders go."""
     if not cfg.get("out"):
         return None
     out = Path(str(cfg.out))
     if out.is_dir():
         raise ConfigError(f"out: {out} is a folder, not a file")
+    if out.exists() and not cfg.get("overwrite", False):
+        raise ConfigError(f"out={out} already exists (overwrite=true replaces it)")
     problem = folder_problem(out.absolute().parent)
     if problem:
         raise ConfigError(f"out: {problem} (in {out})")
