@@ -9,12 +9,13 @@ values (``✓`` held, ``✗`` failed, ``–`` a row is missing) and listed under
 Two runs of the same row (e.g. two sweep folders) keep the newest ``metrics.json`` and say so.
 
 Bad input stops with one :class:`~ems_lightning.errors.EMSUserError` line before anything is written:
-``out`` that is a folder (or lies under a file) or an existing file without ``overwrite=true``, a ``header`` / ``footer`` that is missing, a folder or
-not UTF-8 text, an unreadable ``metrics.json``, or a row whose metric is not a number. A metric a table
-shows or orders (its ``columns`` and ``orderings``) must be a number or ``null``; ``null`` and ``NaN``
-(which ``evaluate`` writes for a metric it could not compute) count as missing: an empty cell / ``n/a``,
-and ``–`` for an ordering through it. ``num_views`` and ``views_without_roots`` must be integers
->= 0 (or absent). Other keys of ``metrics.json`` are not read and may hold anything.
+``out`` that is a folder (or lies under a file) or an existing file without ``overwrite=true``, a
+``header`` / ``footer`` that is missing, a folder or not UTF-8 text, an unreadable ``metrics.json``, or
+a row whose metric is not a number. A metric a table shows or orders (its ``columns`` and ``orderings``)
+must be a number or ``null``; ``null`` and ``NaN`` (which ``evaluate`` writes for a metric it could not
+compute) count as missing: an empty cell / ``n/a``, and ``–`` for an ordering through it. ``num_views``
+and ``views_without_roots`` must be integers >= 0 (or absent). Other keys of ``metrics.json`` are not
+read and may hold anything.
 """
 
 from __future__ import annotations
