@@ -157,7 +157,10 @@ def test_brow_mesh_watertight_and_matches_occupancy():
     assert mesh.volume == pytest.approx(voxels, rel=0.25)
     lo, hi = mesh.bounds
     assert (lo >= particles.min(0) - 0.0041).all() and (hi <= particles.max(0) + 0.0041).all()
-    assert (mesh.contains(fibers[:, 5]) | (ParticleField(particles).phi(fibers[:, 5]) < 0.001)).all()
+    assert mesh.contains(fibers[:, 5]).all()  # fiber points lie inside the mesh
+    field = ParticleField(particles)
+    far = fibers[:, 5] + np.array([0.0, 0.0, 0.05])  # 5 cm off the skin: outside the field and the mesh
+    assert (field.phi(far) > 0).all() and not mesh.contains(far).any()
 
 
 def test_brow_mesh_tube_volume_single_point_and_empty():

@@ -3,6 +3,7 @@
 import json
 
 import cv2
+import numpy as np
 import torch
 
 from conftest import run_cli
@@ -37,8 +38,17 @@ def test_full_stage_writes_metrics_csv_and_renders(tiny_dataset, isolated_env, t
     assert len((run / "per_view.csv").read_text().strip().splitlines()) == 3
     renders = list((run / "renders").glob("*.png"))
     assert len(renders) == 1
-    sheet = cv2.imread(str(renders[0]))
-    assert sheet.shape == (600, 960, 3) and (sheet < 200).any()  # 3 viewpoints x (reconstruction | truth)
+    sheet = cv2.imread(str(renders[0]))[..., ::-1].astype(int)  # RGB
+    assert sheet.shape == (600, 960, 3)  # 3 viewpoints x (reconstruction | truth)
+    # fibers are drawn dark on white; the labels ("reconstruction", "ground truth") sit in the top 22 px
+    fiber = sheet.min(-1) < 200
+    fiber[:22] = False
+    for row in range(3):
+        pred, truth = fiber[200 * row:200 * (row + 1), :480], fiber[200 * row:200 * (row + 1), 480:]
+        assert pred.sum() > 200 and truth.sum() > 200, (row, pred.sum(), truth.sum())
+        # the same brow, seen from the same viewpoint: the drawings overlap
+        centre = [np.argwhere(panel).mean(0) for panel in (pred, truth)]
+        assert np.abs(centre[0] - centre[1]).max() < 25, (row, centre)
     assert list((run / "tensorboard").glob("events.out.tfevents*"))
 
 

@@ -1,6 +1,8 @@
 """``evaluate stage=length``: enders scored by MLE (×10⁻²), IoU and FDO on fibers grown from GT roots."""
 
+import csv
 import json
+import math
 
 from conftest import run_cli
 
@@ -50,8 +52,9 @@ def test_rnn_ender_needs_a_checkpoint(tiny_dataset, isolated_env, tmp_path):
 
 def test_split_mle_is_pooled_over_fibers_as_the_paper_defines_it():
     """The paper's MLE divides by Σ_i n_i: two eyebrows of 100 and 300 fibers with per-view MLEs 1 and 3
-    (×s̄) give 2.5, not the mean of means 2. The evaluate task's split mean of the length stage must
-    equal ``mle`` over every fiber of the split at once."""
+    (×s̄) give 2.5, not the mean of means 2. The split mean (``view_mean`` with the length stage's
+    ``POOLED_KEYS``) must equal ``mle`` over every fiber of the split at once; the task's own use of it is
+    checked end to end below."""
     import numpy as np
 
     from ems_lightning.evaluation import length
@@ -72,3 +75,26 @@ def test_split_mle_is_pooled_over_fibers_as_the_paper_defines_it():
     assert np.isclose(view_mean(rows, "mle", length.POOLED_KEYS["mle"]), pooled, rtol=1e-12)
     assert not np.isclose(view_mean(rows, "mle"), pooled, rtol=1e-3)
     assert np.isnan(view_mean([], "mle", "num_fibers")) and np.isnan(view_mean([{"iou": 1.0}], "mle"))
+
+
+def test_evaluate_task_pools_the_split_mle_over_the_fibers_of_every_view(tmp_path, isolated_env, tiny_config):
+    """``metrics.json``'s ``mle`` of a split with two test eyebrows of different sizes is the fiber-weighted
+    mean of ``per_view.csv``, not the mean of its rows."""
+    import dataclasses
+
+    from ems_lightning.data.generate import generate_dataset
+
+    data = tmp_path / "two_test_brows"
+    generate_dataset(dataclasses.replace(tiny_config, num_identities=4, test_identities=2), data)
+    res = run_cli(["evaluate", "stage=length", f"data.root={data}", "pipeline/orienter=oracle",
+                   "pipeline/ender=mean_length"], env={**isolated_env, "OMP_NUM_THREADS": "1"}, cwd=tmp_path)
+    assert res.returncode == 0, res.stderr[-3000:]
+    (run,) = (tmp_path / "outputs/evaluate/runs").iterdir()
+    metrics = json.loads((run / "metrics.json").read_text())
+    with open(run / "per_view.csv", newline="") as fh:
+        views = [(float(r["mle"]), float(r["num_fibers"])) for r in csv.DictReader(fh)]
+    assert metrics["num_views"] == len(views) == 12
+    assert len({n for _, n in views}) >= 2 and len({m for m, _ in views}) >= 2, views  # two different brows
+    pooled = sum(m * n for m, n in views) / sum(n for _, n in views)
+    assert math.isclose(metrics["mle"], pooled, rel_tol=1e-9)
+    assert not math.isclose(metrics["mle"], sum(m for m, _ in views) / len(views), rel_tol=1e-6)

@@ -294,9 +294,11 @@ def test_rnn_ender_decisions_equal_a_full_rerun_over_each_prefix(cls, batch, one
             assert torch.allclose(prob[idx], torch.sigmoid(full), atol=1e-5), step
         # the decisions: each fiber stopped at the first step whose full-run probability fell below 0.5
         prob_all = torch.sigmoid(module.prefix_logits(feats, P, grown.points, grown.counts, size))
-        assert torch.equal(first_stop(prob_all, grown.counts, 0.5), grown.counts - 1)
+        assert torch.equal(first_stop(prob_all, grown.counts, 0.5), grown.counts - 1)  # no earlier stop
         capped = grown.counts == 13
         assert (prob_all[capped, :12] >= 0.5).all()  # asked at steps 0..11, then capped
+        rows = torch.arange(len(grown.counts))
+        assert (prob_all[rows, grown.counts - 1][~capped] < 0.5).all()  # and the others stopped at their tip
 
 
 def test_rnn_ender_loads_every_variant_from_a_checkpoint(tmp_path, batch, one_thread):

@@ -219,11 +219,12 @@ def test_thin_and_thick_lines(thickness: int, kwargs: dict) -> None:
         assert np.median(err[mask]) < 5.0, (thickness, angle, np.median(err[mask]))
 
 
-@pytest.mark.parametrize("quadrature", [True, False], ids=["quadrature", "even"])
-def test_invert_flag_matches_inverted_image(quadrature: bool) -> None:
+def test_invert_flag_matches_inverted_image() -> None:
+    """With the even-only bank (polarity-sensitive; the quadrature energy ignores polarity, see below, so it
+    could not tell whether ``invert`` did anything), ``invert`` on an image equals no ``invert`` on its negative."""
     gray = torch.from_numpy(_random_image(40, 40))[None, None]
-    dark = GaborOrientationFilter(refine_passes=1, quadrature=quadrature)(gray)
-    bright = GaborOrientationFilter(refine_passes=1, quadrature=quadrature, invert=False)(1.0 - gray)
+    dark = GaborOrientationFilter(refine_passes=1, quadrature=False)(gray)
+    bright = GaborOrientationFilter(refine_passes=1, quadrature=False, invert=False)(1.0 - gray)
     torch.testing.assert_close(dark.theta, bright.theta)
     torch.testing.assert_close(dark.confidence, bright.confidence)
 

@@ -120,6 +120,13 @@ def test_rotated_photo_gives_a_level_crop(astronaut, prep):
     base = prep.detector(astronaut, "astronaut")
     d0 = base.right_eye - base.left_eye
     assert abs((angle - math.degrees(math.atan2(d0[1], d0[0]))) - (-12.0)) < 4.0
+    # the crop undoes the turn: it matches the upright photo's crop (correlation 0.988 measured), better
+    # than that crop turned by 3° does (0.93 at 4°, 0.976 at 2°), and 12° off would give 0.74
+    level, upright = prep.prepare(turned, "turned").crop, prep.prepare(astronaut, "astronaut").crop
+    tilted = cv2.warpAffine(upright, cv2.getRotationMatrix2D((192, 80), 3.0, 1.0), (384, 160),
+                            borderMode=cv2.BORDER_REFLECT)
+    correlation = np.corrcoef(level.ravel(), upright.ravel())[0, 1]
+    assert correlation > 0.97 and correlation > np.corrcoef(tilted.ravel(), upright.ravel())[0, 1]
 
 
 def test_astronaut_mask_is_two_brows_above_the_eyes(prepared):

@@ -94,7 +94,7 @@ def test_astronaut_exports_reload(astronaut_run):
     ply = trimesh.load(out / "eyebrow.ply", process=False)
     assert len(ply.vertices) == total and np.allclose(ply.vertices, points[valid])
     obj = trimesh.load(out / "eyebrow.obj", process=False)
-    assert len(obj.vertices) == total
+    assert len(obj.vertices) == total and np.allclose(obj.vertices, points[valid])
     assert sum(1 for line in (out / "eyebrow.obj").read_text().splitlines() if line[:2] in ("l ", "p ")) == len(counts)
     preview = cv2.imread(str(out / "preview.png"))
     assert preview.shape == (800, 480, 3)

@@ -86,6 +86,15 @@ def test_brow_shape_arch_and_profiles(brow):
     shape = style.shape
     arch_fraction = (shape.x_arch - EYE_INNER_X) / EYE_WIDTH
     assert 0.93 <= arch_fraction <= 0.98
+    # the template's centre line peaks at the arch ...
+    t = np.linspace(0.0, 1.0, 2001)
+    x = shape.x_head + t * (shape.x_tail - shape.x_head)
+    assert x[shape.centerline(t).argmax()] == pytest.approx(shape.x_arch, abs=1e-3)
+    # ... and the right brow's roots lie on the template: |x| along the brow, y across its band
+    right = info["side"] == 1
+    roots, t_root, w_root = fibers[right, 0].astype(np.float64), info["t"][right], info["w"][right]
+    np.testing.assert_allclose(roots[:, 0], shape.x_head + t_root * (shape.x_tail - shape.x_head), atol=1e-6)
+    np.testing.assert_allclose(roots[:, 1], shape.centerline(t_root) + w_root * shape.thickness(t_root), atol=1e-6)
     t = info["t"][info["side"] != 0]
     hist, _ = np.histogram(t, bins=10, range=(0, 1))
     assert hist[3:7].mean() > 1.5 * hist[0] and hist[3:7].mean() > 2 * hist[9]  # dense body, sparse ends

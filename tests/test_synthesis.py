@@ -61,11 +61,16 @@ def _random_roots(n: int, dtype=torch.float64, seed: int = 0) -> torch.Tensor:
     return ((torch.rand(n, 3, generator=g, dtype=torch.float64) - 0.5) * torch.tensor([0.6, 0.2, 0.05])).to(dtype)
 
 
-def _assert_same(a: PaddedFibers, b: PaddedFibers, atol: float = 1e-5) -> None:
+def _assert_same(a: PaddedFibers, b: PaddedFibers, atol: float | None = None) -> None:
+    """Same counts and valid points: bit for bit (``atol=None``, batched vs reference on one device), or
+    within ``atol`` (CPU vs CUDA, whose kernels round differently)."""
     assert torch.equal(a.counts, b.counts)
     assert a.points.shape == b.points.shape
     valid = a.valid
-    assert torch.allclose(a.points[valid], b.points[valid], atol=atol, rtol=0)
+    if atol is None:
+        assert torch.equal(a.points[valid], b.points[valid])
+    else:
+        assert torch.allclose(a.points[valid], b.points[valid], atol=atol, rtol=0)
 
 
 @pytest.mark.parametrize("dtype", [torch.float64, torch.float32])
@@ -92,7 +97,7 @@ def test_batched_matches_reference_stateful_ender():
     limit = torch.randint(1, 20, (n,), generator=torch.Generator().manual_seed(4))
     batched = grow(roots, Swirl(), TurnBudgetEnder(limit))
     ref = grow_reference(roots, Swirl(), TurnBudgetEnder(limit))
-    _assert_same(batched, ref, atol=1e-10)
+    _assert_same(batched, ref)
     assert (batched.counts < limit + 1).any() and (batched.counts == limit + 1).any()  # both stop causes occur
 
 
