@@ -30,6 +30,13 @@ def _cameras(target: np.ndarray, width: int, height: int) -> list[Camera]:
     return cams
 
 
+def _centre(fibers: PaddedFibers) -> np.ndarray:
+    """``(3,)`` mean of the finite valid points, the viewpoints' target (the origin when there are none)."""
+    pts = fibers.points.detach().cpu().double().numpy()
+    use = fibers.valid.cpu().numpy() & np.isfinite(pts).all(-1)
+    return pts[use].mean(0) if use.any() else np.zeros(3)
+
+
 def _polylines(fibers: PaddedFibers, camera: Camera) -> tuple[list[np.ndarray], np.ndarray]:
     """The drawable fibers as OpenCV polylines (pixels × 4: 2 fractional bits) and their point counts.
 
@@ -39,28 +46,33 @@ def _polylines(fibers: PaddedFibers, camera: Camera) -> tuple[list[np.ndarray], 
     counts = fibers.counts.cpu().numpy()
     uv, depth = project(pts.reshape(-1, 3), camera.P)
     uv = uv.reshape(pts.shape[0], pts.shape[1], 2)
+    valid = np.arange(pts.shape[1])[None] < counts[:, None]
     ok = np.isfinite(uv).all(-1) & (depth.reshape(pts.shape[:2]) > 0)
-    keep = [i for i, c in enumerate(counts) if c >= 2 and ok[i, :c].all()]
-    return [np.round(uv[i, : counts[i]] * 4).astype(np.int32) for i in keep], counts[keep]
+    keep = np.flatnonzero((counts >= 2) & (ok | ~valid).all(1))
+    if not len(keep):
+        return [], counts[keep]
+    # the valid points of the kept fibers, root to tip and fiber after fiber, split back into fibers
+    flat = np.round(uv[keep][valid[keep]] * 4).astype(np.int32)
+    return np.split(flat, np.cumsum(counts[keep])[:-1]), counts[keep]
 
 
 def _draw(fibers: PaddedFibers, camera: Camera) -> np.ndarray:
     img = np.full((camera.height, camera.width, 3), 255, np.uint8)
     lines, counts = _polylines(fibers, camera)
-    top = max(int(counts.max()) if len(counts) else 1, 2)
-    for count in sorted(set(counts.tolist()), reverse=True):  # long fibers first, short ones on top
-        shade = int(200 - 170 * min(1.0, (count - 1) / (top - 1)))
-        same = [lines[i] for i in np.flatnonzero(counts == count)]  # one call per length, in fiber order
-        cv2.polylines(img, same, False, (shade, shade // 2, 40), 1, cv2.LINE_AA, shift=2)
+    if not len(lines):
+        return img
+    top = max(int(counts.max()), 2)
+    order = np.argsort(-counts, kind="stable")  # long fibers first, short ones on top; fiber order within
+    levels, starts = np.unique(-counts[order], return_index=True)
+    for level, same in zip(levels, np.split(order, starts[1:]), strict=True):  # one call per length
+        shade = int(200 - 170 * min(1.0, (-int(level) - 1) / (top - 1)))
+        cv2.polylines(img, [lines[i] for i in same], False, (shade, shade // 2, 40), 1, cv2.LINE_AA, shift=2)
     return img
 
 
 def render_viewpoints(fibers: PaddedFibers, width: int = 480, height: int = 200) -> np.ndarray:
     """RGB ``(3·height, width, 3)``: ``fibers`` from the three viewpoints (front, 35° to either side)."""
-    pts = fibers.points.detach().cpu().double().numpy()
-    valid = fibers.valid.cpu().numpy()
-    target = pts[valid].mean(0) if valid.any() else np.zeros(3)
-    return np.concatenate([_draw(fibers, cam) for cam in _cameras(target, width, height)], 0)
+    return np.concatenate([_draw(fibers, cam) for cam in _cameras(_centre(fibers), width, height)], 0)
 
 
 def overlay_fibers(fibers: PaddedFibers, camera: Camera, image: np.ndarray) -> np.ndarray:
@@ -77,9 +89,7 @@ def render_comparison(
     pred: PaddedFibers, gt: PaddedFibers, out: str | Path, width: int = 480, height: int = 200
 ) -> np.ndarray:
     """Write (atomically) and return an RGB sheet ``(3·height, 2·width, 3)``: rows = viewpoints."""
-    gt_pts = gt.points.detach().cpu().double().numpy()
-    valid = gt.valid.cpu().numpy()
-    target = gt_pts[valid].mean(0) if valid.any() else np.zeros(3)
+    target = _centre(gt)
     rows = []
     for cam in _cameras(target, width, height):
         rows.append(np.concatenate([_draw(pred, cam), _draw(gt, cam)], 1))

@@ -1,0 +1,75 @@
+"""PNG renders (evaluation/render.py): which fibers are drawn, where, and in which shade."""
+
+import numpy as np
+import torch
+
+from ems_lightning.evaluation.render import overlay_fibers, render_comparison, render_viewpoints
+from ems_lightning.geometry.camera import Camera
+from ems_lightning.geometry.fibers import PaddedFibers
+
+
+def _line(x: float, count: int, length: float = 0.2, t: int = 20) -> torch.Tensor:
+    """``(t, 3)``: a vertical fiber at height 0.3–0.5, ``count`` valid points, padded with its tip."""
+    pts = torch.zeros(t, 3)
+    pts[:, 0] = x
+    pts[:, 1] = 0.3 + torch.cat([torch.linspace(0, length, count), torch.full((t - count,), length)])
+    pts[:, 2] = 1.0
+    return pts
+
+
+def _ink(img: np.ndarray) -> np.ndarray:
+    return img.min(-1) < 250
+
+
+def test_viewpoints_draw_every_drawable_fiber_and_skip_the_rest():
+    left, right = _line(-0.3, 20), _line(0.3, 20)
+    broken = _line(0.0, 20)
+    broken[7] = float("nan")  # a non-finite point drops the whole fiber (its finite points aim the views)
+    for fibers, counts in ((torch.stack([left, right]), [20, 20]), (torch.stack([left, broken, right]), [20] * 3)):
+        sheet = render_viewpoints(PaddedFibers(fibers, torch.tensor(counts)))
+        assert sheet.shape == (600, 480, 3)
+        front = _ink(sheet[:200])
+        cols = np.flatnonzero(front.any(0))
+        assert cols.min() < 200 and cols.max() > 280 and not front[:, 230:250].any()  # one fiber each side
+    single = render_viewpoints(PaddedFibers(_line(0.0, 1)[None], torch.tensor([1])))  # one point: no line
+    assert (single == 255).all()
+    empty = render_viewpoints(PaddedFibers(torch.zeros(0, 20, 3), torch.zeros(0, dtype=torch.long)))
+    assert (empty == 255).all()
+
+
+def test_long_fibers_are_darker_and_short_ones_drawn_on_top():
+    short, long = _line(-0.3, 4), _line(0.3, 20)
+    img = render_viewpoints(PaddedFibers(torch.stack([short, long]), torch.tensor([4, 20])))[:200]
+    left, right = img[:, :240][_ink(img[:, :240])], img[:, 240:][_ink(img[:, 240:])]
+    assert right.min() < left.min()  # the long fiber's core is darker
+    # the same line as a long and as a short fiber (4 points): the short one's lighter shade covers it
+    same = torch.stack([_line(0.0, 20), _line(0.0, 4)])
+    for fibers in (same, same.flip(0)):  # whatever the fiber order
+        over = render_viewpoints(PaddedFibers(fibers, torch.tensor([20, 4]) if fibers is same else
+                                              torch.tensor([4, 20])))[:200]
+        core = over[over.min(-1) < 200]
+        assert len(core) and core[:, 0].min() > 100 > right[:, 0].min()
+
+
+def test_comparison_sheet_puts_prediction_left_and_truth_right(tmp_path):
+    pred = PaddedFibers(_line(-0.3, 20)[None], torch.tensor([20]))
+    truth = PaddedFibers(_line(0.3, 20)[None], torch.tensor([20]))
+    sheet = render_comparison(pred, truth, tmp_path / "sheet.png")
+    assert sheet.shape == (600, 960, 3) and (tmp_path / "sheet.png").is_file()
+    ink = _ink(sheet)
+    ink[:22] = False  # the labels
+    left_cols, right_cols = np.flatnonzero(ink[:200, :480].any(0)), np.flatnonzero(ink[:200, 480:].any(0))
+    # both views aim at the truth: the prediction sits 0.6 to its left
+    assert left_cols.mean() < 240 - 100 and abs(right_cols.mean() - 240) < 5
+
+
+def test_overlay_draws_the_projection_over_the_image():
+    cam = Camera.from_look_at([0, 0.35, 4.95], [0, 0.35, 0.95], 731.4, 384, 160)
+    fiber = _line(0.1, 20)
+    image = np.full((160, 384), 0.5)
+    out = overlay_fibers(PaddedFibers(fiber[None], torch.tensor([20])), cam, image)
+    assert out.shape == (160, 384, 3) and out.dtype == np.uint8
+    changed = np.argwhere((out != 128).any(-1))
+    uv = cam.P @ np.c_[fiber.numpy().astype(np.float64), np.ones(20)].T
+    u = uv[0] / uv[2]
+    assert len(changed) and abs(changed[:, 1].mean() - u.mean()) < 2
