@@ -63,9 +63,10 @@ def _draw(fibers: PaddedFibers, camera: Camera) -> np.ndarray:
         return img
     top = max(int(counts.max()), 2)
     order = np.argsort(-counts, kind="stable")  # long fibers first, short ones on top; fiber order within
-    levels, starts = np.unique(-counts[order], return_index=True)
-    for level, same in zip(levels, np.split(order, starts[1:]), strict=True):  # one call per length
-        shade = int(200 - 170 * min(1.0, (-int(level) - 1) / (top - 1)))
+    by_length = counts[order]
+    starts = np.flatnonzero(np.r_[True, by_length[1:] != by_length[:-1]])  # first fiber of each length
+    for start, same in zip(starts, np.split(order, starts[1:]), strict=True):  # one call per length
+        shade = int(200 - 170 * min(1.0, (int(by_length[start]) - 1) / (top - 1)))
         cv2.polylines(img, [lines[i] for i in same], False, (shade, shade // 2, 40), 1, cv2.LINE_AA, shift=2)
     return img
 
