@@ -148,6 +148,21 @@ def test_a_failed_run_removes_only_the_folders_it_made(isolated_env, tmp_path, t
         "outputs/evaluate", "outputs/evaluate/runs", "outputs/evaluate/runs/earlier"]
 
 
+def test_last_checkpoint_is_the_last_epoch_even_when_the_best_is_earlier(isolated_env, tmp_path, tiny_dataset):
+    """``last.ckpt`` holds the final epoch and ``best-<epoch>.ckpt`` the best one. Monitoring ``epoch`` (mode
+    min) makes epoch 0 the best of three; Lightning's own ``save_last`` would have left ``last.ckpt`` at 0."""
+    res = run_cli(["train", "module=rootfinder", "module.params.base_channels=4", "module.params.depth=2",
+                   f"data.root={tiny_dataset}", "trainer.limit_train_batches=1", "trainer.limit_val_batches=1",
+                   "trainer.max_epochs=3", "logger=csv", "trainer.enable_progress_bar=false",
+                   "module.callbacks.root_metrics.num_views=1", "module.monitor=epoch", "module.monitor_mode=min"],
+                  env=isolated_env, cwd=tmp_path)
+    assert res.returncode == 0, res.stderr[-2000:]
+    (run,) = (tmp_path / "outputs/train/runs").iterdir()
+    assert sorted(p.name for p in (run / "checkpoints").iterdir()) == ["best-000.ckpt", "last.ckpt"]
+    assert torch.load(run / "checkpoints/last.ckpt", weights_only=True)["epoch"] == 2
+    assert torch.load(run / "checkpoints/best-000.ckpt", weights_only=True)["epoch"] == 0
+
+
 def test_resume_continues_from_the_checkpoint_epoch(isolated_env, tmp_path, tiny_dataset):
     """``ckpt_path=last.ckpt`` of a 1-epoch run with ``max_epochs=2`` trains one more epoch (epoch 1), reading the
     checkpoint weights-only; ``test_after_fit`` then tests the best checkpoint."""
