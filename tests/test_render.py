@@ -43,10 +43,10 @@ def test_long_fibers_are_darker_and_short_ones_drawn_on_top():
     left, right = img[:, :240][_ink(img[:, :240])], img[:, 240:][_ink(img[:, 240:])]
     assert right.min() < left.min()  # the long fiber's core is darker
     # the same line as a long and as a short fiber (4 points): the short one's lighter shade covers it
-    same = torch.stack([_line(0.0, 20), _line(0.0, 4)])
-    for fibers in (same, same.flip(0)):  # whatever the fiber order
-        over = render_viewpoints(PaddedFibers(fibers, torch.tensor([20, 4]) if fibers is same else
-                                              torch.tensor([4, 20])))[:200]
+    long_first = (torch.stack([_line(0.0, 20), _line(0.0, 4)]), torch.tensor([20, 4]))
+    short_first = (long_first[0].flip(0), long_first[1].flip(0))
+    for fibers, counts in (long_first, short_first):  # whatever the fiber order
+        over = render_viewpoints(PaddedFibers(fibers, counts))[:200]
         core = over[over.min(-1) < 200]
         assert len(core) and core[:, 0].min() > 100 > right[:, 0].min()
 
