@@ -169,9 +169,13 @@ def test_reconstruct_reads_a_checkpoint_whose_name_hydra_parses_as_an_int(photo,
     assert info["checkpoints"]["rootfinder"] == "123" and info["num_fibers"] > 0
 
 
+def _evaluate_roots(tiny_dataset) -> list[str]:
+    """``evaluate`` of the roots stage (``density_count``) on one view of ``tiny_dataset``."""
+    return ["evaluate", "stage=roots", "pipeline/roots=density_count", f"data.root={tiny_dataset}", "max_views=1"]
+
+
 def _evaluate(args, tiny_dataset, cwd, env):
-    base = ["evaluate", "stage=roots", "pipeline/roots=density_count", f"data.root={tiny_dataset}", "max_views=1"]
-    return run_cli([*base, *args], env={**env, "OMP_NUM_THREADS": "1"}, cwd=cwd)
+    return run_cli([*_evaluate_roots(tiny_dataset), *args], env={**env, "OMP_NUM_THREADS": "1"}, cwd=cwd)
 
 
 @needs_weights
@@ -186,8 +190,7 @@ def _evaluate(args, tiny_dataset, cwd, env):
 def test_evaluate_bad_device_and_path_values_are_one_line_errors(args, needle, tiny_dataset, tmp_path, cli_check):
     ckpt = [] if any(a.startswith("ckpt.rootfinder=") for a in args) else [
         f"ckpt.rootfinder={weights_dir() / 'rootfinder.ckpt'}"]
-    base = ["evaluate", "stage=roots", "pipeline/roots=density_count", f"data.root={tiny_dataset}", "max_views=1"]
-    _one_line_error(cli_check([*base, *ckpt, *args]), needle, tmp_path)
+    _one_line_error(cli_check([*_evaluate_roots(tiny_dataset), *ckpt, *args]), needle, tmp_path)
 
 
 def test_evaluate_checks_the_devices_of_the_selected_stages_only(tiny_dataset, tmp_path, isolated_env):

@@ -174,8 +174,9 @@ def check_run_folder(cfg) -> None:
     from omegaconf import OmegaConf
 
     from .errors import ConfigError
-    from .utils.checks import folder_problem
+    from .utils.checks import folder_problem, nearest_existing
 
+    global _folder_before_run
     multirun = OmegaConf.select(cfg, "hydra.mode", default=None)
     key = "hydra.sweep.dir" if str(multirun).endswith("MULTIRUN") else "hydra.run.dir"
     folder = OmegaConf.select(cfg, key, default=None)
@@ -183,14 +184,13 @@ def check_run_folder(cfg) -> None:
     if problem:
         raise ConfigError(f"{key} (paths.log_dir): cannot make {Path(str(folder)).absolute()}: {problem}")
     if folder is not None and key == "hydra.run.dir":
-        folder = Path(str(folder)).absolute()
-        _FOLDER_BEFORE_RUN[:] = [next(p for p in (folder, *folder.parents) if p.exists()).resolve()]
+        _folder_before_run = nearest_existing(folder).resolve()
 
 
 # the nearest ancestor of the run folder that existed before Hydra ran (set by check_run_folder; the run
 # folder's own name holds the time, so only its ancestors are known in advance): the folders below it are
 # this run's own, and are removed with the run folder when the task stops on a user error
-_FOLDER_BEFORE_RUN: list[Path] = []
+_folder_before_run: Path | None = None
 
 
 def _remove_fresh_run_folder(out_dir: Path) -> None:
@@ -198,7 +198,7 @@ def _remove_fresh_run_folder(out_dir: Path) -> None:
     that Hydra made for it (``outputs/<task>/runs/``), up to the nearest one that existed before."""
     shutil.rmtree(out_dir, ignore_errors=True)
     for parent in out_dir.parents:
-        if not _FOLDER_BEFORE_RUN or _FOLDER_BEFORE_RUN[0] not in parent.parents:
+        if _folder_before_run is None or _folder_before_run not in parent.parents:
             break  # reached the folder that existed before (or nothing is known)
         try:
             parent.rmdir()  # only if empty

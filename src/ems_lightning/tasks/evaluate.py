@@ -46,14 +46,7 @@ import numpy as np
 from ..errors import ConfigError
 from ..plugins import load_config_plugins
 from ..utils.atomic import atomic_path, write_json_atomic
-from ..utils.checks import (
-    check_ckpt_paths,
-    check_device,
-    check_pipeline_params,
-    config_float,
-    config_int,
-    config_path_key,
-)
+from ..utils.checks import check_paths_and_devices, config_float, config_int
 from ..utils.hashing import sha256_file
 
 STAGES = ("roots", "orientation", "length", "full")
@@ -62,27 +55,17 @@ STAGE_KEYS = {"roots": ("roots",), "orientation": ("orienter",), "length": ("ori
 """The pipeline stages each evaluate stage builds."""
 
 
-def check_paths_and_devices(cfg) -> None:
-    """The path keys (``ckpt.*``, ``data.root``, ``data.cache_dir`` and the stages' ``checkpoint``) and the
-    devices (``device`` and the stages' ``device``) of the selected stage. A path Hydra parsed as an int
-    (``ckpt.rootfinder=123``) is written back into ``cfg`` as a string, so run it on the task's config too.
-
-    Raises:
-        ConfigError: e.g. ``"ckpt.rootfinder must be a path, got ['a']"``, ``"device must be a torch device
-            such as cpu or cuda, got 'cudaa'"`` or ``"device=cuda: CUDA is not available on this machine"``.
-    """
-    check_ckpt_paths(cfg)
-    config_path_key(cfg, "data.root", optional=True)
-    if "cache_dir" in cfg.data:
-        config_path_key(cfg, "data.cache_dir")
-    check_device(cfg.get("device"), "device")
-    check_pipeline_params(cfg, STAGE_KEYS[cfg.stage])
+def _check_paths_and_devices(cfg) -> None:
+    """:func:`~ems_lightning.utils.checks.check_paths_and_devices` of ``data.root``, ``data.cache_dir``,
+    ``ckpt.*``, ``device`` and the selected stage's pipeline parameters."""
+    cache = ("data.cache_dir",) if "cache_dir" in cfg.data else ()
+    check_paths_and_devices(cfg, paths=cache, optional_paths=("data.root",), stages=STAGE_KEYS[cfg.stage])
 
 
 def validate_evaluate(cfg) -> None:
     if cfg.stage not in STAGES:
         raise ConfigError(f"stage must be one of {list(STAGES)}, got {cfg.stage!r}")
-    check_paths_and_devices(cfg)
+    _check_paths_and_devices(cfg)
     if cfg.get("max_views") is not None:
         config_int(cfg.max_views, "max_views (or null)", minimum=1)
     if not cfg.radii:
@@ -196,7 +179,7 @@ def run_evaluate(cfg) -> dict:
     from ..evaluation.views import iter_views
 
     load_config_plugins(cfg.get("plugins"))
-    check_paths_and_devices(cfg)  # an int path (ckpt.rootfinder=123) becomes the string the run reads
+    _check_paths_and_devices(cfg)  # an int path (ckpt.rootfinder=123) becomes the string the run reads
     out = Path(HydraConfig.get().runtime.output_dir)
     dm = EyebrowDataModule.from_config(cfg.data)
     dm.prepare_data()  # generates the embedded dataset on first use; a cached one is only checked

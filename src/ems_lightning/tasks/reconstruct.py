@@ -29,15 +29,7 @@ import torch
 
 from ..errors import ConfigError, DataError, EMSUserError
 from ..plugins import load_config_plugins
-from ..utils.checks import (
-    check_ckpt_paths,
-    check_device,
-    check_output_folder,
-    check_pipeline_params,
-    config_float,
-    config_int,
-    config_path_key,
-)
+from ..utils.checks import check_output_folder, check_paths_and_devices, config_float, config_int
 
 IMAGE_SUFFIXES = (".jpg", ".jpeg", ".png", ".bmp", ".tif", ".tiff", ".webp", ".jp2", ".pgm", ".ppm")
 
@@ -80,22 +72,12 @@ def _formats(cfg):
     return resolve_formats(value)
 
 
-def check_paths_and_devices(cfg) -> None:
-    """The path keys (``input``, ``out``, ``ckpt.*`` and the stages' ``checkpoint``) and the devices
-    (``device`` and the stages' ``device``). A path Hydra parsed as an int (``ckpt.rootfinder=123``) is
-    written back into ``cfg`` as a string, so run it on the task's config too.
-
-    Raises:
-        ConfigError: e.g. ``"ckpt.rootfinder must be a path, got ['a']"``, ``"device must be a torch device
-            such as cpu or cuda, got 'cudaa'"`` or ``"device=cuda: CUDA is not available on this machine"``.
-    """
+def _check_paths_and_devices(cfg) -> None:
+    """:func:`~ems_lightning.utils.checks.check_paths_and_devices` of ``input``, ``out``, ``ckpt.*``,
+    ``device`` and every stage's pipeline parameters."""
     from ..pipeline import STAGE_REGISTRIES
 
-    config_path_key(cfg, "input")
-    config_path_key(cfg, "out")
-    check_ckpt_paths(cfg)
-    check_device(cfg.get("device"), "device")
-    check_pipeline_params(cfg, STAGE_REGISTRIES)
+    check_paths_and_devices(cfg, paths=("input", "out"), stages=STAGE_REGISTRIES)
 
 
 def check_out_spares_input(source: Path, out: Path) -> None:
@@ -117,7 +99,7 @@ def validate_reconstruct(cfg) -> None:
     from ..prepare import Preparation
     from ..synthesis import synthesis_settings
 
-    check_paths_and_devices(cfg)
+    _check_paths_and_devices(cfg)
     output_names(list_inputs(Path(str(cfg.input))))
     out = check_output_folder(cfg.out, "out")
     check_out_spares_input(Path(str(cfg.input)), out)
@@ -208,7 +190,7 @@ def run_reconstruct(cfg) -> dict:
     from ..prepare import Preparation
 
     load_config_plugins(cfg.get("plugins"))
-    check_paths_and_devices(cfg)  # an int path (ckpt.rootfinder=123) becomes the string the run reads
+    _check_paths_and_devices(cfg)  # an int path (ckpt.rootfinder=123) becomes the string the run reads
     torch.manual_seed(int(cfg.seed))
     inputs = list_inputs(Path(str(cfg.input)))
     single = Path(str(cfg.input)).is_file()

@@ -17,21 +17,19 @@ from ..errors import ConfigError, EMSUserError
 from ..plugins import load_config_plugins
 from ..registry import MODULES
 from ..utils.atomic import write_json_atomic
-from ..utils.checks import config_path_key
+from ..utils.checks import check_paths_and_devices
 
 
-def check_train_paths(cfg) -> None:
-    """``data.root`` and ``ckpt_path`` are paths (an int, as Hydra parses ``ckpt_path=123``, is written
-    back as a string: run it on the task's config too). Raises ConfigError naming the key."""
-    config_path_key(cfg, "data.root", optional=True)
-    config_path_key(cfg, "ckpt_path", optional=True)
+def _check_train_paths(cfg) -> None:
+    """:func:`~ems_lightning.utils.checks.check_paths_and_devices` of ``data.root`` and ``ckpt_path``."""
+    check_paths_and_devices(cfg, optional_paths=("data.root", "ckpt_path"))
 
 
 def validate_train(cfg) -> None:
     from ..data.datamodule import EyebrowDataModule
     from ..data.format import read_dataset_index
 
-    check_train_paths(cfg)
+    _check_train_paths(cfg)
     datamodule = EyebrowDataModule.from_config(cfg.data)  # checks every data.* value, augmentation included
     if datamodule.root is not None:
         read_dataset_index(datamodule.root)
@@ -88,7 +86,7 @@ def run_train(cfg) -> dict:
     from ..data.datamodule import EyebrowDataModule
 
     load_config_plugins(cfg.get("plugins"))
-    check_train_paths(cfg)  # an int path (ckpt_path=123) becomes the string the run reads
+    _check_train_paths(cfg)  # an int path (ckpt_path=123) becomes the string the run reads
     pl.seed_everything(cfg.seed, workers=True, verbose=False)  # the seed is in .hydra/config.yaml
     datamodule = EyebrowDataModule.from_config(cfg.data)
     module = build_module(cfg)

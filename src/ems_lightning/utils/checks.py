@@ -59,6 +59,12 @@ def config_float(value: Any, key: str, minimum: float | None = None, positive: b
     return float(value)
 
 
+def nearest_existing(path: Any) -> Path | None:
+    """``path`` (made absolute) or its nearest ancestor that exists; None when none does."""
+    path = Path(str(path)).absolute()
+    return next((p for p in (path, *path.parents) if p.exists()), None)
+
+
 def folder_problem(path: Any) -> str | None:
     """Why no folder can be made (or used) at ``path``, or None: a name over 255 bytes, a file at ``path`` or
     at its nearest existing ancestor, or an ancestor in which no folder can be made. The last is tried with
@@ -69,7 +75,7 @@ def folder_problem(path: Any) -> str | None:
     too_long = [part for part in path.parts if len(os.fsencode(part)) > 255]
     if too_long:
         return f"the name {too_long[0][:40]}... is longer than 255 bytes"
-    existing = next((p for p in (path, *path.parents) if p.exists()), None)
+    existing = nearest_existing(path)
     if existing is None:
         return None
     if not existing.is_dir():
@@ -232,3 +238,28 @@ def check_pipeline_params(cfg: Any, stages: Any) -> None:
             config_path_key(cfg, f"{prefix}.checkpoint", optional=True)
         if "device" in params:
             check_device(OmegaConf.select(cfg, f"{prefix}.device", default=None), f"{prefix}.device")
+
+
+def check_paths_and_devices(cfg: Any, paths: Any = (), optional_paths: Any = (), stages: Any = None) -> None:
+    """The path keys and devices a task reads, checked before any folder is made and again when the task
+    runs: a path Hydra parsed as an int (``ckpt.rootfinder=123``) is written back into ``cfg`` as a
+    string, so the run reads the same path.
+
+    Checks the dotted keys ``paths`` (a path) and ``optional_paths`` (a path or null) with
+    :func:`config_path_key`, every ``ckpt.*`` key when ``cfg`` has ``ckpt`` (:func:`check_ckpt_paths`), and,
+    given the pipeline ``stages`` the task builds, the task's ``device`` and each stage's ``checkpoint`` and
+    ``device`` (:func:`check_pipeline_params`).
+
+    Raises:
+        ConfigError: e.g. ``"ckpt.rootfinder must be a path, got ['a']"``, ``"device must be a torch device
+            such as cpu or cuda, got 'cudaa'"`` or ``"device=cuda: CUDA is not available on this machine"``.
+    """
+    for key in paths:
+        config_path_key(cfg, key)
+    for key in optional_paths:
+        config_path_key(cfg, key, optional=True)
+    if "ckpt" in cfg:
+        check_ckpt_paths(cfg)
+    if stages is not None:
+        check_device(cfg.get("device"), "device")
+        check_pipeline_params(cfg, stages)
