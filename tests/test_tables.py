@@ -101,8 +101,9 @@ def test_tables_task_prints_paper_numbers_and_checks_orderings(tmp_path, isolate
     text = out.read_text()
     assert text.startswith("# Results") and "Ablation study" in text and text.endswith("## Why\n\nHand-written.\n")
     assert "| Baseline + RootFinder (integral count) | 0.45 | 0.844 | 0.2 | 0.2655 |" in text
-    assert ("- ✗ iou: Full (RootFinder integral count) (0.5) > Baseline + RootFinder (integral count) (0.45) > "
-            "Baseline + FiberEnder (0.47)") in text
+    assert ("- ✗ iou: expected Full (RootFinder integral count) (0.5) > Baseline + RootFinder (integral count) "
+            "(0.45) > Baseline + FiberEnder (0.47) > Baseline (random roots + mean length) (0.4); does not hold"
+            ) in text
     assert "Views per row: 36." in text and not list(tmp_path.glob("outputs"))  # no run folder
 
 

@@ -182,6 +182,8 @@ def render_table(name: str, spec: dict, runs: dict[tuple[str, str], RowRun], dig
                 f"{known.get(r, {}).get('label', r)} ({_fmt(c['values'].get(r), digits)})" for r in c["rows"]
             )
             note = f" — {c['note']}" if c["note"] else ""
+            if c["held"] is False:  # the chain is the paper's order, not the measured one
+                chain = f"expected {chain}; does not hold"
             lines.append(f"- {mark} {c['metric']}: {chain}{note}")
     n_views = {runs[(name, r)].metrics.get("num_views") for r in order}
     shown = [str(n) for n in sorted(n for n in n_views if n is not None)] + ["unknown"] * (None in n_views)
