@@ -4,7 +4,8 @@ Every ``metrics.json`` under ``dir`` (searched recursively) that carries a ``tab
 label (set by ``conf/row/*.yaml``) becomes one row of its table. The tables, their columns, row labels,
 the paper's values and the orderings the paper's numbers show are configuration (``conf/tables.yaml``);
 each cell prints the measured value beside the paper's, and each ordering is checked on the measured
-values (``✓`` held, ``✗`` failed, ``–`` a row is missing) and listed under its table.
+values (``✓`` held, ``✗`` failed, ``–`` a row is missing) and listed under its table; a failed one
+reads ``expected A < B; does not hold``, since the chain is the paper's order, not the measured one.
 
 Two runs of the same row (e.g. two sweep folders) keep the newest ``metrics.json`` and say so.
 
