@@ -151,23 +151,6 @@ def config_path_key(cfg: Any, key: str, optional: bool = False) -> str | None:
     return path
 
 
-def check_ckpt_paths(cfg: Any) -> None:
-    """Each ``ckpt.*`` key of ``cfg`` (the checkpoints ``evaluate`` and ``reconstruct`` name) is a path or
-    null (:func:`config_path_key`, an int written back as a string).
-
-    Raises:
-        ConfigError: ``"ckpt must be a mapping of checkpoint paths, got ..."`` or
-            ``"ckpt.rootfinder must be a path, got ['a']"``.
-    """
-    from omegaconf import OmegaConf
-
-    ckpt = cfg.get("ckpt")
-    if ckpt is not None and not OmegaConf.is_dict(ckpt):
-        raise ConfigError(f"ckpt must be a mapping of checkpoint paths, got {ckpt!r}")
-    for key in ckpt or ():
-        config_path_key(cfg, f"ckpt.{key}", optional=True)
-
-
 def check_device(value: Any, key: str) -> Any:
     """A config value as a ``torch.device`` this machine can run on; null (CPU, where checkpoints load) is
     None. Strings as torch parses them (``cpu``, ``cuda``, ``cuda:1``, ``mps``); an int is an index of the
@@ -246,20 +229,26 @@ def check_paths_and_devices(cfg: Any, paths: Any = (), optional_paths: Any = (),
     string, so the run reads the same path.
 
     Checks the dotted keys ``paths`` (a path) and ``optional_paths`` (a path or null) with
-    :func:`config_path_key`, every ``ckpt.*`` key when ``cfg`` has ``ckpt`` (:func:`check_ckpt_paths`), and,
-    given the pipeline ``stages`` the task builds, the task's ``device`` and each stage's ``checkpoint`` and
-    ``device`` (:func:`check_pipeline_params`).
+    :func:`config_path_key`, each ``ckpt.*`` key (the checkpoints ``evaluate`` and ``reconstruct`` name) as a
+    path or null, and, given the pipeline ``stages`` the task builds, the task's ``device`` and each stage's
+    ``checkpoint`` and ``device`` (:func:`check_pipeline_params`).
 
     Raises:
-        ConfigError: e.g. ``"ckpt.rootfinder must be a path, got ['a']"``, ``"device must be a torch device
-            such as cpu or cuda, got 'cudaa'"`` or ``"device=cuda: CUDA is not available on this machine"``.
+        ConfigError: e.g. ``"ckpt.rootfinder must be a path, got ['a']"``, ``"ckpt must be a mapping of
+            checkpoint paths, got ..."``, ``"device must be a torch device such as cpu or cuda, got 'cudaa'"``
+            or ``"device=cuda: CUDA is not available on this machine"``.
     """
+    from omegaconf import OmegaConf
+
     for key in paths:
         config_path_key(cfg, key)
     for key in optional_paths:
         config_path_key(cfg, key, optional=True)
-    if "ckpt" in cfg:
-        check_ckpt_paths(cfg)
+    ckpt = cfg.get("ckpt")
+    if ckpt is not None and not OmegaConf.is_dict(ckpt):
+        raise ConfigError(f"ckpt must be a mapping of checkpoint paths, got {ckpt!r}")
+    for key in ckpt or ():
+        config_path_key(cfg, f"ckpt.{key}", optional=True)
     if stages is not None:
         check_device(cfg.get("device"), "device")
         check_pipeline_params(cfg, stages)
