@@ -287,3 +287,24 @@ def test_camera_json_written_matches_camera(tiny_dataset):
     uv, depth = project(read_fibers(model / "fibers.npy")[:, 0], cam.P)
     assert (depth > 0).all() and (cam.width, cam.height) == (view.camera.width, view.camera.height)
     np.testing.assert_allclose(uv, view.roots2d[:, :2], atol=1e-3)
+
+
+def test_preview_draws_each_root_as_cv2s_radius_one_disc():
+    """The vectorised root drawing paints what one cv2.circle per root paints (visible over hidden)."""
+    import cv2
+    import torch
+
+    from ems_lightning.data.preview import draw_roots
+
+    rng = np.random.default_rng(0)
+    h, w = 20, 30
+    uv = rng.uniform(-1.5, [w + 0.5, h + 0.5], size=(60, 2))
+    visible = rng.random(60) < 0.5
+    roots2d = torch.from_numpy(np.column_stack([uv, visible]))
+    base = rng.uniform(0, 90, size=(h, w, 3))
+    reference = base.copy()
+    for u, v, vis in sorted(roots2d.numpy(), key=lambda r: r[2]):  # hidden first, then visible on top
+        cv2.circle(reference, (int(round(u)), int(round(v))), 1, (0, 255, 0) if vis else (255, 60, 60), -1)
+    drawn = draw_roots(base, roots2d)
+    np.testing.assert_array_equal(drawn, reference)
+    assert not np.shares_memory(drawn, base) and (drawn != base).any()
