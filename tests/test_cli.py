@@ -1,6 +1,7 @@
 """The command line: help, one-line user errors with exit code 2, pending tasks, configs."""
 
 import json
+import shutil
 
 import pytest
 import torch
@@ -146,6 +147,27 @@ def test_a_failed_run_removes_only_the_folders_it_made(isolated_env, tmp_path, t
     assert res.returncode == 2, res.stderr[-2000:]
     assert sorted(str(p.relative_to(tmp_path)) for p in (tmp_path / "outputs").rglob("*")) == [
         "outputs/evaluate", "outputs/evaluate/runs", "outputs/evaluate/runs/earlier"]
+
+
+def test_a_run_that_fails_after_saving_checkpoints_keeps_them(isolated_env, tmp_path, tiny_dataset):
+    """A user error after training (here a truncated test-split file, read by the test loop) still stops
+    with one line, but the finished epochs' checkpoints stay, and the line says where."""
+    data = tmp_path / "data"
+    shutil.copytree(tiny_dataset, data)
+    first_test_model = json.loads((data / "dataset.json").read_text())["splits"]["test"][0]
+    broken = data / "models" / first_test_model / "fibers.npy"
+    broken.write_bytes(broken.read_bytes()[:100])
+    res = run_cli(["train", "module=rootfinder", "module.params.base_channels=4", "module.params.depth=2",
+                   f"data.root={data}", "trainer.limit_train_batches=1", "trainer.limit_val_batches=1",
+                   "trainer.max_epochs=1", "logger=csv", "trainer.enable_progress_bar=false",
+                   "module.callbacks.root_metrics.num_views=1", "test_after_fit=true"],
+                  env=isolated_env, cwd=tmp_path)
+    assert res.returncode == 2, res.stderr[-2000:]
+    errors = [ln for ln in res.stderr.splitlines() if ln.startswith("ems_lightning: error:")]
+    assert len(errors) == 1 and "fibers.npy" in errors[0] and "kept in" in errors[0], res.stderr[-2000:]
+    (run,) = (tmp_path / "outputs/train/runs").iterdir()
+    assert str(run.resolve()) in errors[0]
+    assert sorted(p.name for p in (run / "checkpoints").iterdir()) == ["best-000.ckpt", "last.ckpt"]
 
 
 def test_last_checkpoint_is_the_last_epoch_even_when_the_best_is_earlier(isolated_env, tmp_path, tiny_dataset):

@@ -318,9 +318,12 @@ def _run_with_hydra(spec: TaskSpec, args: list[str], original_argv: list[str]) -
         try:
             return task_fn(cfg)
         except (EMSUserError, OSError) as err:  # OSError: a file or folder the task could not read or write
-            if fresh:
+            message = str(err) if isinstance(err, EMSUserError) else os_error_message(err)
+            if fresh and any(out_dir.rglob("*.ckpt")):  # finished epochs (e.g. before a failing test loop)
+                message += f" (the checkpoints this run saved are kept in {out_dir})"
+            elif fresh:
                 _remove_fresh_run_folder(out_dir)
-            fail(str(err) if isinstance(err, EMSUserError) else os_error_message(err))
+            fail(message)
 
     sys.argv = [original_argv[0], *args]
     try:

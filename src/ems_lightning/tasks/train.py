@@ -67,12 +67,18 @@ def build_module(cfg):
 
 
 def build_trainer(cfg, loggers: list, callbacks: list):
-    """The Lightning Trainer of ``cfg.trainer``; a setting Lightning refuses becomes one ConfigError."""
+    """The Lightning Trainer of ``cfg.trainer``; a setting Lightning refuses becomes one ConfigError.
+
+    Checkpoints are written with :class:`AtomicCheckpointIO` unless ``trainer.plugins`` names its own.
+    """
     from hydra.errors import InstantiationException
     from hydra.utils import instantiate
 
+    from ..utils.atomic_checkpoint_io import AtomicCheckpointIO
+
+    extra = {} if cfg.trainer.get("plugins") else {"plugins": [AtomicCheckpointIO()]}
     try:
-        return instantiate(cfg.trainer, logger=loggers or False, callbacks=callbacks)
+        return instantiate(cfg.trainer, logger=loggers or False, callbacks=callbacks, **extra)
     except InstantiationException as err:
         cause = err.__cause__ or err
         raise ConfigError(f"trainer: {' '.join(str(cause).split())}") from None
