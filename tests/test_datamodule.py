@@ -175,3 +175,23 @@ def test_missing_files_name_the_file(broken):
 def test_invalid_datamodule_values_name_the_key(kwargs, match):
     with pytest.raises(ConfigError, match=match):
         EyebrowDataModule(**kwargs)
+
+
+def test_non_numeric_arrays_name_the_file(broken):
+    root, mdir = broken
+    np.save(mdir / "views/0/roots2d.npy", np.array([["a", "b", "c"]]))
+    with pytest.raises(DataError, match=r"roots2d\.npy: expected a numeric array, got dtype <U1"):
+        _first_item(root)
+    np.save(mdir / "fibers.npy", np.full((5, 20, 3), "x"))
+    with pytest.raises(DataError, match=r"fibers\.npy: expected a numeric array"):
+        _first_item(root)
+
+
+@pytest.mark.parametrize("entries", [[1, 2], ["../elsewhere"], ["a/b"], [""], [None]])
+def test_split_entries_must_be_model_folder_names(broken, entries):
+    root, _ = broken
+    index = json.loads((root / "dataset.json").read_text())
+    index["splits"]["test"] = entries
+    (root / "dataset.json").write_text(json.dumps(index))
+    with pytest.raises(DataError, match=r"dataset\.json: 'splits' must map split names to lists of model folder"):
+        EyebrowViews(root, "train")

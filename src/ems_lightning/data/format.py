@@ -95,6 +95,11 @@ def read_json(path: Path) -> dict:
     return data
 
 
+def _is_folder_name(name) -> bool:
+    """A plain folder name (a string without separators, not ``.`` or ``..``)."""
+    return isinstance(name, str) and name not in ("", ".", "..") and Path(name).name == name
+
+
 def read_dataset_index(root: Path) -> dict:
     """``dataset.json`` of ``root``, checked for format and splits."""
     root = Path(root)
@@ -104,8 +109,10 @@ def read_dataset_index(root: Path) -> dict:
     if index.get("format") != FORMAT_NAME:
         raise DataError(f"{root / 'dataset.json'}: format must be '{FORMAT_NAME}', got {index.get('format')!r}")
     splits = index.get("splits")
-    if not isinstance(splits, dict) or not all(isinstance(v, list) for v in splits.values()):
-        raise DataError(f"{root / 'dataset.json'}: 'splits' must map split names to lists of model folders")
+    if not isinstance(splits, dict) or not all(
+        isinstance(models, list) and all(map(_is_folder_name, models)) for models in splits.values()
+    ):
+        raise DataError(f"{root / 'dataset.json'}: 'splits' must map split names to lists of model folder names")
     return index
 
 
@@ -125,9 +132,12 @@ def _read_npy(path: Path) -> np.ndarray:
     if not path.is_file():
         raise DataError(f"{path}: file not found")
     try:
-        return np.load(path, allow_pickle=False)
+        arr = np.load(path, allow_pickle=False)
     except Exception as err:  # numpy raises ValueError/OSError/EOFError on corrupt files
         raise DataError(f"{path}: cannot read ({err})") from None
+    if arr.dtype.kind not in "fiu":
+        raise DataError(f"{path}: expected a numeric array, got dtype {arr.dtype}")
+    return arr
 
 
 def read_image(path: Path, color: bool) -> np.ndarray:
