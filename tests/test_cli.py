@@ -383,6 +383,19 @@ def test_bad_strategy_params_are_one_line_and_leave_no_run_folder(tiny_dataset, 
     assert not list(tmp_path.rglob("metrics.json")) and not list(tmp_path.rglob("__main__.log"))
 
 
+def test_evaluating_an_empty_split_is_one_line_not_nan_metrics(tiny_dataset, isolated_env, tmp_path):
+    data = tmp_path / "data"
+    shutil.copytree(tiny_dataset, data)
+    index = json.loads((data / "dataset.json").read_text())
+    index["splits"]["test"] = []
+    (data / "dataset.json").write_text(json.dumps(index))
+    res = run_cli(["evaluate", "stage=roots", "pipeline/roots=random", f"data.root={data}"],
+                  env=isolated_env, cwd=tmp_path)
+    assert res.returncode == 2, res.stderr
+    assert res.stderr.strip().splitlines()[-1] == f"ems_lightning: error: {data}: split 'test' is empty"
+    assert not (tmp_path / "outputs").exists()
+
+
 @pytest.mark.parametrize("override,needle", [
     ("seed=abc", "seed must be an integer, got 'abc'"),
     ("fiber_thickness=-1", "fiber_thickness must be a finite number > 0, got -1"),

@@ -12,6 +12,7 @@ from dataclasses import dataclass
 import torch
 
 from ..data.dataset import EyebrowViews
+from ..errors import DataError
 from ..geometry.camera import Camera
 from ..geometry.head import Head
 
@@ -38,10 +39,17 @@ def iter_views(datamodule, split: str, max_views: int | None) -> Iterator[EvalVi
 
     The orientation map is the one training used: ``datamodule.orientation_source=gabor`` estimates
     it from the photo (through the datamodule's ``on_after_batch_transfer``, without augmentation).
+    An empty split raises :class:`DataError` at the call, before any view is read.
     """
     gabor = datamodule.orientation_source == "gabor"
     views = EyebrowViews(datamodule.dataset_dir, split, load_photo=gabor, density=datamodule.density)
+    if not len(views):
+        raise DataError(f"{datamodule.dataset_dir}: split '{split}' is empty")
     count = len(views) if max_views is None else min(len(views), int(max_views))
+    return _eval_views(views, count, datamodule, gabor)
+
+
+def _eval_views(views: EyebrowViews, count: int, datamodule, gabor: bool) -> Iterator[EvalView]:
     heads: dict[str, Head] = {}
     for i in range(count):
         item = views[i]

@@ -189,11 +189,12 @@ def run_evaluate(cfg) -> dict:
         return done
     for partial in ("renders", "tensorboard"):  # leftovers of an interrupted run of this folder
         shutil.rmtree(out / partial, ignore_errors=True)
+    split = dm.splits.get(cfg.split, cfg.split)
+    views = iter_views(dm, split, cfg.get("max_views"))  # an empty split stops here
     stage = importlib.import_module(f"..evaluation.{cfg.stage}", __package__)
     built = stage.build(cfg, dm)
-    split = dm.splits.get(cfg.split, cfg.split)
     rows = []
-    for view in iter_views(dm, split, cfg.get("max_views")):
+    for view in views:
         row = {"model": view.item["model"], "view": view.item["view"]}
         row.update(stage.evaluate_view(built, view, cfg))
         rows.append(row)
@@ -209,12 +210,12 @@ def run_evaluate(cfg) -> dict:
         metrics["ender"] = cfg.pipeline.ender.name
     pooled = getattr(stage, "POOLED_KEYS", {})
     metrics.update({key: view_mean(rows, key, pooled.get(key)) for key in keys})
-    extra = [k for k in ("num_roots", "num_gt_roots", "num_fibers", "num_stopped_nonfinite") if rows and k in rows[0]]
+    extra = [k for k in ("num_roots", "num_gt_roots", "num_fibers", "num_stopped_nonfinite") if k in rows[0]]
     metrics.update({k: view_mean(rows, k) for k in extra})
     if cfg.stage in ("roots", "full"):
-        metrics["count_source"] = rows[0]["count_source"] if rows else ""
+        metrics["count_source"] = rows[0]["count_source"]
         metrics["views_without_roots"] = sum(1 for r in rows if "dcd@" + f"{float(cfg.radii[0]):g}" not in r)
-    metrics["seconds_per_view"] = view_mean(rows, "seconds") if rows else 0.0
+    metrics["seconds_per_view"] = view_mean(rows, "seconds")
     metrics["config_sha256"] = digest
     buf = io.StringIO()
     fields = ["model", "view", *extra, *(["count_source"] if cfg.stage in ("roots", "full") else []), "seconds", *keys]
