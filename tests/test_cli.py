@@ -120,6 +120,15 @@ def test_synth_into_a_file_is_a_one_line_error_before_any_work(isolated_env, tmp
         (["module=rootfinder", "trainer.devices=0"], "trainer: `Trainer(devices=0)` value is not a valid input"),
         (["module=rootfinder", "ckpt_path=/no/such.ckpt"], "ckpt_path: /no/such.ckpt: checkpoint not found"),
         (["module=rootfinder", "ckpt_path=[a]"], "ckpt_path must be a path, got ['a']"),
+        # accepted when Lightning builds the Trainer, but a crash once fit runs: checked before the task
+        (["module=rootfinder", "trainer.check_val_every_n_epoch=0"],
+         "trainer.check_val_every_n_epoch must be an integer >= 1, got 0"),
+        (["module=rootfinder", "+trainer.accumulate_grad_batches=0"],
+         "trainer.accumulate_grad_batches must be an integer >= 1, got 0"),
+        (["module=rootfinder", "trainer.gradient_clip_val=nan"],
+         "trainer.gradient_clip_val must be a finite number >= 0, got nan"),
+        (["module=rootfinder", "+trainer.val_check_interval=0"],
+         "trainer.val_check_interval must be a finite number > 0, got 0"),
     ],
 )
 def test_bad_module_trainer_and_resume_settings_are_one_line_exit_2(args, needle, isolated_env, tmp_path,

@@ -17,7 +17,7 @@ from ..errors import ConfigError, EMSUserError
 from ..plugins import load_config_plugins
 from ..registry import MODULES
 from ..utils.atomic import write_json_atomic
-from ..utils.checks import check_paths_and_devices
+from ..utils.checks import check_paths_and_devices, config_float, config_int
 
 
 def _check_train_paths(cfg) -> None:
@@ -37,10 +37,7 @@ def validate_train(cfg) -> None:
     MODULES.get(cfg.module.name)
     if not isinstance(cfg.seed, int) or cfg.seed < 0:
         raise ConfigError(f"seed must be a non-negative integer, got {cfg.seed!r}")
-    for key in ("max_epochs",):
-        value = cfg.trainer.get(key)
-        if value is not None and (not isinstance(value, int) or value < -1 or value == 0):
-            raise ConfigError(f"trainer.{key} must be a positive integer or -1, got {value!r}")
+    _check_trainer_values(cfg.trainer)
     from ..modules.checkpoints import check_checkpoint_param, check_resume_checkpoint
 
     params = cfg.module.get("params") or {}
@@ -50,6 +47,21 @@ def validate_train(cfg) -> None:
     module = build_module(cfg)  # the module's own parameter checks (cheap: no checkpoint is read)
     if cfg.get("ckpt_path") is not None:  # resuming: a training checkpoint of this module, weights that fit
         check_resume_checkpoint(cfg.ckpt_path, module, cfg.module.name)
+
+
+def _check_trainer_values(trainer) -> None:
+    """The Trainer settings that Lightning accepts when it is built but that fail once ``fit`` runs
+    (a modulo by zero, a NaN clip value), checked before any run folder is made."""
+    max_epochs = trainer.get("max_epochs")
+    if max_epochs is not None and (not isinstance(max_epochs, int) or max_epochs < -1 or max_epochs == 0):
+        raise ConfigError(f"trainer.max_epochs must be a positive integer or -1, got {max_epochs!r}")
+    for key in ("check_val_every_n_epoch", "accumulate_grad_batches"):
+        if trainer.get(key) is not None:
+            config_int(trainer[key], f"trainer.{key}", minimum=1)
+    if trainer.get("gradient_clip_val") is not None:
+        config_float(trainer.gradient_clip_val, "trainer.gradient_clip_val", minimum=0.0)
+    if trainer.get("val_check_interval") is not None:
+        config_float(trainer.val_check_interval, "trainer.val_check_interval", positive=True)
 
 
 def build_module(cfg):
