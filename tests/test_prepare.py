@@ -209,6 +209,14 @@ def test_eye_fallback_and_no_eyes_error(astronaut):
     assert np.abs(det.eyes - real.eyes).max() < 0.08 * det.face[2]
 
 
+@pytest.mark.parametrize("content", [b"\x89PNG not a cascade", b"<?xml version='1.0'?><opencv_storage/>"])
+def test_a_file_that_is_no_haar_cascade_is_a_config_error(tmp_path, content):
+    path = tmp_path / "face.xml"
+    path.write_bytes(content)
+    with pytest.raises(ConfigError, match=f"cannot load Haar cascade {path}"):
+        HaarFaceDetector(face_cascade=str(path))
+
+
 def test_load_image_grey_and_16bit(tmp_path):
     grey = (np.arange(80 * 100) % 256).astype(np.uint8).reshape(80, 100)
     cv2.imwrite(str(tmp_path / "g.png"), grey)

@@ -96,8 +96,11 @@ def _cascade(name: str) -> cv2.CascadeClassifier:
         raise ConfigError(
             f"prepare.detector.params: Haar cascade '{name}' not found (looked in {cv2.data.haarcascades})"
         )
-    cascade = cv2.CascadeClassifier(str(path))
-    if cascade.empty():
+    try:
+        cascade = cv2.CascadeClassifier(str(path))
+    except (cv2.error, SystemError):  # not a cascade XML at all: OpenCV's parser throws
+        cascade = None
+    if cascade is None or cascade.empty():
         raise ConfigError(f"prepare.detector.params: cannot load Haar cascade {path}")
     return cascade
 
