@@ -24,14 +24,26 @@ def test_a_save_that_fails_midway_keeps_the_previous_file(tmp_path, monkeypatch)
     io = AtomicCheckpointIO()
     io.save_checkpoint({"epoch": 0}, path)
     before = path.read_bytes()
+    real_open = open
 
-    def full_disk(obj, handle):
-        handle.write(b"PK\x03\x04 partial")  # some bytes reach the file, then the disk is full
-        raise OSError(errno.ENOSPC, "No space left on device")
+    class FullDisk:  # some bytes reach the file, then the disk is full (a write error names no file)
+        def __init__(self, name, mode):
+            self.file = real_open(name, mode)
 
-    monkeypatch.setattr(atomic_checkpoint_io.torch, "save", full_disk)
-    with pytest.raises(OSError, match="No space"):
+        def __enter__(self):
+            return self
+
+        def __exit__(self, *exc):
+            self.file.close()
+
+        def write(self, data):
+            self.file.write(bytes(data[:100]))
+            raise OSError(errno.ENOSPC, "No space left on device")
+
+    monkeypatch.setattr(atomic_checkpoint_io, "open", FullDisk, raising=False)
+    with pytest.raises(OSError, match="No space") as failed:
         io.save_checkpoint({"epoch": 1}, path)
+    assert failed.value.filename == str(path)  # the one-line CLI error can name the checkpoint
     assert path.read_bytes() == before
     assert [p.name for p in tmp_path.iterdir()] == ["last.ckpt"]
     with pytest.raises(OSError):

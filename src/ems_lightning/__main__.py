@@ -11,6 +11,7 @@ Lightning's DDP launcher re-runs ``python -m ems_lightning.__main__`` with
 
 from __future__ import annotations
 
+import errno
 import importlib
 import os
 import re
@@ -301,6 +302,7 @@ def _run_with_hydra(spec: TaskSpec, args: list[str], original_argv: list[str]) -
 
     from .config_paths import config_dir
     from .utils.resolvers import register_resolvers
+    from .utils.writer_threads import silence_tensorboard_writer_tracebacks
 
     register_resolvers()
     task_fn = _resolve(spec.target)
@@ -315,10 +317,13 @@ def _run_with_hydra(spec: TaskSpec, args: list[str], original_argv: list[str]) -
             and "LOCAL_RANK" not in os.environ
             and all(p.name == ".hydra" or p.suffix == ".log" for p in out_dir.iterdir())
         )
+        silence_tensorboard_writer_tracebacks()  # their error is raised again here, and reported once
         try:
             return task_fn(cfg)
         except (EMSUserError, OSError) as err:  # OSError: a file or folder the task could not read or write
             message = str(err) if isinstance(err, EMSUserError) else os_error_message(err)
+            if isinstance(err, OSError) and err.filename is None and err.errno in (errno.ENOSPC, errno.EDQUOT):
+                message = f"{out_dir}: {err.strerror} (writing this run's logs)"  # e.g. TensorBoard's event file
             if fresh and any(out_dir.rglob("*.ckpt")):  # finished epochs (e.g. before a failing test loop)
                 message += f" (the checkpoints this run saved are kept in {out_dir})"
             elif fresh:

@@ -24,6 +24,26 @@ def _usual_mode(path: Path, base: int) -> None:
 
 
 @contextlib.contextmanager
+def naming(path: str | Path, staging: Path | None = None) -> Iterator[None]:
+    """Re-raise an :class:`OSError` that names no file as one that names ``path``.
+
+    A write that fails on a full disk or a quota (``ENOSPC``, ``EDQUOT``) raises an error without a
+    file name; the CLI's one-line message would then not say what could not be written. An error that
+    names a file inside ``staging`` (the temporary folder being built as ``path``) names it by where it
+    was going to be, ``path/<relative>``.
+    """
+    try:
+        yield
+    except OSError as err:
+        name = err.filename
+        if name is not None and staging is not None and Path(str(name)).is_relative_to(staging):
+            name = Path(path) / Path(str(name)).relative_to(staging)
+        elif name is not None:
+            raise
+        raise OSError(err.errno, err.strerror or str(err) or type(err).__name__, str(name or path)) from err
+
+
+@contextlib.contextmanager
 def atomic_path(path: str | Path, suffix: str = "") -> Iterator[Path]:
     """Yield a temporary path beside ``path``; on success rename it over ``path``.
 
@@ -35,7 +55,8 @@ def atomic_path(path: str | Path, suffix: str = "") -> Iterator[Path]:
     os.close(fd)
     tmp_path = Path(tmp)
     try:
-        yield tmp_path
+        with naming(path):
+            yield tmp_path
         _usual_mode(tmp_path, 0o666)
         os.replace(tmp_path, path)
     except BaseException:
@@ -63,7 +84,8 @@ def atomic_directory(path: str | Path, overwrite: bool = False) -> Iterator[Path
                 shutil.rmtree(stale, ignore_errors=True)
     tmp = Path(tempfile.mkdtemp(prefix=f".{path.name}.partial-{os.getpid()}-", dir=path.parent))
     try:
-        yield tmp
+        with naming(path, staging=tmp):
+            yield tmp
         _usual_mode(tmp, 0o777)
         if path.exists():
             if not overwrite:

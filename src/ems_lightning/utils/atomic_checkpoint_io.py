@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import io
 import os
 from typing import Any
 
@@ -28,8 +29,10 @@ class AtomicCheckpointIO(TorchCheckpointIO):
             return super().save_checkpoint(checkpoint, path, storage_options)
         if storage_options is not None:
             raise TypeError(f"{type(self).__name__} takes no storage_options")
+        buffer = io.BytesIO()  # serialise first (as Lightning does): torch's zip writer turns a failed
+        torch.save(checkpoint, buffer)  # write into an opaque RuntimeError, a plain write raises OSError
         with atomic_path(os.fspath(path)) as tmp, open(tmp, "wb") as handle:
-            torch.save(checkpoint, handle)
+            handle.write(buffer.getbuffer())
             handle.flush()
             os.fsync(handle.fileno())
         return None
