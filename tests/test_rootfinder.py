@@ -2,6 +2,8 @@
 
 import json
 import pickle
+import re
+from pathlib import Path
 
 import lightning.pytorch as pl
 import numpy as np
@@ -12,7 +14,7 @@ from conftest import run_cli
 from ems_lightning.data.datamodule import EyebrowDataModule
 from ems_lightning.data.density import density_map
 from ems_lightning.errors import ConfigError, DataError
-from ems_lightning.modules.checkpoints import load_module_checkpoint
+from ems_lightning.modules.checkpoints import checkpoint_module_type, load_module_checkpoint
 from ems_lightning.modules.rootfinder import RootFinderModule
 from ems_lightning.registry import ROOTS
 from ems_lightning.strategies.root_extraction import count_from_integral, dbscan_count, extract_roots_2d
@@ -306,3 +308,21 @@ def test_random_density_count_is_the_gated_integral_of_density_count():
     cam = Camera.from_look_at([0, 0.35, 4.95], [0, 0.35, 0.95], 120.0, 64, 40)
     result = strategy(RootView(orientation, cam, procedural_head()))
     assert result.info == {"count_source": "density", "count": 6}
+
+
+def test_checkpoint_files_of_every_kind_get_a_reason(trained_checkpoint, tmp_path):
+    """The type check reads memory-mapped; torch's legacy (pickle) format cannot be, and is read whole.
+    A text file, an empty file and a truncated checkpoint each get their own reason."""
+    path, _ = trained_checkpoint
+    legacy = tmp_path / "legacy.ckpt"
+    torch.save(torch.load(path, weights_only=True), legacy, _use_new_zipfile_serialization=False)
+    assert checkpoint_module_type(legacy) == "rootfinder"
+    assert isinstance(load_module_checkpoint(legacy, "rootfinder"), RootFinderModule)
+    (tmp_path / "pointer.ckpt").write_text("version https://git-lfs.github.com/spec/v1\noid sha256:abc\n")
+    (tmp_path / "empty.ckpt").write_bytes(b"")
+    (tmp_path / "cut.ckpt").write_bytes(Path(path).read_bytes()[:5000])
+    for name, reason in (("pointer", "not a PyTorch checkpoint (neither a zip archive nor a pickle)"),
+                         ("empty", "not a PyTorch checkpoint"),
+                         ("cut", "cannot load checkpoint safely (a truncated or damaged zip archive)")):
+        with pytest.raises(DataError, match=re.escape(f"{tmp_path / name}.ckpt: {reason}")):
+            checkpoint_module_type(tmp_path / f"{name}.ckpt")

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import zipfile
 from pathlib import Path
 
 import torch
@@ -24,13 +25,30 @@ def read_checkpoint(path: str | Path, mmap: bool = False) -> dict:
         raise DataError(f"{path}: is a folder, not a checkpoint file")
     if not path.is_file():
         raise DataError(f"{path}: checkpoint not found")
-    try:
-        ckpt = torch.load(path, map_location="cpu", weights_only=True, mmap=mmap)
+    kind = _file_kind(path)
+    if kind == "damaged zip":
+        raise DataError(f"{path}: cannot load checkpoint safely (a truncated or damaged zip archive)")
+    if kind is None:
+        raise DataError(f"{path}: not a PyTorch checkpoint (neither a zip archive nor a pickle)")
+    try:  # only torch's zip format can be memory-mapped; its older pickle format is read whole
+        ckpt = torch.load(path, map_location="cpu", weights_only=True, mmap=mmap and kind == "zip")
     except Exception as err:  # pickle errors, truncated files, refused globals
         raise DataError(f"{path}: cannot load checkpoint safely ({_load_failure(err)})") from None
     if not isinstance(ckpt, dict) or "state_dict" not in ckpt:
         raise DataError(f"{path}: not a Lightning checkpoint")
     return ckpt
+
+
+def _file_kind(path: Path) -> str | None:
+    """``"zip"`` (``torch.save``'s format), ``"damaged zip"``, ``"pickle"`` (its legacy format) or None."""
+    try:
+        with open(path, "rb") as handle:
+            head = handle.read(2)
+    except OSError as err:
+        raise DataError(f"{path}: cannot read ({err.strerror or err})") from None
+    if head == b"PK":
+        return "zip" if zipfile.is_zipfile(path) else "damaged zip"
+    return "pickle" if head[:1] == b"\x80" else None  # the PROTO opcode starts every pickle of protocol >= 2
 
 
 def _load_failure(err: Exception) -> str:
