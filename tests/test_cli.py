@@ -274,7 +274,7 @@ def test_plugins_json_lists_registries(isolated_env):
     assert "gabor" in table["orientation_filters"] and "synth" in table["datasets"]
 
 
-def test_synth_cli_writes_a_dataset(isolated_env, tmp_path):
+def test_synth_cli_writes_a_dataset(isolated_env, tmp_path, cli_check):
     out = tmp_path / "brows"
     args = ["synth", f"out={out}", "data.num_identities=2", "data.val_identities=0", "data.test_identities=1",
             "data.views_per_model=1", "data.image_width=96", "data.image_height=48", "seed=4"]
@@ -283,8 +283,16 @@ def test_synth_cli_writes_a_dataset(isolated_env, tmp_path):
     index = json.loads((out / "dataset.json").read_text())
     assert index["config"]["seed"] == 4 and index["num_models"] == 4
     assert (out / "preview.png").is_file()
-    again = run_cli(args, env=isolated_env, cwd=tmp_path)  # refuses to clobber a finished dataset
-    assert again.returncode == 2 and "already exists" in again.stderr
+    # refuses to clobber a finished dataset (or another folder) before the task starts: one line, no progress bar
+    (tmp_path / "other").mkdir()
+    (tmp_path / "other" / "notes.txt").write_text("x")
+    refusals = ((out, "a dataset already exists here"), (tmp_path / "other", "folder exists and is not a dataset"))
+    for folder, needle in refusals:
+        code, stderr = cli_check([*args[:1], f"out={folder}", *args[2:]])
+        assert code == 2 and stderr.splitlines() == [
+            f"ems_lightning: error: {folder}: {needle} (pass overwrite=true to replace it)"], stderr
+    code, stderr = cli_check([*args, "overwrite=no"])
+    assert code == 2 and "overwrite must be true or false, got 'no'" in stderr
 
 
 def test_configs_compose_for_every_option():

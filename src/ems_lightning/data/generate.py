@@ -149,6 +149,21 @@ def _generate_one(args: tuple[SynthConfig, int, str]) -> tuple[int, list[Generat
     return identity, generate_identity(cfg, identity, split)
 
 
+def check_dataset_destination(out: str | Path, overwrite: bool = False) -> None:
+    """``out`` may receive a generated dataset: it is missing, empty, or ``overwrite`` is set.
+
+    Raises:
+        DataError: ``out`` is a file, holds a finished dataset, or holds something else.
+    """
+    out = Path(out)
+    if out.exists() and not out.is_dir():
+        raise DataError(f"{out}: is a file, not a dataset folder")
+    if (out / "dataset.json").exists() and not overwrite:
+        raise DataError(f"{out}: a dataset already exists here (pass overwrite=true to replace it)")
+    if out.exists() and not (out / "dataset.json").exists() and any(out.iterdir()) and not overwrite:
+        raise DataError(f"{out}: folder exists and is not a dataset (pass overwrite=true to replace it)")
+
+
 def generate_dataset(
     cfg: SynthConfig,
     out: str | Path,
@@ -162,12 +177,7 @@ def generate_dataset(
         DataError: if ``out`` already holds a finished dataset and ``overwrite`` is False.
     """
     out = Path(out)
-    if out.exists() and not out.is_dir():
-        raise DataError(f"{out}: is a file, not a dataset folder")
-    if (out / "dataset.json").exists() and not overwrite:
-        raise DataError(f"{out}: a dataset already exists here (pass overwrite=true to replace it)")
-    if out.exists() and not (out / "dataset.json").exists() and any(out.iterdir()) and not overwrite:
-        raise DataError(f"{out}: folder exists and is not a dataset (pass overwrite=true to replace it)")
+    check_dataset_destination(out, overwrite)
     splits = identity_splits(cfg)
     jobs = [(cfg, i, splits[i]) for i in range(cfg.num_identities)]
     models: dict[str, list[str]] = {"train": [], "val": [], "test": []}

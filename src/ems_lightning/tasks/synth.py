@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 
 from ..data.format import read_dataset_index
-from ..data.generate import generate_dataset, synth_dataset, synth_dataset_path
+from ..data.generate import check_dataset_destination, generate_dataset, synth_dataset, synth_dataset_path
 from ..data.synth_config import SynthConfig
 from ..plugins import load_config_plugins
 from ..utils.checks import check_output_folder, config_int
@@ -18,6 +18,7 @@ def validate_synth(cfg) -> None:
     SynthConfig.from_cfg(cfg.data, prefix="data")
     if cfg.get("out"):
         check_output_folder(cfg.out, "out")
+        check_dataset_destination(cfg.out, bool(cfg.get("overwrite", False)))  # before the progress bar
     config_int(cfg.data.get("generation_workers", 1), "data.generation_workers", minimum=1)
 
 
