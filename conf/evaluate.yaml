@@ -42,4 +42,5 @@ synthesis:
   step_length: 0.014    # s̄ (face width 2)
   theta_deg: 30.0       # smoothing threshold θ
   max_steps: 64
+  skin_clearance: null  # full pipeline only; beyond the paper: e.g. 0.0008 lifts points under the skin
 plugins: []

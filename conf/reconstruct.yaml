@@ -29,4 +29,5 @@ synthesis:
   step_length: 0.014
   theta_deg: 30.0
   max_steps: 64
+  skin_clearance: 0.0008   # beyond the paper: lift grown points under the skin to this height (null: the paper's Syn)
 plugins: []

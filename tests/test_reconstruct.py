@@ -82,6 +82,18 @@ def test_astronaut_reconstructs_fibers_inside_the_brow_region(astronaut_run):
     assert (left | right).mean() >= 0.9 and left.mean() >= 0.35 and right.mean() >= 0.35
 
 
+def test_astronaut_fibers_stay_out_of_the_head(astronaut_run):
+    """Without ``synthesis.skin_clearance`` (the paper's Syn) 74 % of this photo's fibers enter the template
+    head; with the default 0.0008 every grown point lies above the skin."""
+    from ems_lightning.prepare.region import template_head
+
+    _, out = astronaut_run
+    points, counts, _ = read_npz(out / "eyebrow.npz")
+    grown = (np.arange(points.shape[1])[None] < counts[:, None]) & (np.arange(points.shape[1])[None] > 0)
+    heights = template_head().brow_samples().closest(points[grown].astype(np.float64))[2]
+    assert heights.min() > 0.0
+
+
 def test_astronaut_exports_reload(astronaut_run):
     res, out = astronaut_run
     assert res.returncode == 0, res.stderr[-3000:]

@@ -268,3 +268,44 @@ def test_a_nan_direction_stops_that_fiber_and_is_counted():
 def test_zero_roots_give_an_empty_eyebrow():
     fibers = grow(torch.zeros(0, 3), lambda p: p, MaxStepsEnder(3))
     assert len(fibers) == 0 and fibers.meta["num_stopped_nonfinite"] == 0
+
+
+class AboveFloor:
+    """A constraint that lifts candidates below the plane ``z = floor`` onto it (records call sizes)."""
+
+    def __init__(self, floor: float) -> None:
+        self.floor = floor
+        self.sizes: list[int] = []
+
+    def __call__(self, tips: torch.Tensor, candidates: torch.Tensor) -> torch.Tensor:
+        self.sizes.append(len(tips))
+        out = candidates.clone()
+        out[:, 2] = out[:, 2].clamp_min(self.floor)
+        return out
+
+
+def test_a_constraint_bends_steps_keeps_their_length_and_matches_the_reference():
+    """Fibers heading down into ``z < 0`` follow the floor instead; steps stay s̄ long; batched == reference."""
+    n = 30
+    roots = _random_roots(n).abs() * torch.tensor([1.0, 1.0, 0.0])  # on the floor z = 0
+    steps = torch.randint(1, 12, (n,), generator=torch.Generator().manual_seed(3))
+
+    def downward(p):
+        return torch.stack([torch.cos(40 * p[:, 1]), torch.sin(40 * p[:, 0]), -0.5 * torch.ones_like(p[:, 0])], -1)
+
+    free = grow(roots, downward, FixedLengthEnder(steps))
+    floor = AboveFloor(0.0)
+    kept = grow(roots, downward, FixedLengthEnder(steps), constrain=floor)
+    ref = grow_reference(roots, downward, FixedLengthEnder(steps), constrain=AboveFloor(0.0))
+    _assert_same(kept, ref)
+    assert (free.points[free.valid][:, 2] < -1e-3).any()  # unconstrained, they go under
+    assert (kept.points[kept.valid][:, 2] >= -1e-12).all()
+    seg = (kept.points[:, 1:] - kept.points[:, :-1]).norm(dim=-1)[kept.valid[:, 1:]]
+    assert torch.allclose(seg, torch.full_like(seg, S), atol=1e-12)
+    assert floor.sizes[0] == n and max(floor.sizes) <= n  # only the active tips, twice per step
+    nothing_to_do = grow(roots + torch.tensor([0.0, 0.0, 1.0]), downward, FixedLengthEnder(steps),
+                         constrain=AboveFloor(-10.0))
+    unconstrained = grow(roots + torch.tensor([0.0, 0.0, 1.0]), downward, FixedLengthEnder(steps))
+    _assert_same(nothing_to_do, unconstrained, atol=1e-12)  # equal up to re-normalising s̄·d / s̄
+    with pytest.raises(ValueError, match="constrain must return points of shape"):
+        grow(roots, downward, FixedLengthEnder(steps), constrain=lambda tips, cand: cand[:1])

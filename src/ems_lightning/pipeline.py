@@ -25,11 +25,12 @@ from .errors import ConfigError, EMSUserError
 from .geometry.camera import Camera
 from .geometry.fibers import STEP_LENGTH, PaddedFibers
 from .geometry.head import Head
+from .geometry.skin import AboveSkin
 from .modules.checkpoints import check_stage_checkpoint
 from .registry import ENDERS, ORIENTERS, ROOTS
 from .strategies.orienters import OrientationView
 from .strategies.roots import RootView
-from .synthesis import grow, synthesis_settings
+from .synthesis import grow, skin_clearance_setting, synthesis_settings
 
 
 @dataclass
@@ -98,20 +99,25 @@ class EyebrowPipeline:
     Args:
         roots, orienter, ender: ``{"name": ..., "params": {...}}`` of each stage.
         step_length, theta_deg, max_steps: the synthesis (s̄ = 0.014, θ = 30°).
+        skin_clearance: None grows the paper's way; a height (world units) keeps every grown point at least
+            that far above the head's skin (:class:`~ems_lightning.geometry.skin.AboveSkin`, beyond the paper).
     """
 
     def __init__(
-        self, roots, orienter, ender, step_length: float = STEP_LENGTH, theta_deg: float = 30.0, max_steps: int = 64
+        self, roots, orienter, ender, step_length: float = STEP_LENGTH, theta_deg: float = 30.0, max_steps: int = 64,
+        skin_clearance: float | None = None,
     ) -> None:
         specs = {"roots": roots, "orienter": orienter, "ender": ender}
         self.names = {key: _stage(spec)[0] for key, spec in specs.items()}
         self.roots, self.orienter, self.ender = (build_stage(key, spec) for key, spec in specs.items())
         self.synthesis = {"step_length": float(step_length), "theta_deg": float(theta_deg), "max_steps": int(max_steps)}
+        self.skin_clearance = skin_clearance_setting({"skin_clearance": skin_clearance}, "skin_clearance")
 
     @classmethod
     def from_config(cls, pipeline_cfg, synthesis_cfg=None) -> EyebrowPipeline:
         syn = OmegaConf.to_container(synthesis_cfg, resolve=True) if synthesis_cfg is not None else {}
-        return cls(pipeline_cfg.roots, pipeline_cfg.orienter, pipeline_cfg.ender, **synthesis_settings(syn))
+        return cls(pipeline_cfg.roots, pipeline_cfg.orienter, pipeline_cfg.ender, **synthesis_settings(syn),
+                   skin_clearance=skin_clearance_setting(syn))
 
     @property
     def needs_fit(self) -> bool:
@@ -140,8 +146,10 @@ class EyebrowPipeline:
         start = time.perf_counter()
         field_ = self.orienter.bind(OrientationView(orientation, camera, head, gt_fibers=gt_fibers))
         context = {"orientation": orientation, "camera": camera, "head": head, "gt_fibers": gt_fibers, "gt_steps": None}
+        constrain = None if self.skin_clearance is None else AboveSkin(head, self.skin_clearance)
         fibers = grow(
-            torch.as_tensor(roots.points, dtype=torch.float64), field_, self.ender, context=context, **self.synthesis
+            torch.as_tensor(roots.points, dtype=torch.float64), field_, self.ender, context=context,
+            constrain=constrain, **self.synthesis,
         )
         seconds["grow"] = time.perf_counter() - start
         nonfinite = fibers.meta.get("stopped_nonfinite", torch.zeros(len(fibers), dtype=torch.bool))

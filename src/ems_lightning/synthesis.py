@@ -37,6 +37,10 @@ Our reading, followed exactly by both :func:`grow` and :func:`grow_reference`:
 * A non-finite (NaN/inf) orienter direction stops that fiber where it is (the tip stays ``p_j``); the fiber
   is flagged in ``meta["stopped_nonfinite"]`` (n,) bool and counted in ``meta["num_stopped_nonfinite"]``.
 * Every step therefore has length exactly ``s̄`` (unless the orienter returns zero on the first step).
+* Beyond the paper, optional: ``constrain(tips (m, 3), candidates (m, 3)) -> (m, 3)`` moves each candidate
+  next point ``p_j + s̄·d`` to an allowed one (:class:`~ems_lightning.geometry.skin.AboveSkin` lifts points
+  that would end under the skin). The step then follows the moved point, re-normalised to length ``s̄``, and
+  that direction is the ``d_prev`` of the next step. ``None`` (the default) is the paper's algorithm.
 * The loop is capped at ``max_steps`` steps (and at the ender's ``max_steps`` attribute, if set): a fiber still
   growing after the cap keeps ``max_steps + 1`` points and is not asked again.
 
@@ -59,9 +63,10 @@ from .errors import ConfigError
 from .geometry.fibers import STEP_LENGTH, PaddedFibers
 from .utils.checks import config_float, config_int
 
-__all__ = ["grow", "grow_reference", "synthesis_settings"]
+__all__ = ["grow", "grow_reference", "skin_clearance_setting", "synthesis_settings"]
 
 Orienter = Callable[[torch.Tensor], torch.Tensor]
+Constraint = Callable[[torch.Tensor, torch.Tensor], torch.Tensor]
 
 _EPS = 1e-12
 
@@ -77,12 +82,25 @@ def synthesis_settings(node: Any, key: str = "synthesis") -> dict:
     """
     node = dict(node or {})
     names = ("step_length", "theta_deg", "max_steps")
-    unknown = sorted(set(node) - set(names))
+    unknown = sorted(set(node) - {*names, "skin_clearance"})
     if unknown:
-        raise ConfigError(f"{key}: unknown setting {unknown[0]!r} (has {', '.join(names)})")
+        raise ConfigError(f"{key}: unknown setting {unknown[0]!r} (has {', '.join(names)}, skin_clearance)")
     values = _checked_settings(node.get("step_length", STEP_LENGTH), node.get("theta_deg", 30.0),
                                node.get("max_steps", 64), prefix=f"{key}.")
+    skin_clearance_setting(node, key)
     return dict(zip(names, values, strict=True))
+
+
+def skin_clearance_setting(node: Any, key: str = "synthesis") -> float | None:
+    """``<key>.skin_clearance``: the height above the skin below which the full pipeline lifts a grown point
+    (:class:`~ems_lightning.geometry.skin.AboveSkin`, world units), or None (missing or null) for the
+    paper's growing, which may enter the head.
+
+    Raises:
+        ConfigError: not null and not a finite number >= 0.
+    """
+    value = dict(node or {}).get("skin_clearance")
+    return None if value is None else config_float(value, f"{key}.skin_clearance", minimum=0.0)
 
 
 def _checked_settings(step_length: Any, theta_deg: Any, max_steps: Any, prefix: str = "") -> tuple[float, float, int]:
@@ -146,6 +164,19 @@ def _orient(orienter: Orienter, points: torch.Tensor) -> torch.Tensor:
     return _unit(d.to(device=points.device, dtype=points.dtype))
 
 
+def _constrained(constrain: Constraint | None, p: torch.Tensor, d: torch.Tensor, step_length: float) -> torch.Tensor:
+    """The step direction ``(m, 3)`` after ``constrain`` moved the candidates ``p + s̄·d``; ``d`` when None."""
+    if constrain is None:
+        return d
+    for _ in range(2):  # a second pass catches what re-normalising the first lift to s̄ put back under
+        moved = constrain(p, p + step_length * d)
+        if not isinstance(moved, torch.Tensor) or moved.shape != p.shape:
+            got = tuple(moved.shape) if isinstance(moved, torch.Tensor) else type(moved).__name__
+            raise ValueError(f"constrain must return points of shape {tuple(p.shape)}, got {got}")
+        d = _unit(moved.to(device=p.device, dtype=p.dtype) - p)
+    return d
+
+
 def _ask(ender: Any, tips: torch.Tensor, dirs: torch.Tensor, step: int, active: torch.Tensor) -> torch.Tensor:
     stop = ender.should_stop(tips, dirs, step, active)
     stop = torch.as_tensor(stop, device=active.device)
@@ -170,6 +201,7 @@ def grow(
     theta_deg: float = 30.0,
     max_steps: int = 64,
     context: dict[str, Any] | None = None,
+    constrain: Constraint | None = None,
 ) -> PaddedFibers:
     """Grow all fibers at once (batched over the active fibers; no Python loop over fibers).
 
@@ -187,6 +219,8 @@ def grow(
         theta_deg: smoothing threshold ``θ`` in degrees (default 30; 180 disables smoothing).
         max_steps: hard cap on the steps per fiber (``≥ 0``).
         context: passed to ``ender.start`` (e.g. ``{"gt_steps": (n,)}``, camera, head, image); default ``{}``.
+        constrain: optional ``(tips, candidates) -> allowed next points``, all ``(m, 3)`` (see the module
+            docstring); None grows the paper's way.
 
     Returns:
         :class:`PaddedFibers` with ``points (n, T, 3)`` (dtype/device of ``roots``; ``T = max(counts)``, ``T = 1``
@@ -224,6 +258,7 @@ def grow(
                 break
         if step > 0:
             d = _smooth(d, dirs[idx], cos_theta)
+        d = _constrained(constrain, p, d, step_length)
         new = p + step_length * d
         tips[idx] = new
         dirs[idx] = d
@@ -247,6 +282,7 @@ def grow_reference(
     theta_deg: float = 30.0,
     max_steps: int = 64,
     context: dict[str, Any] | None = None,
+    constrain: Constraint | None = None,
 ) -> PaddedFibers:
     """The paper's table, literally: a Python loop over fibers, and for each a loop over steps.
 
@@ -278,7 +314,7 @@ def grow_reference(
                 break
             if prev is not None:
                 d = _smooth(d, prev[None], cos_theta)
-            d = d[0]
+            d = _constrained(constrain, p[None], d, step_length)[0]
             stop = _ask(ender, tips, dirs, j, only_i)[i]  # l_{i,j} = L(S_i)
             if bool(stop):  # if l_{i,j} = 0: break
                 break

@@ -1,0 +1,54 @@
+"""AboveSkin keeps grown fibers out of the head (beyond the paper's Syn, which follows directions into it)."""
+
+import numpy as np
+import pytest
+import torch
+
+from ems_lightning.errors import ConfigError
+from ems_lightning.geometry import procedural_head
+from ems_lightning.geometry.skin import AboveSkin
+from ems_lightning.strategies.enders import FixedLengthEnder
+from ems_lightning.synthesis import grow, skin_clearance_setting, synthesis_settings
+
+
+@pytest.fixture(scope="module")
+def head():
+    return procedural_head()
+
+
+def test_fibers_pointed_into_the_head_stay_above_the_clearance(head):
+    samples = head.brow_samples()
+    rng = np.random.default_rng(0)
+    pick = rng.choice(len(samples.points), 200, replace=False)
+    roots = torch.from_numpy(samples.points[pick])
+    inward = torch.from_numpy(-samples.normals[pick] + 0.3 * rng.normal(size=(200, 3)))
+    steps = torch.full((200,), 5)  # every fiber grows every step, so fiber i always gets inward[i]
+    free = grow(roots, lambda p: inward[: len(p)], FixedLengthEnder(steps))
+    kept = grow(roots, lambda p: inward[: len(p)], FixedLengthEnder(steps), constrain=AboveSkin(head, 0.0008))
+    heights = lambda f: samples.closest(f.points[:, 1:].reshape(-1, 3).numpy())[2]  # noqa: E731
+    assert (heights(free) < -0.01).mean() > 0.5  # the paper's growing goes deep into the head
+    assert heights(kept).min() >= 0.0008 * 0.5
+    seg = (kept.points[:, 1:] - kept.points[:, :-1]).norm(dim=-1)
+    assert torch.allclose(seg, torch.full_like(seg, 0.014), atol=1e-12)
+
+
+def test_points_above_the_clearance_are_left_alone(head):
+    samples = head.brow_samples()
+    high = torch.from_numpy(samples.points[:50] + 0.01 * samples.normals[:50])
+    guard = AboveSkin(head, 0.0008)
+    assert guard(high - 0.001, high) is high
+    low = torch.from_numpy(samples.points[:50] - 0.002 * samples.normals[:50])
+    lifted = guard(low, low)
+    height = samples.closest(lifted.numpy())[2]  # lifted along the samples' normal, not the exact face's
+    assert ((height > 0.0007) & (height < 0.0008 + 1e-9)).all()
+
+
+def test_the_setting_is_null_or_a_height():
+    assert skin_clearance_setting({}) is None and skin_clearance_setting({"skin_clearance": None}) is None
+    assert skin_clearance_setting({"skin_clearance": 0.001}) == 0.001
+    for bad in (-1e-3, float("nan"), "high", True):
+        with pytest.raises(ConfigError, match="synthesis.skin_clearance must be a finite number >= 0"):
+            synthesis_settings({"skin_clearance": bad})
+    assert "skin_clearance" not in synthesis_settings({"skin_clearance": 0.001})  # not a grow() argument
+    with pytest.raises(ValueError, match="clearance"):
+        AboveSkin(procedural_head(), -1.0)
