@@ -38,7 +38,9 @@ def test_points_above_the_clearance_are_left_alone(head):
     guard = AboveSkin(head, 0.0008)
     assert guard(high - 0.001, high) is high
     low = torch.from_numpy(samples.points[:50] - 0.002 * samples.normals[:50])
+    before = low.clone()
     lifted = guard(low, low)
+    assert torch.equal(low, before)  # the candidates are not modified in place
     height = samples.closest(lifted.numpy())[2]  # lifted along the samples' normal, not the exact face's
     assert ((height > 0.0007) & (height < 0.0008 + 1e-9)).all()
 

@@ -35,7 +35,7 @@ class AboveSkin:
         self.samples = head.brow_samples(samples)
 
     def __call__(self, tips: torch.Tensor, candidates: torch.Tensor) -> torch.Tensor:
-        query = candidates.detach().cpu().double().numpy()
+        query = candidates.detach().cpu().double().numpy().copy()  # never write into the caller's tensor
         _, normal, height = self.samples.closest(query, exact_below=_EXACT_BAND * max(self.clearance, 1e-4))
         low = height < self.clearance
         if not low.any():
