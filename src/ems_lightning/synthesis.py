@@ -39,8 +39,9 @@ Our reading, followed exactly by both :func:`grow` and :func:`grow_reference`:
 * Every step therefore has length exactly ``s̄`` (unless the orienter returns zero on the first step).
 * Beyond the paper, optional: ``constrain(tips (m, 3), candidates (m, 3)) -> (m, 3)`` moves each candidate
   next point ``p_j + s̄·d`` to an allowed one (:class:`~ems_lightning.geometry.skin.AboveSkin` lifts points
-  that would end under the skin). The step then follows the moved point, re-normalised to length ``s̄``, and
-  that direction is the ``d_prev`` of the next step. ``None`` (the default) is the paper's algorithm.
+  that would end under the skin). The step then follows the moved point, re-normalised to length ``s̄``;
+  this is done twice per step (re-normalising can undo part of a lift on a curved surface), and the final
+  direction is the ``d_prev`` of the next step. ``None`` (the default) is the paper's algorithm.
 * The loop is capped at ``max_steps`` steps (and at the ender's ``max_steps`` attribute, if set): a fiber still
   growing after the cap keeps ``max_steps + 1`` points and is not asked again.
 
