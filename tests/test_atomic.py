@@ -39,3 +39,33 @@ def test_a_failed_atomic_folder_names_files_by_where_they_were_going(tmp_path):
         raise _full_disk()
     assert err.value.filename == str(target)
     assert list(tmp_path.iterdir()) == []
+
+
+def _dead_pid() -> int:
+    import subprocess
+    import sys
+
+    child = subprocess.Popen([sys.executable, "-c", "pass"])
+    child.wait()
+    return child.pid
+
+
+def test_a_replace_killed_between_its_two_renames_is_undone_by_the_next_build(tmp_path):
+    """The old folder of an interrupted replace (``.<name>.old-<dead pid>``, no ``<name>``) is moved back; the
+    next build then refuses or replaces it like any existing folder, and a stale old copy beside a newer
+    folder is removed."""
+    target = tmp_path / "out"
+    old = tmp_path / f".out.old-{_dead_pid()}"
+    old.mkdir()
+    (old / "eyebrow.npz").write_text("previous")
+    with pytest.raises(FileExistsError) as err, atomic_directory(target) as staging:
+        raise AssertionError("must not start building over the restored folder")
+    assert err.value.filename == str(target) and "overwrite=true" in err.value.strerror
+    assert (target / "eyebrow.npz").read_text() == "previous" and not old.exists()
+    with atomic_directory(target, overwrite=True) as staging:
+        (staging / "eyebrow.npz").write_text("new")
+    assert (target / "eyebrow.npz").read_text() == "new"
+    old.mkdir()  # a stale copy next to a finished newer folder
+    with atomic_directory(target, overwrite=True) as staging:
+        (staging / "eyebrow.npz").write_text("newer")
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["out"]

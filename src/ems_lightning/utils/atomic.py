@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import contextlib
+import errno
 import json
 import os
 import shutil
@@ -74,14 +75,30 @@ def atomic_directory(path: str | Path, overwrite: bool = False) -> Iterator[Path
     """Build a folder under a temporary name beside ``path``, then move it into place.
 
     An interrupted build leaves only a ``.<name>.partial-*`` folder, which never looks
-    like a finished one and is removed by the next build of the same ``path``.
+    like a finished one and is removed by the next build of the same ``path``. Replacing an
+    existing ``path`` (``overwrite``) takes two renames, the old folder to ``.<name>.old-<pid>``
+    and the new one into place; a process killed between them leaves no ``path``, and the next
+    build of it first moves that previous folder back (so nothing is lost), or removes it when a
+    newer ``path`` is already there.
+
+    Raises:
+        FileExistsError: ``path`` exists and ``overwrite`` is False (checked before and after the build).
     """
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     for stale in path.parent.glob(f".{path.name}.partial-*"):
         with contextlib.suppress(OSError):
-            if not _owner_alive(stale):
+            if not _owner_alive(stale, ".partial-"):
                 shutil.rmtree(stale, ignore_errors=True)
+    for previous in sorted(path.parent.glob(f".{path.name}.old-*")):
+        with contextlib.suppress(OSError):
+            if not _owner_alive(previous, ".old-"):
+                if path.exists():
+                    shutil.rmtree(previous, ignore_errors=True)
+                else:
+                    os.replace(previous, path)
+    if path.exists() and not overwrite:
+        raise _exists(path)
     tmp = Path(tempfile.mkdtemp(prefix=f".{path.name}.partial-{os.getpid()}-", dir=path.parent))
     try:
         with naming(path, staging=tmp):
@@ -89,7 +106,7 @@ def atomic_directory(path: str | Path, overwrite: bool = False) -> Iterator[Path
         _usual_mode(tmp, 0o777)
         if path.exists():
             if not overwrite:
-                raise FileExistsError(path)
+                raise _exists(path)
             old = path.with_name(f".{path.name}.old-{os.getpid()}")
             os.replace(path, old)
             os.replace(tmp, path)
@@ -101,10 +118,14 @@ def atomic_directory(path: str | Path, overwrite: bool = False) -> Iterator[Path
         raise
 
 
-def _owner_alive(stale: Path) -> bool:
-    """True if the process that owns a ``.partial-<pid>-`` folder is still running."""
+def _exists(path: Path) -> FileExistsError:
+    return FileExistsError(errno.EEXIST, "already exists (pass overwrite=true to replace it)", str(path))
+
+
+def _owner_alive(stale: Path, marker: str) -> bool:
+    """True if the process that owns a ``<marker><pid>[-…]`` folder (``.partial-``, ``.old-``) is still running."""
     try:
-        pid = int(stale.name.split(".partial-")[1].split("-")[0])
+        pid = int(stale.name.split(marker)[1].split("-")[0])
     except (IndexError, ValueError):
         return False
     if pid == os.getpid():
