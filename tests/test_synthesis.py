@@ -302,7 +302,8 @@ def test_a_constraint_bends_steps_keeps_their_length_and_matches_the_reference()
     assert (kept.points[kept.valid][:, 2] >= -1e-12).all()
     seg = (kept.points[:, 1:] - kept.points[:, :-1]).norm(dim=-1)[kept.valid[:, 1:]]
     assert torch.allclose(seg, torch.full_like(seg, S), atol=1e-12)
-    assert floor.sizes[0] == n and max(floor.sizes) <= n  # only the active tips, twice per step
+    assert len(floor.sizes) == 2 * int(steps.max())  # twice per step
+    assert floor.sizes[:2] == [n, n] and floor.sizes[-1] == int((steps == steps.max()).sum())  # active tips only
     nothing_to_do = grow(roots + torch.tensor([0.0, 0.0, 1.0]), downward, FixedLengthEnder(steps),
                          constrain=AboveFloor(-10.0))
     unconstrained = grow(roots + torch.tensor([0.0, 0.0, 1.0]), downward, FixedLengthEnder(steps))
