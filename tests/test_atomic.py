@@ -69,3 +69,17 @@ def test_a_replace_killed_between_its_two_renames_is_undone_by_the_next_build(tm
     with atomic_directory(target, overwrite=True) as staging:
         (staging / "eyebrow.npz").write_text("newer")
     assert sorted(p.name for p in tmp_path.iterdir()) == ["out"]
+
+
+def test_an_atomic_file_is_synced_before_it_is_renamed(tmp_path, monkeypatch):
+    import os
+
+    from ems_lightning.utils import atomic
+
+    events = []
+    real_fsync, real_replace = os.fsync, os.replace
+    monkeypatch.setattr(atomic.os, "fsync", lambda fd: (events.append("fsync"), real_fsync(fd))[1])
+    monkeypatch.setattr(atomic.os, "replace", lambda a, b: (events.append("replace"), real_replace(a, b))[1])
+    with atomic_path(tmp_path / "metrics.json") as tmp:
+        tmp.write_text("{}")
+    assert events == ["fsync", "replace"] and (tmp_path / "metrics.json").read_text() == "{}"

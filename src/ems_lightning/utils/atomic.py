@@ -46,9 +46,11 @@ def naming(path: str | Path, staging: Path | None = None) -> Iterator[None]:
 
 @contextlib.contextmanager
 def atomic_path(path: str | Path, suffix: str = "") -> Iterator[Path]:
-    """Yield a temporary path beside ``path``; on success rename it over ``path``.
+    """Yield a temporary path beside ``path``; on success sync it to disk and rename it over ``path``.
 
-    On any exception the temporary file is removed and ``path`` is untouched.
+    On any exception the temporary file is removed and ``path`` is untouched. The sync comes before the
+    rename, so after a crash or power loss ``path`` holds the old or the new content, never an empty or
+    partial file (and a write error that the file system reports only at the sync is raised here).
     """
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -58,11 +60,21 @@ def atomic_path(path: str | Path, suffix: str = "") -> Iterator[Path]:
     try:
         with naming(path):
             yield tmp_path
+            _fsync(tmp_path)
         _usual_mode(tmp_path, 0o666)
         os.replace(tmp_path, path)
     except BaseException:
         tmp_path.unlink(missing_ok=True)
         raise
+
+
+def _fsync(path: Path) -> None:
+    """Flush a closed file's data to disk."""
+    fd = os.open(path, os.O_RDONLY)
+    try:
+        os.fsync(fd)
+    finally:
+        os.close(fd)
 
 
 def write_json_atomic(path: str | Path, data, indent: int = 2) -> None:

@@ -31,8 +31,6 @@ class AtomicCheckpointIO(TorchCheckpointIO):
             raise TypeError(f"{type(self).__name__} takes no storage_options")
         buffer = io.BytesIO()  # serialise first (as Lightning does): torch's zip writer turns a failed
         torch.save(checkpoint, buffer)  # write into an opaque RuntimeError, a plain write raises OSError
-        with atomic_path(os.fspath(path)) as tmp, open(tmp, "wb") as handle:
+        with atomic_path(os.fspath(path)) as tmp, open(tmp, "wb") as handle:  # synced before the rename
             handle.write(buffer.getbuffer())
-            handle.flush()
-            os.fsync(handle.fileno())
         return None
