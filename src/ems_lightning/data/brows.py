@@ -33,6 +33,7 @@ from scipy.special import ndtr, ndtri
 
 from ..geometry.fibers import NUM_FIBER_POINTS, resample_arclength
 from ..geometry.head import EYE_INNER_X, EYE_WIDTH, EYE_Y, Head, SurfaceSamples
+from ..geometry.skin import EXACT_BAND, lift_above_skin
 from .lengths import length_quantile
 
 # Weights of the length quantile's normal score: style, region, noise (squares sum to 1).
@@ -40,9 +41,6 @@ _W_STYLE, _W_REGION = np.sqrt(0.30), np.sqrt(0.20)
 _W_NOISE = np.sqrt(1.0 - _W_STYLE**2 - _W_REGION**2)
 CLEARANCE_RAMP = 0.02
 """Arc length over which the minimum height above the skin ramps up to ``min_clearance``."""
-EXACT_BAND = 4.0
-"""Heights are computed exactly (closest face) only below this multiple of the clearance: higher
-points are far above any threshold even with the sampled tangent-plane error (~1e-4)."""
 CLEARANCE_FLOOR = 0.4
 """The ramp starts at this fraction of ``min_clearance``: well above the error of the sampled
 nearest-surface heights (~1e-4 on the default head), so no point ever ends up inside the mesh."""
@@ -250,12 +248,8 @@ def _grow_curves(
 def keep_above_skin(fibers: np.ndarray, samples: SurfaceSamples, clearance: float) -> np.ndarray:
     """Lift every non-root point that is lower than ``clearance`` above the skin to that height."""
     n, t, _ = fibers.shape
-    pts = fibers[:, 1:].reshape(-1, 3)
-    _, normal, height = samples.closest(pts, exact_below=EXACT_BAND * max(clearance, 1e-4))
-    low = height < clearance
-    pts[low] += (clearance - height[low])[:, None] * normal[low]
     out = fibers.copy()
-    out[:, 1:] = pts.reshape(n, t - 1, 3)
+    out[:, 1:] = lift_above_skin(fibers[:, 1:].reshape(-1, 3), samples, clearance)[0].reshape(n, t - 1, 3)
     return out
 
 

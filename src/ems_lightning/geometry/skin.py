@@ -1,15 +1,36 @@
-"""Keeping grown fibers out of the head: a growing constraint for :func:`~ems_lightning.synthesis.grow`."""
+"""Keeping fibers out of the head: the lift above the skin that the dataset generator applies to its
+fibers, and :class:`AboveSkin`, the same lift as a growing constraint for :func:`~ems_lightning.synthesis.grow`."""
 
 from __future__ import annotations
 
 import numpy as np
 import torch
 
-from .head import Head
+from .head import Head, SurfaceSamples
 
-# Heights are computed exactly (closest face) below this multiple of the clearance, from the
-# samples' tangent planes above it (see SurfaceSamples.closest).
-_EXACT_BAND = 4.0
+EXACT_BAND = 4.0
+"""Heights are computed exactly (closest face) only below this multiple of the clearance: higher
+points are far above any threshold even with the sampled tangent-plane error (~1e-4)."""
+
+
+def lift_above_skin(points: np.ndarray, samples: SurfaceSamples, clearance: float) -> tuple[np.ndarray, np.ndarray]:
+    """Points lower than ``clearance`` above the skin, moved up to that height along the skin's normal.
+
+    Args:
+        points: ``(N, 3)`` world points (face width 2).
+        samples: the head's dense surface samples (:meth:`Head.brow_samples`); heights are signed
+            distances along their outward normals, exact near the skin.
+        clearance: the minimum height (world units).
+
+    Returns:
+        ``(lifted (N, 3) float64, low (N,) bool)``: a new array (``points`` is not modified) and which
+        points were moved.
+    """
+    lifted = np.array(points, dtype=np.float64)
+    _, normal, height = samples.closest(lifted, exact_below=EXACT_BAND * max(clearance, 1e-4))
+    low = height < clearance
+    lifted[low] += (clearance - height[low])[:, None] * normal[low]
+    return lifted, low
 
 
 class AboveSkin:
@@ -19,8 +40,7 @@ class AboveSkin:
     ``constrain(tips (m, 3), candidates (m, 3)) -> (m, 3)`` by :func:`~ems_lightning.synthesis.grow`, which
     re-normalises the step to ``s̄``; so a fiber pointed into the skin bends along it instead. A candidate
     already high enough is returned unchanged (the constraint is a no-op for fibers that stay outside).
-    Heights are signed distances along the outward normal of the head's dense brow-region samples
-    (:meth:`Head.brow_samples`, exact near the skin), in world units (face width 2).
+    The lift is :func:`lift_above_skin` on the head's brow-region samples.
 
     Args:
         head: the head the eyebrow grows on.
@@ -35,10 +55,7 @@ class AboveSkin:
         self.samples = head.brow_samples(samples)
 
     def __call__(self, tips: torch.Tensor, candidates: torch.Tensor) -> torch.Tensor:
-        query = candidates.detach().cpu().double().numpy().copy()  # never write into the caller's tensor
-        _, normal, height = self.samples.closest(query, exact_below=_EXACT_BAND * max(self.clearance, 1e-4))
-        low = height < self.clearance
+        lifted, low = lift_above_skin(candidates.detach().cpu().numpy(), self.samples, self.clearance)
         if not low.any():
             return candidates
-        query[low] += (self.clearance - height[low])[:, None] * normal[low]
-        return torch.from_numpy(query).to(device=candidates.device, dtype=candidates.dtype)
+        return torch.from_numpy(lifted).to(device=candidates.device, dtype=candidates.dtype)
