@@ -98,17 +98,14 @@ def atomic_directory(path: str | Path, overwrite: bool = False) -> Iterator[Path
     """
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    for stale in path.parent.glob(f".{path.name}.partial-*"):
+    for stale in _orphans(path, ".partial-"):
+        shutil.rmtree(stale, ignore_errors=True)
+    for previous in _orphans(path, ".old-"):
         with contextlib.suppress(OSError):
-            if not _owner_alive(stale, ".partial-"):
-                shutil.rmtree(stale, ignore_errors=True)
-    for previous in sorted(path.parent.glob(f".{path.name}.old-*")):
-        with contextlib.suppress(OSError):
-            if not _owner_alive(previous, ".old-"):
-                if path.exists():
-                    shutil.rmtree(previous, ignore_errors=True)
-                else:
-                    os.replace(previous, path)
+            if path.exists():
+                shutil.rmtree(previous, ignore_errors=True)
+            else:
+                os.replace(previous, path)
     if path.exists() and not overwrite:
         raise _exists(path)
     tmp = Path(tempfile.mkdtemp(prefix=f".{path.name}.partial-{os.getpid()}-", dir=path.parent))
@@ -134,8 +131,13 @@ def _exists(path: Path) -> FileExistsError:
     return FileExistsError(errno.EEXIST, "already exists (pass overwrite=true to replace it)", str(path))
 
 
+def _orphans(path: Path, marker: str) -> list[Path]:
+    """The ``.<name><marker><pid>[-…]`` folders beside ``path`` (``.partial-``, ``.old-``) whose process is gone."""
+    return [p for p in sorted(path.parent.glob(f".{path.name}{marker}*")) if not _owner_alive(p, marker)]
+
+
 def _owner_alive(stale: Path, marker: str) -> bool:
-    """True if the process that owns a ``<marker><pid>[-…]`` folder (``.partial-``, ``.old-``) is still running."""
+    """True if the process that owns a ``<marker><pid>[-…]`` folder is still running."""
     try:
         pid = int(stale.name.split(marker)[1].split("-")[0])
     except (IndexError, ValueError):
