@@ -71,15 +71,48 @@ def test_a_replace_killed_between_its_two_renames_is_undone_by_the_next_build(tm
     assert sorted(p.name for p in tmp_path.iterdir()) == ["out"]
 
 
-def test_an_atomic_file_is_synced_before_it_is_renamed(tmp_path, monkeypatch):
+def _record_syncs_and_renames(monkeypatch) -> list[tuple[str, str]]:
+    """Patch the atomic module's fsync/replace to log ("fsync", synced path) and ("replace", destination)."""
     import os
 
     from ems_lightning.utils import atomic
 
     events = []
     real_fsync, real_replace = os.fsync, os.replace
-    monkeypatch.setattr(atomic.os, "fsync", lambda fd: (events.append("fsync"), real_fsync(fd))[1])
-    monkeypatch.setattr(atomic.os, "replace", lambda a, b: (events.append("replace"), real_replace(a, b))[1])
+
+    def fsync(fd):
+        events.append(("fsync", os.readlink(f"/proc/self/fd/{fd}")))
+        return real_fsync(fd)
+
+    def replace(src, dst):
+        events.append(("replace", str(dst)))
+        return real_replace(src, dst)
+
+    monkeypatch.setattr(atomic.os, "fsync", fsync)
+    monkeypatch.setattr(atomic.os, "replace", replace)
+    return events
+
+
+@pytest.mark.skipif(not Path("/proc/self/fd").is_dir(), reason="needs /proc to name a file descriptor")
+def test_an_atomic_file_is_synced_before_it_is_renamed_and_its_folder_after(tmp_path, monkeypatch):
+    events = _record_syncs_and_renames(monkeypatch)
     with atomic_path(tmp_path / "metrics.json") as tmp:
         tmp.write_text("{}")
-    assert events == ["fsync", "replace"] and (tmp_path / "metrics.json").read_text() == "{}"
+    assert [kind for kind, _ in events] == ["fsync", "replace", "fsync"]
+    assert events[0][1] == str(tmp) and events[1][1] == str(tmp_path / "metrics.json")
+    assert events[2][1] == str(tmp_path)
+    assert (tmp_path / "metrics.json").read_text() == "{}"
+
+
+@pytest.mark.skipif(not Path("/proc/self/fd").is_dir(), reason="needs /proc to name a file descriptor")
+def test_an_atomic_folder_syncs_every_file_and_folder_before_the_move_and_its_parent_after(tmp_path, monkeypatch):
+    events = _record_syncs_and_renames(monkeypatch)
+    with atomic_directory(tmp_path / "out") as staging:
+        (staging / "views" / "0").mkdir(parents=True)
+        (staging / "dataset.json").write_text("{}")
+        (staging / "views" / "0" / "mask.png").write_bytes(b"png")
+    moves = [i for i, (kind, _) in enumerate(events) if kind == "replace"]
+    assert len(moves) == 1 and events[moves[0]][1] == str(tmp_path / "out")
+    before = {Path(p).relative_to(staging) for kind, p in events[: moves[0]] if kind == "fsync"}
+    assert before == {Path("."), Path("views"), Path("views/0"), Path("dataset.json"), Path("views/0/mask.png")}
+    assert events[moves[0] + 1 :] == [("fsync", str(tmp_path))]

@@ -50,7 +50,8 @@ def atomic_path(path: str | Path, suffix: str = "") -> Iterator[Path]:
 
     On any exception the temporary file is removed and ``path`` is untouched. The sync comes before the
     rename, so after a crash or power loss ``path`` holds the old or the new content, never an empty or
-    partial file (and a write error that the file system reports only at the sync is raised here).
+    partial file (and a write error that the file system reports only at the sync is raised here); the
+    folder is synced after the rename, so the new name itself survives a power loss.
     """
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -66,6 +67,7 @@ def atomic_path(path: str | Path, suffix: str = "") -> Iterator[Path]:
     except BaseException:
         tmp_path.unlink(missing_ok=True)
         raise
+    _fsync_folder(path.parent)
 
 
 def _fsync(path: Path) -> None:
@@ -75,6 +77,30 @@ def _fsync(path: Path) -> None:
         os.fsync(fd)
     finally:
         os.close(fd)
+
+
+def _fsync_folder(folder: Path) -> None:
+    """Flush a folder's entries (the names created or renamed in it) to disk; POSIX only.
+
+    Best effort: the rename has already happened, and a file system that cannot sync a folder
+    (some network mounts answer ``EINVAL``) loses only the power-loss guarantee.
+    """
+    if os.name != "posix":
+        return
+    with contextlib.suppress(OSError):
+        _fsync(folder)
+
+
+def _fsync_tree(root: Path) -> None:
+    """Flush every file under ``root`` and then every folder (deepest first) to disk."""
+    folders = []
+    for here, _, files in os.walk(root):
+        for name in files:
+            if not os.path.islink(os.path.join(here, name)):
+                _fsync(Path(here) / name)
+        folders.append(Path(here))
+    for folder in reversed(folders):
+        _fsync_folder(folder)
 
 
 def write_json_atomic(path: str | Path, data, indent: int = 2) -> None:
@@ -91,7 +117,8 @@ def atomic_directory(path: str | Path, overwrite: bool = False) -> Iterator[Path
     existing ``path`` (``overwrite``) takes two renames, the old folder to ``.<name>.old-<pid>``
     and the new one into place; a process killed between them leaves no ``path``, and the next
     build of it first moves that previous folder back (so nothing is lost), or removes it when a
-    newer ``path`` is already there.
+    newer ``path`` is already there. Every file and folder of the build is synced to disk before the
+    move, and the parent folder after it, so a power loss leaves the old state or the complete new one.
 
     Raises:
         FileExistsError: ``path`` exists and ``overwrite`` is False (checked before and after the build).
@@ -112,6 +139,7 @@ def atomic_directory(path: str | Path, overwrite: bool = False) -> Iterator[Path
     try:
         with naming(path, staging=tmp):
             yield tmp
+            _fsync_tree(tmp)
         _usual_mode(tmp, 0o777)
         if path.exists():
             if not overwrite:
@@ -125,6 +153,7 @@ def atomic_directory(path: str | Path, overwrite: bool = False) -> Iterator[Path
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
         raise
+    _fsync_folder(path.parent)
 
 
 def _exists(path: Path) -> FileExistsError:
