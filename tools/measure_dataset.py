@@ -4,8 +4,9 @@ Usage: python tools/measure_dataset.py [--root DIR] [--identities K] [--seed S]
 
 Without --root it generates (or reuses from the cache) the default dataset of ``conf/data/synth.yaml``
 with the given size, then prints: fibers per model, mean length, the total-variation distance of
-the length-level histogram to the paper's supplementary table, the share of visible roots, and the
-median angular error of the default Gabor filter (photo -> orientation) on fiber pixels of every view.
+the length-level histogram to the paper's supplementary table, the share of visible roots, the
+nearest-neighbour distance between the projected roots of a view (pixels), and the median angular
+error of the default Gabor filter (photo -> orientation) on fiber pixels of every view.
 """
 
 from __future__ import annotations
@@ -17,6 +18,7 @@ from pathlib import Path
 
 import numpy as np
 import torch
+from scipy.spatial import cKDTree
 
 from ems_lightning.data.datamodule import EyebrowDataModule
 from ems_lightning.data.dataset import EyebrowViews, collate_views
@@ -42,7 +44,7 @@ def main() -> None:
     index = json.loads((root / "dataset.json").read_text())
     stats = dataset_statistics(root, index)
     gabor = GaborOrientationFilter()
-    errors, visible = [], []
+    errors, visible, spacing = [], [], []
     for split in index["splits"]:
         ds = EyebrowViews(root, split, load_photo=True)
         for start in range(0, len(ds), 16):
@@ -54,6 +56,12 @@ def main() -> None:
             errors.append(angular_error_deg(theta[fiber], rendered[fiber]).numpy())
             vis = batch["roots2d"][..., 2][batch["root_valid"]]
             visible.append(vis.numpy())
+            height, width = batch["orientation"].shape[-2:]
+            for roots, valid in zip(batch["roots2d"].numpy(), batch["root_valid"].numpy(), strict=True):
+                xy = roots[valid, :2]
+                xy = xy[(xy >= 0).all(1) & (xy[:, 0] < width) & (xy[:, 1] < height)]
+                if len(xy) > 1:
+                    spacing.append(cKDTree(xy).query(xy, k=2)[0][:, 1])
     errors = np.concatenate(errors)
     print(f"dataset {root}: {stats['num_models']} models, {stats['num_views']} views")
     print(f"fibers per model: mean {stats['fibers_per_model']:.1f} (paper 973.6), "
@@ -63,6 +71,9 @@ def main() -> None:
     print("paper                            :", " ".join(f"{100 * s:.2f}" for s in PAPER_LEVEL_SHARES))
     print(f"length-level total-variation distance to the paper: {stats['length_tv']:.4f}")
     print(f"visible roots: {100 * np.concatenate(visible).mean():.1f}%")
+    spacing = np.concatenate(spacing)
+    print(f"nearest-neighbour distance between a view's projected roots: median {np.median(spacing):.2f} px, "
+          f"mean {spacing.mean():.2f} px, 10th percentile {np.quantile(spacing, 0.1):.2f} px")
     print(f"Gabor (default filter, photo) vs rendered orientation on fiber pixels: median {np.median(errors):.2f} deg, "
           f"mean {errors.mean():.2f} deg over {len(errors)} pixels")
 
