@@ -90,3 +90,25 @@ def test_export_weights_reads_the_command_and_commit_that_reproduce_sh_writes():
     assert provenance(header.replace("4c02d6e00b82", "4c02d6e00b82+dirty"))[1] == "4c02d6e00b82+dirty"
     assert provenance("Made by `x` at commit `abc123`") == ("x", "abc123")  # headers before the change
     assert provenance("# no provenance line") is None
+
+
+def test_first_step_elevation_is_the_angle_over_the_skin_with_its_sign():
+    import torch
+
+    from ems_lightning.geometry import procedural_head
+
+    first_step_elevation = _tool("measure_fiber_elevation").first_step_elevation
+    head = procedural_head()
+    samples = head.brow_samples(50_000)
+    roots = samples.points[:3]
+    normal = samples.normals[:3]
+    tangent = np.cross(normal, [1.0, 0.0, 0.0])
+    tangent /= np.linalg.norm(tangent, axis=1, keepdims=True)
+    angles = np.radians([30.0, -45.0, 0.0])  # away from the head, into it, along the skin
+    step = np.cos(angles)[:, None] * tangent + np.sin(angles)[:, None] * normal
+    points = np.stack([roots, roots + 0.014 * step, roots + 0.028 * step], axis=1)
+    points = np.concatenate([points, np.repeat(roots[:1, None], 3, axis=1)])  # a fiber of one point: skipped
+    counts = torch.tensor([3, 3, 2, 1])
+    elevation = first_step_elevation(torch.from_numpy(points), counts, head)
+    assert elevation.shape == (3,)
+    np.testing.assert_allclose(elevation, [30.0, -45.0, 0.0], atol=0.5)
