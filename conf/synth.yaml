@@ -1,5 +1,5 @@
 # Generate the procedural EBStore-like dataset. Example:
-#   python -m ems_lightning synth out=data/brows data.num_identities=10 seed=1
+#   python -m ems_lightning synth out=data/brows data.num_identities=12 seed=1   (> val + test identities, 10)
 defaults:
   - paths: default
   - hydra: quiet

@@ -59,6 +59,8 @@ def test_help_lists_every_task(isolated_env):
         (["train", "module=custom", "module.name=x", "test_after_fit=maybe"], "test_after_fit must be true or false"),
         (["evaluate", "pipeline/roots=random", "hydra.run.dir=/dev/null/run"],
          "hydra.run.dir (paths.log_dir): cannot make /dev/null/run: /dev/null is a file"),
+        (["evaluate", "-m", "experiment=table_ablation", "--cfg", "job"], "--multirun and --cfg cannot be combined"),
+        (["evaluate", "--info", "-m", "-m"], "--info and --multirun cannot be combined"),
     ],
 )
 def test_user_errors_are_one_line_exit_2(args, needle, cli_check, tmp_path):

@@ -30,7 +30,8 @@ batch_size: 4
 num_workers: 0
 splits: {train: train, val: val, test: test}
 # Ground-truth density kernels (pixels): sigma = beta x mean distance to the k nearest roots, clamped.
-# At 384x160 the roots are ~2 px apart, so sigma_min=1.5 px sets most kernels (see README RootFinder).
+# At 384x160 a root's 3 nearest roots lie ~1.3 px away (median), so beta x that is ~0.4 px and
+# sigma_min=1.5 px sets most kernels (see README RootFinder).
 density: {k: 3, beta: 0.3, sigma_min: 1.5, sigma_max: 4.0}
 gabor: {name: gabor, params: {}}   # orientation filter for orientation_source=gabor
 # Kornia batch augmentation on the device, training only (ems_lightning.data.augment.BatchAugment).

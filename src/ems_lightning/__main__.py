@@ -26,6 +26,10 @@ from .tasks import TASKS, TaskSpec
 _FLAGS_WITH_VALUE = {"--cfg", "-c", "--package", "-p", "--config-path", "-cp", "--config-name", "-cn",
                      "--config-dir", "-cd", "--experimental-rerun", "--shell-completion", "-sc"}
 _INFO_FLAGS = {"--help", "-h", "--hydra-help", "--version", "--info", "-i", "--shell-completion", "-sc"}
+# Hydra runs in one mode: these flags exclude each other (Hydra itself fails with a traceback).
+_MODE_FLAGS = {"--run": "--run", "-r": "--run", "--multirun": "--multirun", "-m": "--multirun", "--cfg": "--cfg",
+               "-c": "--cfg", "--info": "--info", "-i": "--info", "--shell-completion": "--shell-completion",
+               "-sc": "--shell-completion"}
 
 
 def _usage() -> str:
@@ -43,7 +47,7 @@ def _usage() -> str:
     lines += [
         "",
         "examples:",
-        "  python -m ems_lightning synth out=data/brows data.num_identities=10 seed=1",
+        "  python -m ems_lightning synth out=data/brows data.num_identities=12 seed=1",
         "  python -m ems_lightning plugins format=json",
         "  python -m ems_lightning train module=<name> trainer.fast_dev_run=true",
         "",
@@ -77,18 +81,22 @@ def _resolve(ref: str):
 
 
 def _split_flags(args: list[str]) -> tuple[list[str], bool]:
-    """Return (plain overrides, whether an info flag is present)."""
-    overrides, info, skip = [], False, False
+    """Return (plain overrides, whether an info flag is present); two of Hydra's modes are a user error."""
+    overrides, info, skip, modes = [], False, False, []
     for arg in args:
         if skip:
             skip = False
             continue
+        if arg in _MODE_FLAGS and _MODE_FLAGS[arg] not in modes:
+            modes.append(_MODE_FLAGS[arg])
         if arg in _INFO_FLAGS:
             info = True
         if arg.startswith("-"):
             skip = arg in _FLAGS_WITH_VALUE
             continue
         overrides.append(arg)
+    if len(modes) > 1:
+        fail(f"{' and '.join(modes)} cannot be combined: Hydra runs one of --run, --multirun, --cfg, --info")
     return overrides, info
 
 
