@@ -54,3 +54,9 @@ def test_the_setting_is_null_or_a_height():
     assert "skin_clearance" not in synthesis_settings({"skin_clearance": 0.001})  # not a grow() argument
     with pytest.raises(ValueError, match="clearance"):
         AboveSkin(procedural_head(), -1.0)
+    from ems_lightning.pipeline import EyebrowPipeline
+
+    stages = {"roots": {"name": "dense_uniform"}, "orienter": {"name": "mean_direction"},
+              "ender": {"name": "max_steps"}}
+    with pytest.raises(ConfigError, match=r"^synthesis\.skin_clearance must be a finite number >= 0"):
+        EyebrowPipeline(**stages, skin_clearance=-1.0)

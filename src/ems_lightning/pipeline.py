@@ -107,11 +107,11 @@ class EyebrowPipeline:
         self, roots, orienter, ender, step_length: float = STEP_LENGTH, theta_deg: float = 30.0, max_steps: int = 64,
         skin_clearance: float | None = None,
     ) -> None:
+        self.skin_clearance = skin_clearance_setting({"skin_clearance": skin_clearance})  # before any stage is built
         specs = {"roots": roots, "orienter": orienter, "ender": ender}
         self.names = {key: _stage(spec)[0] for key, spec in specs.items()}
         self.roots, self.orienter, self.ender = (build_stage(key, spec) for key, spec in specs.items())
         self.synthesis = {"step_length": float(step_length), "theta_deg": float(theta_deg), "max_steps": int(max_steps)}
-        self.skin_clearance = skin_clearance_setting({"skin_clearance": skin_clearance}, "skin_clearance")
 
     @classmethod
     def from_config(cls, pipeline_cfg, synthesis_cfg=None) -> EyebrowPipeline:
