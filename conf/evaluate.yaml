@@ -23,6 +23,10 @@ max_views: null         # evaluate only the first N views of the split
 render_views: 3         # stage=full: PNG renders (3 viewpoints, beside the ground truth) of the first N views
 seed: 0
 device: null            # where the networks of the pipeline run (null = CPU; e.g. cuda)
+# CPU threads of torch (null = torch's default, one per core). float32 sums depend on the thread count
+# (a 1e-4 change in IoU between 1 and 2 threads), so fix it to compare with metrics made elsewhere;
+# metrics.json records the count the run used as `torch_threads`.
+threads: null
 # A run whose folder already holds a metrics.json of the same config is not run again (interrupted sweeps
 # complete only the missing rows). false = always recompute.
 resume: true

@@ -42,6 +42,7 @@ def test_help_lists_every_task(isolated_env):
         (["evaluate", "max_views=abc"], "max_views (or null) must be an integer >= 1, got 'abc'"),
         (["evaluate", "radii=[0.04,abc]"], "radii must be a finite number > 0, got 'abc'"),
         (["evaluate", "seed=1.5"], "seed must be an integer, got 1.5"),
+        (["evaluate", "threads=0"], "threads (or null) must be an integer >= 1, got 0"),
         (["evaluate", "stage=length", "pipeline/orienter=oracle", "pipeline/ender=max_steps",
           "synthesis.theta_deg=abc"],
          "synthesis.theta_deg must be in [0, 180], got 'abc'"),

@@ -23,8 +23,9 @@ def test_full_stage_writes_metrics_csv_and_renders(tiny_dataset, isolated_env, t
             "pipeline/roots=random",
             "pipeline/orienter=oracle",
             "pipeline/ender=mean_length",
+            "threads=1",
         ],
-        env={**isolated_env, "OMP_NUM_THREADS": "1"},
+        env={**isolated_env, "OMP_NUM_THREADS": "2"},
         cwd=tmp_path,
     )
     assert res.returncode == 0, res.stderr[-3000:]
@@ -35,6 +36,7 @@ def test_full_stage_writes_metrics_csv_and_renders(tiny_dataset, isolated_env, t
     for r in ("0.04", "0.02", "0.01"):
         assert m[f"dcd@{r}"] > 0 and m[f"nde@{r}"] >= 0
     assert m["count_source"] == "gt" and m["seconds_per_view"] > 0
+    assert m["torch_threads"] == 1  # threads=1 wins over OMP_NUM_THREADS=2 and is recorded
     assert len((run / "per_view.csv").read_text().strip().splitlines()) == 3
     renders = list((run / "renders").glob("*.png"))
     assert len(renders) == 1

@@ -11,8 +11,9 @@ Stages (``stage=``), each in :mod:`ems_lightning.evaluation`:
 * ``full``: the whole pipeline from the view alone; ``iou``, ``fdo``, ``dcd@φ``/``nde@φ`` of its roots,
   ``ori_l2``, ``num_fibers`` and ``seconds_per_view``, plus PNG renders of the first views.
 
-``metrics.json`` holds the means over views of the stage's keys plus ``num_views`` and
-``seconds_per_view``; ``per_view.csv`` one row per view. A stage may name keys that are means over
+``metrics.json`` holds the means over views of the stage's keys plus ``num_views``,
+``seconds_per_view`` and ``torch_threads`` (the CPU threads torch ran with: ``threads=`` sets them, and
+float32 sums, so the fourth decimal of a metric, depend on them); ``per_view.csv`` one row per view. A stage may name keys that are means over
 fibers (``POOLED_KEYS``, key → the row key with the view's fiber count): those are pooled over all
 fibers of the split, i.e. the per-view values weighted by their fiber counts. The paper's MLE is
 such a pooled mean (``Σ_i Σ_j s̄·|l − l*| / Σ_i n_i``), not a mean of per-eyebrow means. Both files
@@ -74,6 +75,8 @@ def validate_evaluate(cfg) -> None:
         config_float(radius, "radii", positive=True)
     config_int(cfg.get("seed", 0), "seed")
     config_int(cfg.get("render_views", 3), "render_views", minimum=0)
+    if cfg.get("threads") is not None:
+        config_int(cfg.threads, "threads (or null)", minimum=1)
     from ..data.datamodule import EyebrowDataModule
     from ..data.format import read_dataset_index
     from ..pipeline import check_stage_checkpoints
@@ -173,11 +176,14 @@ def view_mean(rows: list[dict], key: str, weight: str | None = None) -> float:
 
 
 def run_evaluate(cfg) -> dict:
+    import torch
     from hydra.core.hydra_config import HydraConfig
 
     from ..data.datamodule import EyebrowDataModule
     from ..evaluation.views import iter_views
 
+    if cfg.get("threads") is not None:
+        torch.set_num_threads(config_int(cfg.threads, "threads (or null)", minimum=1))
     load_config_plugins(cfg.get("plugins"))
     _check_paths_and_devices(cfg)  # an int path (ckpt.rootfinder=123) becomes the string the run reads
     out = Path(HydraConfig.get().runtime.output_dir)
@@ -217,6 +223,7 @@ def run_evaluate(cfg) -> dict:
         metrics["count_source"] = rows[0]["count_source"]
         metrics["views_without_roots"] = sum(1 for r in rows if "dcd@" + f"{float(cfg.radii[0]):g}" not in r)
     metrics["seconds_per_view"] = view_mean(rows, "seconds")
+    metrics["torch_threads"] = torch.get_num_threads()
     metrics["config_sha256"] = digest
     buf = io.StringIO()
     fields = ["model", "view", *extra, *(["count_source"] if cfg.stage in ("roots", "full") else []), "seconds", *keys]
