@@ -11,13 +11,13 @@ Stages (``stage=``), each in :mod:`ems_lightning.evaluation`:
 * ``full``: the whole pipeline from the view alone; ``iou``, ``fdo``, ``dcd@φ``/``nde@φ`` of its roots,
   ``ori_l2``, ``num_fibers`` and ``seconds_per_view``, plus PNG renders of the first views.
 
-``metrics.json`` holds the means over views of the stage's keys plus ``num_views``,
-``seconds_per_view`` and ``torch_threads`` (the CPU threads torch ran with: ``threads=`` sets them, and
-float32 sums, so the fourth decimal of a metric, depend on them); ``per_view.csv`` one row per view. A stage may name keys that are means over
-fibers (``POOLED_KEYS``, key → the row key with the view's fiber count): those are pooled over all
-fibers of the split, i.e. the per-view values weighted by their fiber counts. The paper's MLE is
-such a pooled mean (``Σ_i Σ_j s̄·|l − l*| / Σ_i n_i``), not a mean of per-eyebrow means. Both files
-are written atomically in the run folder, ``metrics.json`` last: a run killed halfway leaves no ``metrics.json``.
+``metrics.json`` holds the means over views of the stage's keys plus ``num_views``, ``seconds_per_view`` and
+``torch_threads`` (the CPU threads torch ran with: ``threads=`` sets them, and float32 sums, so the fourth
+decimal of a metric, depend on them); ``per_view.csv`` one row per view. A stage may name keys that are means
+over fibers (``POOLED_KEYS``, key → the row key with the view's fiber count): those are pooled over all fibers
+of the split, i.e. the per-view values weighted by their fiber counts. The paper's MLE is such a pooled mean
+(``Σ_i Σ_j s̄·|l − l*| / Σ_i n_i``), not a mean of per-eyebrow means. Both files are written atomically in the
+run folder, ``metrics.json`` last: a run killed halfway leaves no ``metrics.json``.
 
 **Resuming.** ``metrics.json`` also records ``config_sha256``, the hash of the run's resolved config
 (everything but ``resume`` and Hydra's own node), of the bytes of every checkpoint it names and of the
