@@ -371,6 +371,26 @@ def test_a_dataset_regenerated_in_place_is_recomputed(tiny_dataset, isolated_env
     assert _metrics(tmp_path / "run/metrics.json")["dcd@0.04"] != before["dcd@0.04"]
 
 
+def test_a_recompute_that_fails_leaves_no_stale_metrics(tiny_dataset, isolated_env, tmp_path):
+    """A folder's metrics.json of another config goes when a recompute starts: if that run then dies, the
+    folder must not offer the old numbers beside the new run's config (``tables`` would read them)."""
+    import shutil
+
+    data = tmp_path / "data"
+    shutil.copytree(tiny_dataset, data)
+    env = {**isolated_env, "OMP_NUM_THREADS": "1"}
+    args = ["evaluate", "stage=roots", "pipeline/roots=random", f"data.root={data}",
+            f"hydra.run.dir={tmp_path / 'run'}"]
+    first = run_cli([*args, "max_views=1"], env=env, cwd=tmp_path)
+    assert first.returncode == 0, first.stderr[-2000:]
+    assert (tmp_path / "run/metrics.json").is_file() and (tmp_path / "run/per_view.csv").is_file()
+    test_model = json.loads((data / "dataset.json").read_text())["splits"]["test"][0]
+    (data / "models" / test_model / "views" / "1" / "mask.png").write_bytes(b"")  # the split's second view
+    failed = run_cli([*args, "max_views=2"], env=env, cwd=tmp_path)
+    assert failed.returncode != 0, failed.stdout[-2000:]
+    assert not (tmp_path / "run/metrics.json").exists() and not (tmp_path / "run/per_view.csv").exists()
+
+
 def test_dataset_identity_is_the_content_hash_or_the_index_bytes(tmp_path):
     from ems_lightning.tasks.evaluate import dataset_identity
 

@@ -17,7 +17,8 @@ decimal of a metric, depend on them); ``per_view.csv`` one row per view. A stage
 over fibers (``POOLED_KEYS``, key → the row key with the view's fiber count): those are pooled over all fibers
 of the split, i.e. the per-view values weighted by their fiber counts. The paper's MLE is such a pooled mean
 (``Σ_i Σ_j s̄·|l − l*| / Σ_i n_i``), not a mean of per-eyebrow means. Both files are written atomically in the
-run folder, ``metrics.json`` last: a run killed halfway leaves no ``metrics.json``.
+run folder, ``metrics.json`` last: a run killed halfway leaves no ``metrics.json``, not even the one an
+earlier config left in the folder (a recomputing run removes it before its first view).
 
 **Resuming.** ``metrics.json`` also records ``config_sha256``, the hash of the run's resolved config
 (everything but ``resume`` and Hydra's own node), of the bytes of every checkpoint it names and of the
@@ -193,7 +194,11 @@ def run_evaluate(cfg) -> dict:
     if cfg.get("resume", True) and (done := _finished(out, digest)) is not None:
         print(f"{out / 'metrics.json'}: already complete for this config (resume=true), not recomputed")
         return done
-    for partial in ("renders", "tensorboard"):  # leftovers of an interrupted run of this folder
+    # Recomputing: what this folder holds is another config's (or an interrupted run's), so it goes before
+    # the first view, metrics.json first; a run that then fails leaves no stale metrics beside its config.
+    for stale in ("metrics.json", "per_view.csv"):
+        (out / stale).unlink(missing_ok=True)
+    for partial in ("renders", "tensorboard"):
         shutil.rmtree(out / partial, ignore_errors=True)
     split = dm.splits.get(cfg.split, cfg.split)
     views = iter_views(dm, split, cfg.get("max_views"))  # an empty split stops here
