@@ -321,15 +321,15 @@ def test_multirun_with_the_parallel_launcher(tiny_dataset, isolated_env, tmp_pat
     assert seeds[0] != seeds[1]
 
 
-def test_a_checkpoint_retrained_in_place_changes_the_run_identity(tmp_path):
-    from ems_lightning.tasks.evaluate import checkpoint_files, config_sha256
+def test_a_checkpoint_or_mesh_replaced_in_place_changes_the_run_identity(tmp_path):
+    from ems_lightning.tasks.evaluate import config_sha256, input_files
 
     ckpt = tmp_path / "rootfinder.ckpt"
     ckpt.write_bytes(b"first weights")
     with initialize_config_dir(config_dir=str(config_dir()), version_base=None):
         cfg = compose("evaluate", overrides=["pipeline/roots=density_count", f"ckpt.rootfinder={ckpt}",
                                              f"paths.log_dir={tmp_path}"])
-    files = checkpoint_files(OmegaConf.to_container(cfg, resolve=True))
+    files = input_files(OmegaConf.to_container(cfg, resolve=True))
     assert list(files) == [str(ckpt)] and len(files[str(ckpt)]) == 64  # from ckpt.* and the stage's checkpoint
     first = config_sha256(cfg)
     assert config_sha256(cfg) == first
@@ -337,6 +337,16 @@ def test_a_checkpoint_retrained_in_place_changes_the_run_identity(tmp_path):
     assert config_sha256(cfg) != first
     ckpt.write_bytes(b"first weights")
     assert config_sha256(cfg) == first
+    # any other file the config names counts too, e.g. the mesh of pipeline/ender=mesh_cut
+    mesh = tmp_path / "cut.ply"
+    mesh.write_bytes(b"ply one")
+    with initialize_config_dir(config_dir=str(config_dir()), version_base=None):
+        cfg = compose("evaluate", overrides=["stage=length", "pipeline/ender=mesh_cut",
+                                             f"pipeline.ender.params.mesh={mesh}", f"paths.log_dir={tmp_path}"])
+    assert str(mesh) in input_files(OmegaConf.to_container(cfg, resolve=True))
+    before = config_sha256(cfg)
+    mesh.write_bytes(b"ply two")
+    assert config_sha256(cfg) != before
 
 
 def test_a_new_metrics_format_changes_the_run_identity(tmp_path, monkeypatch):

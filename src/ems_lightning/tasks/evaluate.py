@@ -21,7 +21,8 @@ run folder, ``metrics.json`` last: a run killed halfway leaves no ``metrics.json
 earlier config left in the folder (a recomputing run removes it before its first view).
 
 **Resuming.** ``metrics.json`` also records ``config_sha256``, the hash of the run's resolved config
-(everything but ``resume`` and Hydra's own node), of the bytes of every checkpoint it names and of the
+(everything but ``resume`` and Hydra's own node), of the bytes of every file it names (checkpoints, a
+cut mesh) and of the
 dataset it reads (:func:`dataset_identity`: the ``content_hash`` of its ``dataset.json``, so a dataset
 regenerated at the same ``data.root`` is not mistaken for the old one). With
 ``resume=true`` (default) a run whose folder already holds a ``metrics.json`` with the same hash returns
@@ -93,26 +94,38 @@ def validate_evaluate(cfg) -> None:
     check_stage_checkpoints(cfg.pipeline, STAGE_KEYS[cfg.stage])
 
 
-def checkpoint_files(data) -> dict[str, str]:
-    """``{path: SHA-256 of its bytes}`` of every existing file a resolved config names as a checkpoint.
+def input_files(data) -> dict[str, str]:
+    """``{path: SHA-256 of its bytes}`` of every existing file a resolved config names.
 
-    Checkpoints are the string values of ``ckpt.*`` and of any ``checkpoint`` key (the stage params).
+    That is the string values of ``ckpt.*`` and of any ``checkpoint`` key (the stage params), and any other
+    string that names an existing file (e.g. the ``mesh`` of ``pipeline/ender=mesh_cut``), so that a file
+    replaced at the same path makes a new run identity. Folders (``data.root``) are not hashed here: the
+    dataset has :func:`dataset_identity`.
     """
     paths: set[str] = set()
+
+    def is_file(value: str) -> bool:
+        try:
+            return Path(value).is_file()
+        except (OSError, ValueError):  # a name too long or with a NUL byte names no file
+            return False
 
     def walk(node, in_ckpt: bool = False) -> None:
         if isinstance(node, dict):
             for key, value in node.items():
-                if isinstance(value, str) and (in_ckpt or key == "checkpoint"):
+                if isinstance(value, str) and (in_ckpt or key == "checkpoint" or is_file(value)):
                     paths.add(value)
                 else:
                     walk(value, in_ckpt or key == "ckpt")
         elif isinstance(node, list):
             for value in node:
-                walk(value, in_ckpt)
+                if isinstance(value, str) and is_file(value):
+                    paths.add(value)
+                else:
+                    walk(value, in_ckpt)
 
     walk(data)
-    return {p: sha256_file(p) for p in sorted(paths) if Path(p).is_file()}
+    return {p: sha256_file(p) for p in sorted(paths) if is_file(p)}
 
 
 METRICS_FORMAT = 2
@@ -135,15 +148,16 @@ def dataset_identity(dataset_dir: Path) -> str:
 
 def config_sha256(cfg, dataset: str | None = None) -> str:
     """SHA-256 of the run's identity: the resolved task config without ``resume`` (and Hydra's node), plus
-    the SHA-256 of every checkpoint file it names (:func:`checkpoint_files`), so that a checkpoint retrained
-    in place is not mistaken for the one a stored ``metrics.json`` was computed with, ``dataset`` (its
+    the SHA-256 of every file it names (:func:`input_files`: checkpoints, meshes), so that a checkpoint
+    retrained in place is not mistaken for the one a stored ``metrics.json`` was computed with, ``dataset`` (its
     :func:`dataset_identity`) and :data:`METRICS_FORMAT`."""
     from omegaconf import OmegaConf
 
     data = OmegaConf.to_container(cfg, resolve=True)
     data.pop("resume", None)
     data.pop("hydra", None)
-    identity = {"config": data, "checkpoint_sha256": checkpoint_files(data), "dataset": dataset,
+    # the key keeps its first name, so runs that name only checkpoints keep their identity
+    identity = {"config": data, "checkpoint_sha256": input_files(data), "dataset": dataset,
                 "metrics_format": METRICS_FORMAT}
     return hashlib.sha256(json.dumps(identity, sort_keys=True, default=str).encode()).hexdigest()
 
