@@ -41,6 +41,8 @@ def test_help_lists_every_task(isolated_env):
         (["train", "module=custom", "module.name=x", "data.name=nope"], "unknown datasets 'nope'"),
         (["evaluate", "max_views=abc"], "max_views (or null) must be an integer >= 1, got 'abc'"),
         (["evaluate", "radii=[0.04,abc]"], "radii must be a finite number > 0, got 'abc'"),
+        (["evaluate", "radii=0.04"], "radii must be a non-empty list of positive numbers, got 0.04"),
+        (["evaluate", "radii=[0.04,0.02,0.040000000001]"], "radii must be distinct (as printed in the keys dcd@…)"),
         (["evaluate", "seed=1.5"], "seed must be an integer, got 1.5"),
         (["evaluate", "threads=0"], "threads (or null) must be an integer >= 1, got 0"),
         (["evaluate", "stage=length", "pipeline/orienter=oracle", "pipeline/ender=max_steps",

@@ -42,6 +42,7 @@ import importlib
 import io
 import json
 import shutil
+from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
@@ -71,10 +72,12 @@ def validate_evaluate(cfg) -> None:
     _check_paths_and_devices(cfg)
     if cfg.get("max_views") is not None:
         config_int(cfg.max_views, "max_views (or null)", minimum=1)
-    if not cfg.radii:
-        raise ConfigError("radii must be a non-empty list of positive numbers, got []")
-    for radius in cfg.radii:
-        config_float(radius, "radii", positive=True)
+    radii = cfg.radii
+    if isinstance(radii, str) or not isinstance(radii, Sequence) or not radii:
+        raise ConfigError(f"radii must be a non-empty list of positive numbers, got {radii!r}")
+    keys = [f"{config_float(radius, 'radii', positive=True):g}" for radius in radii]
+    if len(set(keys)) < len(keys):  # the metric keys (dcd@0.04, ...) would collide
+        raise ConfigError(f"radii must be distinct (as printed in the keys dcd@…), got {keys}")
     config_int(cfg.get("seed", 0), "seed")
     config_int(cfg.get("render_views", 3), "render_views", minimum=0)
     if cfg.get("threads") is not None:
