@@ -66,6 +66,17 @@ def _check_paths_and_devices(cfg) -> None:
     check_paths_and_devices(cfg, paths=cache, optional_paths=("data.root",), stages=STAGE_KEYS[cfg.stage])
 
 
+def _check_lengths_ender(cfg) -> None:
+    """``pipeline/ender=lengths`` ends each fiber at its ground-truth length: only ``stage=length`` grows the
+    ground-truth roots, and its views each have their own number of roots, so ``steps`` must stay null."""
+    if cfg.stage == "full":
+        raise ConfigError("pipeline/ender=lengths ends fibers at their ground-truth lengths, which the predicted "
+                          "roots of stage=full do not have: use it with stage=length")
+    if cfg.pipeline.ender.get("params", {}).get("steps") is not None:
+        raise ConfigError("pipeline.ender.params.steps fixes the steps of one set of roots (the Python API); "
+                          "evaluate's views each have their own roots: leave it null (the ground-truth lengths)")
+
+
 def validate_evaluate(cfg) -> None:
     if cfg.stage not in STAGES:
         raise ConfigError(f"stage must be one of {list(STAGES)}, got {cfg.stage!r}")
@@ -89,6 +100,8 @@ def validate_evaluate(cfg) -> None:
 
     if cfg.stage != "roots":
         synthesis_settings(cfg.get("synthesis"))
+    if "ender" in STAGE_KEYS[cfg.stage] and cfg.pipeline.ender.name == "lengths":
+        _check_lengths_ender(cfg)
 
     datamodule = EyebrowDataModule.from_config(cfg.data)
     if datamodule.root is not None:  # a missing data.root stops here, before Hydra makes a run folder
