@@ -38,17 +38,23 @@ def test_viewpoints_draw_every_drawable_fiber_and_skip_the_rest():
 
 
 def test_long_fibers_are_darker_and_short_ones_drawn_on_top():
-    short, long = _line(-0.3, 4), _line(0.3, 20)
-    img = render_viewpoints(PaddedFibers(torch.stack([short, long]), torch.tensor([4, 20])))[:200]
+    short, long = _line(-0.3, 20, length=0.06), _line(0.3, 4)
+    img = render_viewpoints(PaddedFibers(torch.stack([short, long]), torch.tensor([20, 4])))[:200]
     left, right = img[:, :240][_ink(img[:, :240])], img[:, 240:][_ink(img[:, 240:])]
-    assert right.min() < left.min()  # the long fiber's core is darker
-    # the same line as a long and as a short fiber (4 points): the short one's lighter shade covers it
-    long_first = (torch.stack([_line(0.0, 20), _line(0.0, 4)]), torch.tensor([20, 4]))
+    assert right[:, 0].min() < left[:, 0].min()  # the long fiber is darker: arc length, not its point count
+    # a long fiber running up and down one short segment three times, and that segment as a short fiber on
+    # the same pixels: the short one's lighter shade covers the long one
+    zigzag = _line(0.0, 20, length=0.06)
+    t = torch.linspace(0, 3, 20)
+    zigzag[:, 1] = 0.3 + 0.06 * torch.where(t % 2 <= 1, t % 2, 2 - t % 2)
+    long_first = (torch.stack([zigzag, _line(0.0, 20, length=0.06)]), torch.tensor([20, 20]))
     short_first = (long_first[0].flip(0), long_first[1].flip(0))
+    alone = render_viewpoints(PaddedFibers(zigzag[None], torch.tensor([20])))[:200]
+    darkest_alone = alone[alone.min(-1) < 200][:, 0].min()
     for fibers, counts in (long_first, short_first):  # whatever the fiber order
         over = render_viewpoints(PaddedFibers(fibers, counts))[:200]
         core = over[over.min(-1) < 200]
-        assert len(core) and core[:, 0].min() > 100 > right[:, 0].min()
+        assert len(core) and core[:, 0].min() > darkest_alone + 50, (core[:, 0].min(), darkest_alone)
 
 
 def test_comparison_sheet_puts_prediction_left_and_truth_right(tmp_path):
@@ -61,6 +67,15 @@ def test_comparison_sheet_puts_prediction_left_and_truth_right(tmp_path):
     left_cols, right_cols = np.flatnonzero(ink[:200, :480].any(0)), np.flatnonzero(ink[:200, 480:].any(0))
     # both views aim at the truth: the prediction sits 0.6 to its left
     assert left_cols.mean() < 240 - 100 and abs(right_cols.mean() - 240) < 5
+
+
+def test_comparison_sheet_shades_both_columns_on_one_length_scale(tmp_path):
+    """A reconstruction of half the true length is lighter than the truth, not the darkest of its column."""
+    half = PaddedFibers(_line(0.0, 20, length=0.1)[None], torch.tensor([20]))
+    truth = PaddedFibers(_line(0.0, 20, length=0.2)[None], torch.tensor([20]))
+    sheet = render_comparison(half, truth, tmp_path / "sheet.png")[22:200]
+    pred_ink, truth_ink = sheet[:, :480][_ink(sheet[:, :480])], sheet[:, 480:][_ink(sheet[:, 480:])]
+    assert pred_ink[:, 0].min() > truth_ink[:, 0].min() + 50
 
 
 def test_overlay_draws_the_projection_over_the_image():

@@ -1,9 +1,10 @@
 """PNG renders of a reconstruction beside its ground truth, from three viewpoints.
 
-Fibers are drawn as anti-aliased polylines (OpenCV) on a white canvas, coloured by length
-(light = short, dark = long). Viewpoints look at the brow centre from the front and from 35° to
-either side (azimuth about the world y axis, radius 4, focal scaled to the canvas), so a wrong
-depth shows in the side views. Each row: reconstruction | ground truth; one row per viewpoint.
+Fibers are drawn as anti-aliased polylines (OpenCV) on a white canvas, coloured by arc length (light =
+short, dark = the longest fiber; a comparison sheet shares one scale between its columns). Viewpoints
+look at the brow centre from the front and from 35° to either side (azimuth about the world y axis,
+radius 4, focal scaled to the canvas), so a wrong depth shows in the side views. Each row:
+reconstruction | ground truth; one row per viewpoint.
 """
 
 from __future__ import annotations
@@ -38,7 +39,7 @@ def _centre(fibers: PaddedFibers) -> np.ndarray:
 
 
 def _polylines(fibers: PaddedFibers, camera: Camera) -> tuple[list[np.ndarray], np.ndarray]:
-    """The drawable fibers as OpenCV polylines (pixels × 4: 2 fractional bits) and their point counts.
+    """The drawable fibers as OpenCV polylines (pixels × 4: 2 fractional bits) and their indices ``(k,)``.
 
     A fiber is drawable when it has ≥ 2 points, all finite and in front of the camera.
     """
@@ -50,30 +51,52 @@ def _polylines(fibers: PaddedFibers, camera: Camera) -> tuple[list[np.ndarray], 
     ok = np.isfinite(uv).all(-1) & (depth.reshape(pts.shape[:2]) > 0)
     keep = np.flatnonzero((counts >= 2) & (ok | ~valid).all(1))
     if not len(keep):
-        return [], counts[keep]
+        return [], keep
     # the valid points of the kept fibers, root to tip and fiber after fiber, split back into fibers
     flat = np.round(uv[keep][valid[keep]] * 4).astype(np.int32)
-    return np.split(flat, np.cumsum(counts[keep])[:-1]), counts[keep]
+    return np.split(flat, np.cumsum(counts[keep])[:-1]), keep
 
 
-def _draw(fibers: PaddedFibers, camera: Camera) -> np.ndarray:
+SHADES = 32
+"""Shade levels of the length colouring (one ``cv2.polylines`` call per level)."""
+
+
+def _arc_lengths(fibers: PaddedFibers) -> np.ndarray:
+    """``(n,)`` polyline length of each fiber over its valid points, in world units (NaN when one of them
+    is not finite; padding is ignored whatever it holds)."""
+    pts = fibers.points.detach().cpu().double().numpy()
+    seg = np.linalg.norm(np.diff(pts, axis=1), axis=-1)
+    inside = np.arange(1, pts.shape[1])[None] < fibers.counts.cpu().numpy()[:, None]
+    return np.where(inside, seg, 0.0).sum(1)
+
+
+def _longest(*sets: PaddedFibers) -> float:
+    """The longest finite fiber of ``sets``: the length drawn darkest (1 when there is none)."""
+    lengths = np.concatenate([_arc_lengths(f) for f in sets])
+    lengths = lengths[np.isfinite(lengths)]
+    return float(lengths.max()) if len(lengths) and lengths.max() > 0 else 1.0
+
+
+def _draw(fibers: PaddedFibers, camera: Camera, longest: float) -> np.ndarray:
+    """RGB ``(H, W, 3)``: the drawable fibers, shaded by arc length on the scale ``[0, longest]``."""
     img = np.full((camera.height, camera.width, 3), 255, np.uint8)
-    lines, counts = _polylines(fibers, camera)
+    lines, keep = _polylines(fibers, camera)
     if not len(lines):
         return img
-    top = max(int(counts.max()), 2)
-    order = np.argsort(-counts, kind="stable")  # long fibers first, short ones on top; fiber order within
-    by_length = counts[order]
-    starts = np.flatnonzero(np.r_[True, by_length[1:] != by_length[:-1]])  # first fiber of each length
-    for start, same in zip(starts, np.split(order, starts[1:]), strict=True):  # one call per length
-        shade = int(200 - 170 * min(1.0, (int(by_length[start]) - 1) / (top - 1)))
+    level = np.rint((SHADES - 1) * np.clip(_arc_lengths(fibers)[keep] / longest, 0.0, 1.0)).astype(np.int64)
+    order = np.argsort(-level, kind="stable")  # long fibers first, short ones on top; fiber order within
+    by_level = level[order]
+    starts = np.flatnonzero(np.r_[True, by_level[1:] != by_level[:-1]])  # first fiber of each level
+    for start, same in zip(starts, np.split(order, starts[1:]), strict=True):  # one call per level
+        shade = int(200 - 170 * by_level[start] / (SHADES - 1))
         cv2.polylines(img, [lines[i] for i in same], False, (shade, shade // 2, 40), 1, cv2.LINE_AA, shift=2)
     return img
 
 
 def render_viewpoints(fibers: PaddedFibers, width: int = 480, height: int = 200) -> np.ndarray:
     """RGB ``(3·height, width, 3)``: ``fibers`` from the three viewpoints (front, 35° to either side)."""
-    return np.concatenate([_draw(fibers, cam) for cam in _cameras(_centre(fibers), width, height)], 0)
+    longest = _longest(fibers)
+    return np.concatenate([_draw(fibers, cam, longest) for cam in _cameras(_centre(fibers), width, height)], 0)
 
 
 def overlay_fibers(fibers: PaddedFibers, camera: Camera, image: np.ndarray) -> np.ndarray:
@@ -90,10 +113,10 @@ def render_comparison(
     pred: PaddedFibers, gt: PaddedFibers, out: str | Path, width: int = 480, height: int = 200
 ) -> np.ndarray:
     """Write (atomically) and return an RGB sheet ``(3·height, 2·width, 3)``: rows = viewpoints."""
-    target = _centre(gt)
+    target, longest = _centre(gt), _longest(pred, gt)  # one length scale for both columns
     rows = []
     for cam in _cameras(target, width, height):
-        rows.append(np.concatenate([_draw(pred, cam), _draw(gt, cam)], 1))
+        rows.append(np.concatenate([_draw(pred, cam, longest), _draw(gt, cam, longest)], 1))
     sheet = np.concatenate(rows, 0)
     cv2.putText(sheet, "reconstruction", (6, 16), cv2.FONT_HERSHEY_SIMPLEX, 0.45, (0, 0, 0), 1, cv2.LINE_AA)
     cv2.putText(sheet, "ground truth", (width + 6, 16), cv2.FONT_HERSHEY_SIMPLEX, 0.45, (0, 0, 0), 1, cv2.LINE_AA)
