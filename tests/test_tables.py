@@ -119,6 +119,23 @@ def test_tables_note_rows_whose_views_gave_no_roots(tmp_path):
                      "other views (its IoU counts them as 0)"]
 
 
+def test_tables_count_a_file_found_through_two_given_folders_once(tmp_path):
+    from ems_lightning.tasks.tables import collect_runs
+
+    runs = tmp_path / "runs"
+    _fake_row(runs, "roots", "random", **{"dcd@0.04": 0.06})
+    found, notes = collect_runs([runs, runs / "roots", runs])
+    assert list(found) == [("roots", "random")] and notes == []
+
+
+@pytest.mark.parametrize(("value", "text"), [(0.54421, "0.5442"), (1054.4, "1054"), (9999.7, "10000"),
+                                             (12345.6, "12346"), (-9999.7, "-10000"), (1.234e-5, "1.234e-05")])
+def test_table_cells_print_significant_digits_or_whole_numbers(value, text):
+    from ems_lightning.tasks.tables import _fmt
+
+    assert _fmt(value, 4) == text
+
+
 def test_tables_task_without_rows_is_a_one_line_error(tmp_path, isolated_env):
     (tmp_path / "empty").mkdir()
     res = run_cli(["tables", f"dir={tmp_path / 'empty'}"], env=isolated_env, cwd=tmp_path)

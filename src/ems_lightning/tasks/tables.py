@@ -60,10 +60,14 @@ def collect_runs(dirs: list[Path]) -> tuple[dict[tuple[str, str], RowRun], list[
     """
     runs: dict[tuple[str, str], RowRun] = {}
     notes = []
+    seen: set[Path] = set()
     for folder in dirs:
         if not folder.is_dir():
             raise DataError(f"{folder}: not a folder of evaluate runs")
         for path in sorted(folder.rglob("metrics.json")):
+            if path.resolve() in seen:  # dir=[X,X/roots]: one file found twice is one run
+                continue
+            seen.add(path.resolve())
             try:
                 metrics = json.loads(path.read_text())
             except (OSError, ValueError) as err:
@@ -130,7 +134,9 @@ def _fmt(value, digits: int) -> str:
     if isinstance(value, float) and not math.isfinite(value):
         return "n/a"
     if isinstance(value, int | float):
-        return f"{value:.{digits}g}" if abs(value) < 10 ** digits else f"{value:.0f}"
+        text = f"{value:.{digits}g}"
+        # a value that rounds up to 10**digits (9999.7 at 4 digits) would print as 1e+04
+        return text if "e" not in text or abs(value) < 1 else f"{value:.0f}"
     return str(value)
 
 
