@@ -26,6 +26,7 @@ import torch.nn.functional as F
 from ..geometry.camera import nearest_pixels
 from ..nets.unet import UNet
 from ..registry import MODULES
+from ..utils.checks import config_int
 from .checkpoints import MODULE_TYPE_KEY
 from .schedules import check_optimizer_settings
 
@@ -58,6 +59,9 @@ class RootFinderModule(pl.LightningModule):
         super().__init__()
         self.save_hyperparameters()
         check_optimizer_settings(self.hparams, "lr_decay")
+        # the exponential schedule spreads lr_decay over max_epochs: null or -1 (no epoch limit) has no rate
+        config_int(max_epochs, "module.params.max_epochs (trainer.max_epochs: lr decays by lr_decay over it)",
+                   minimum=1)
         self.net = UNet(in_channels=3, out_channels=1, base_channels=base_channels, depth=depth, norm=norm)
 
     def forward(self, orientation: torch.Tensor) -> torch.Tensor:
@@ -113,7 +117,7 @@ class RootFinderModule(pl.LightningModule):
 
     def configure_optimizers(self):
         opt = torch.optim.Adam(self.parameters(), lr=self.hparams.lr, weight_decay=self.hparams.weight_decay)
-        gamma = self.hparams.lr_decay ** (1.0 / max(1, self.hparams.max_epochs))
+        gamma = self.hparams.lr_decay ** (1.0 / self.hparams.max_epochs)
         sched = torch.optim.lr_scheduler.ExponentialLR(opt, gamma=gamma)
         return {"optimizer": opt, "lr_scheduler": {"scheduler": sched, "interval": "epoch"}}
 
