@@ -41,6 +41,15 @@ def test_collate_pads_with_zeros():
     assert out["root_valid"].tolist() == [[True, True, False, False], [True] * 4] and out["m"] == ["a", "b"]
 
 
+def test_collate_of_views_of_two_sizes_names_them(tiny_dataset):
+    """A hand-made dataset may mix image sizes; a batch of two sizes is a DataError naming both views."""
+    first, second = EyebrowViews(tiny_dataset, "train")[0], dict(EyebrowViews(tiny_dataset, "train")[1])
+    second["orientation"] = second["orientation"][..., :320]
+    with pytest.raises(DataError, match=rf"views {first['model']}/0 \(384x160\) and {second['model']}/1 "
+                                        r"\(320x160\) differ in size"):
+        collate_views([first, second])
+
+
 def test_gabor_from_photo_is_within_10_degrees_on_fiber_pixels(tiny_dataset):
     items = [it for split in ("train", "val", "test") for it in EyebrowViews(tiny_dataset, split, load_photo=True)]
     batch = collate_views(items)

@@ -125,7 +125,21 @@ _PER_FIBER = ("roots2d", "fibers")
 
 
 def collate_views(items: list[dict]) -> dict:
-    """Stack images, pad per-fiber tensors to the batch's largest N, add ``root_valid (B, N)``."""
+    """Stack images, pad per-fiber tensors to the batch's largest N, add ``root_valid (B, N)``.
+
+    Raises:
+        DataError: the views of the batch have images of different sizes (a hand-made dataset may mix
+            them; batching needs one size), naming the first view that differs.
+    """
+    sizes = [tuple(it["orientation"].shape[-2:]) if "orientation" in it else None for it in items]
+    for it, size in zip(items, sizes, strict=True):
+        if size != sizes[0]:
+            first, other = items[0], it
+            raise DataError(
+                f"views {first['model']}/{first['view']} ({sizes[0][1]}x{sizes[0][0]}) and {other['model']}/"
+                f"{other['view']} ({size[1]}x{size[0]}) differ in size: batching needs one image size "
+                "(resize the dataset's views to one size)"
+            )
     out: dict = {}
     n_max = max(int(it["num_fibers"]) for it in items)
     for key in items[0]:
