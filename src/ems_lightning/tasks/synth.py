@@ -11,14 +11,22 @@ from ..data.format import read_dataset_index
 from ..data.generate import check_dataset_destination, generate_dataset, synth_dataset, synth_dataset_path
 from ..data.synth_config import SynthConfig
 from ..plugins import load_config_plugins
-from ..utils.checks import check_output_folder, config_int
+from ..utils.checks import check_output_folder, config_int, config_path_key
+
+
+def _check_synth_paths(cfg) -> str | None:
+    """``data.cache_dir`` and ``out`` (or null: the cache) as paths, written back as strings when Hydra
+    parsed them as ints (``out=123``); returns ``out``. Run by the validator and again by the task."""
+    config_path_key(cfg, "data.cache_dir")
+    return config_path_key(cfg, "out", optional=True)
 
 
 def validate_synth(cfg) -> None:
     SynthConfig.from_cfg(cfg.data, prefix="data")
-    if cfg.get("out"):
-        check_output_folder(cfg.out, "out")
-        check_dataset_destination(cfg.out, bool(cfg.get("overwrite", False)))  # before the progress bar
+    out = _check_synth_paths(cfg)
+    if out is not None:
+        check_output_folder(out, "out")
+        check_dataset_destination(out, bool(cfg.get("overwrite", False)))  # before the progress bar
     config_int(cfg.data.get("generation_workers", 1), "data.generation_workers", minimum=1)
 
 
@@ -27,8 +35,9 @@ def run_synth(cfg) -> dict:
 
     load_config_plugins(cfg.get("plugins"))
     synth = SynthConfig.from_cfg(cfg.data, prefix="data")
-    to_cache = not cfg.get("out")
-    out = synth_dataset_path(synth, cfg.data.cache_dir) if to_cache else Path(cfg.out)
+    given = _check_synth_paths(cfg)
+    to_cache = given is None
+    out = synth_dataset_path(synth, cfg.data.cache_dir) if to_cache else Path(given)
     workers = int(cfg.data.get("generation_workers", 1))
     start = time.perf_counter()
     if to_cache and (out / "dataset.json").is_file() and not cfg.get("overwrite", False):

@@ -21,8 +21,10 @@ from ..utils.checks import check_paths_and_devices, config_float, config_int
 
 
 def _check_train_paths(cfg) -> None:
-    """:func:`~ems_lightning.utils.checks.check_paths_and_devices` of ``data.root`` and ``ckpt_path``."""
-    check_paths_and_devices(cfg, optional_paths=("data.root", "ckpt_path"))
+    """:func:`~ems_lightning.utils.checks.check_paths_and_devices` of ``data.cache_dir``, ``data.root`` and
+    ``ckpt_path``."""
+    cache = ("data.cache_dir",) if "cache_dir" in cfg.data else ()
+    check_paths_and_devices(cfg, paths=cache, optional_paths=("data.root", "ckpt_path"))
 
 
 def validate_train(cfg) -> None:

@@ -92,10 +92,16 @@ def check_output_folder(path: Any, key: str) -> Path:
     existing file, under a writable folder; outputs are built beside ``path`` and moved into place).
 
     Raises:
-        ConfigError: ``"<key>=<path> is a file, not a folder"``, ``"<key>=<path>: <ancestor> is a file, not a
+        ConfigError: ``"<key> must be a path, got ['a']"`` (:func:`config_path`), ``"<key>=<path> is a file,
+            not a folder"``, ``"<key>=<path> is the working folder ..."`` (the folder is replaced when the
+            task ends, so it may not hold the working folder), ``"<key>=<path>: <ancestor> is a file, not a
             folder"`` or ``"<key>=<path>: <ancestor> is not writable (...)"``.
     """
-    path = Path(str(path))
+    path = Path(config_path(path, key))
+    resolved, cwd = path.resolve(), Path.cwd().resolve()
+    if resolved == cwd or resolved in cwd.parents:
+        raise ConfigError(f"{key}={path} is the working folder or holds it, and the task replaces that folder "
+                          f"when it ends: give a folder inside it, e.g. {key}={Path(path, 'out')}")
     if path.exists() and not path.is_dir():
         raise ConfigError(f"{key}={path} is a file, not a folder")
     problem = folder_problem(path.absolute().parent if path.is_dir() else path)
