@@ -43,7 +43,9 @@ def test_help_lists_every_task(isolated_env):
         (["evaluate", "radii=[0.04,abc]"], "radii must be a finite number > 0, got 'abc'"),
         (["evaluate", "radii=0.04"], "radii must be a non-empty list of positive numbers, got 0.04"),
         (["evaluate", "radii=[0.04,0.02,0.040000000001]"], "radii must be distinct (as printed in the keys dcd@…)"),
-        (["evaluate", "seed=1.5"], "seed must be an integer, got 1.5"),
+        (["evaluate", "seed=1.5"], "seed must be an integer in [0, 4294967295], got 1.5"),
+        (["evaluate", "seed=-1"], "seed must be an integer in [0, 4294967295], got -1"),
+        (["train", "module=rootfinder", "seed=4294967296"], "seed must be an integer in [0, 4294967295], got 4294"),
         (["evaluate", "threads=0"], "threads (or null) must be an integer >= 1, got 0"),
         (["evaluate", "stage=full", "pipeline/roots=random", "pipeline/orienter=oracle", "pipeline/ender=lengths"],
          "pipeline/ender=lengths ends fibers at their ground-truth lengths, which the predicted roots of stage=full"),
@@ -432,7 +434,8 @@ def test_evaluating_an_empty_split_is_one_line_not_nan_metrics(tiny_dataset, iso
 
 
 @pytest.mark.parametrize("override,needle", [
-    ("seed=abc", "seed must be an integer, got 'abc'"),
+    ("seed=abc", "seed must be an integer in [0, 4294967295], got 'abc'"),
+    ("seed=-1", "seed must be an integer in [0, 4294967295], got -1"),
     ("fiber_thickness=-1", "fiber_thickness must be a finite number > 0, got -1"),
     ("synthesis.max_steps=1.5", "synthesis.max_steps must be an integer >= 0, got 1.5"),
 ])

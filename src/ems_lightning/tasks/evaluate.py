@@ -50,7 +50,7 @@ import numpy as np
 from ..errors import ConfigError
 from ..plugins import load_config_plugins
 from ..utils.atomic import atomic_path, write_json_atomic
-from ..utils.checks import check_paths_and_devices, config_float, config_int
+from ..utils.checks import check_paths_and_devices, config_float, config_int, config_seed
 from ..utils.hashing import sha256_file
 
 STAGES = ("roots", "orientation", "length", "full")
@@ -89,7 +89,7 @@ def validate_evaluate(cfg) -> None:
     keys = [f"{config_float(radius, 'radii', positive=True):g}" for radius in radii]
     if len(set(keys)) < len(keys):  # the metric keys (dcd@0.04, ...) would collide
         raise ConfigError(f"radii must be distinct (as printed in the keys dcd@…), got {keys}")
-    config_int(cfg.get("seed", 0), "seed")
+    config_seed(cfg.get("seed", 0))
     config_int(cfg.get("render_views", 3), "render_views", minimum=0)
     if cfg.get("threads") is not None:
         config_int(cfg.threads, "threads (or null)", minimum=1)

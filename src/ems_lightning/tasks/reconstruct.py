@@ -29,7 +29,7 @@ import torch
 
 from ..errors import ConfigError, DataError, EMSUserError
 from ..plugins import load_config_plugins
-from ..utils.checks import check_output_folder, check_paths_and_devices, config_float, config_int
+from ..utils.checks import check_output_folder, check_paths_and_devices, config_float, config_seed
 
 IMAGE_SUFFIXES = (".jpg", ".jpeg", ".png", ".bmp", ".tif", ".tiff", ".webp", ".jp2", ".pgm", ".ppm")
 
@@ -106,7 +106,7 @@ def validate_reconstruct(cfg) -> None:
     if out.exists() and not cfg.get("overwrite", False):
         raise ConfigError(f"out={out} already exists (overwrite=true replaces it)")
     _formats(cfg)
-    config_int(cfg.get("seed", 0), "seed")
+    config_seed(cfg.get("seed", 0))
     config_float(cfg.get("fiber_thickness", 0.0015), "fiber_thickness", positive=True)
     synthesis_settings(cfg.get("synthesis"))
     load_config_plugins(cfg.get("plugins"))

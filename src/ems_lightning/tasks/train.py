@@ -17,7 +17,7 @@ from ..errors import ConfigError, EMSUserError
 from ..plugins import load_config_plugins
 from ..registry import MODULES
 from ..utils.atomic import write_json_atomic
-from ..utils.checks import check_paths_and_devices, config_float, config_int
+from ..utils.checks import check_paths_and_devices, config_float, config_int, config_seed
 
 
 def _check_train_paths(cfg) -> None:
@@ -37,8 +37,7 @@ def validate_train(cfg) -> None:
         read_dataset_index(datamodule.root)
     load_config_plugins(cfg.get("plugins"))
     MODULES.get(cfg.module.name)
-    if not isinstance(cfg.seed, int) or cfg.seed < 0:
-        raise ConfigError(f"seed must be a non-negative integer, got {cfg.seed!r}")
+    config_seed(cfg.seed)
     _check_trainer_values(cfg.trainer)
     from ..modules.checkpoints import check_checkpoint_param, check_resume_checkpoint
 

@@ -44,6 +44,25 @@ def config_int(value: Any, key: str, minimum: int | None = None) -> int:
     return number
 
 
+MAX_SEED = 2**32 - 1
+"""The largest seed numpy's legacy ``RandomState``, scikit-learn's ``random_state`` and Lightning accept."""
+
+
+def config_seed(value: Any, key: str = "seed") -> int:
+    """A config value as a seed: an integer in ``[0, 2**32 - 1]`` (it reaches K-Means' ``random_state``).
+
+    Raises:
+        ConfigError: ``"seed must be an integer in [0, 4294967295], got -1"`` (names the config key).
+    """
+    try:
+        seed = config_int(value, key, minimum=0)
+    except ConfigError:
+        seed = -1
+    if not 0 <= seed <= MAX_SEED:
+        raise ConfigError(f"{key} must be an integer in [0, {MAX_SEED}], got {value!r}")
+    return seed
+
+
 def config_float(value: Any, key: str, minimum: float | None = None, positive: bool = False) -> float:
     """A config value as a finite ``float`` (ints and floats, not bool or strings).
 
