@@ -336,6 +336,13 @@ def test_export_fibers_rejects_unknown_formats_before_writing(tmp_path, formats)
     assert not (tmp_path / "never").exists()
 
 
+@pytest.mark.parametrize("formats", [1, True, {"npz": 1}])
+def test_formats_that_are_not_names_are_config_errors(tmp_path, formats):
+    with pytest.raises(ConfigError, match="formats must be a format name, 'a,b', a list of names or 'auto'"):
+        export_fibers(_fibers(), tmp_path / "never", formats=formats)
+    assert not (tmp_path / "never").exists()
+
+
 def test_usd_is_optional(tmp_path, monkeypatch):
     monkeypatch.setitem(sys.modules, "pxr", None)  # `import pxr` now raises ImportError
     with pytest.raises(ConfigError, match=r"pip install 'ems_lightning\[usd\]'"):

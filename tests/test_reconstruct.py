@@ -221,6 +221,19 @@ def test_existing_output_and_unknown_format_stop_before_any_work(tmp_path, isola
         assert res.returncode == 2 and res.stderr.strip().splitlines() == [f"ems_lightning: error: {needle}"]
 
 
+@pytest.mark.parametrize(("override", "needle"), [
+    ("pipeline/ender=mesh_cut", "pipeline/ender=mesh_cut with mesh=gt needs the view's ground-truth fibers"),
+    ("prepare.region.params.crop_width=abc", "prepare.region.params (eye_similarity): invalid literal for int()"),
+])
+def test_stages_that_need_ground_truth_or_bad_prepare_values_are_one_line_errors(override, needle, tmp_path,
+                                                                                 isolated_env):
+    photo = _write(tmp_path / "p.png", skimage.data.astronaut())
+    res = run_cli(["reconstruct", f"input={photo}", f"out={tmp_path / 'o'}", override], env=_env(isolated_env),
+                  cwd=tmp_path)
+    assert res.returncode == 2 and len(res.stderr.strip().splitlines()) == 1, res.stderr[-2000:]
+    assert needle in res.stderr and not (tmp_path / "o").exists()
+
+
 def test_out_that_is_or_holds_the_input_is_refused_and_the_photos_survive(tmp_path, isolated_env):
     """``overwrite=true`` replaces ``out`` as a whole: an ``out`` that is the input folder, or holds the input
     image, would delete the user's photos. It is refused; an ``out`` inside the input folder is fine."""

@@ -8,7 +8,7 @@ several formats, as ``<out_dir>/<stem><suffix>``.
 
 from __future__ import annotations
 
-from collections.abc import Iterable
+from collections.abc import Iterable, Mapping
 from pathlib import Path
 
 import numpy as np
@@ -59,6 +59,8 @@ def resolve_formats(formats: str | Iterable[str]) -> tuple[str, ...]:
         if formats == "auto":
             return available_formats()
         formats = [part.strip() for part in formats.split(",")]
+    if isinstance(formats, Mapping) or not isinstance(formats, Iterable):  # formats=1, formats=true
+        raise ConfigError(f"formats must be a format name, 'a,b', a list of names or 'auto', got {formats!r}")
     chosen = [str(f).strip().lower() for f in formats]
     for name in chosen:
         if name not in FORMATS:

@@ -34,7 +34,7 @@ class OrientationMapper:
         cls = ORIENTATION_FILTERS.get(name)
         try:
             self.filter = cls(**params)
-        except TypeError as err:
+        except (TypeError, ValueError) as err:  # an unknown key, or a value of the wrong type
             raise ConfigError(f"prepare.orientation.params: {err}") from None
         self.device = torch.device(device)
         self.filter = self.filter.to(self.device).eval()

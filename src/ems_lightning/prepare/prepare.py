@@ -65,7 +65,7 @@ def _build(registry: Registry, stage: str, node: dict) -> Any:
     cls = registry.get(node["name"])
     try:
         return cls(**node["params"])
-    except TypeError as err:
+    except (TypeError, ValueError) as err:  # an unknown key, or a value of the wrong type (crop_width=abc)
         raise ConfigError(f"prepare.{stage}.params ({node['name']}): {err}") from None
 
 

@@ -122,8 +122,9 @@ class FixedLengthEnder(Ender):
             ``context["gt_steps"]``. A constructor value takes precedence over the context.
 
     Raises:
-        ValueError: (in the constructor or :meth:`start`) steps not a 1D non-negative integer array, of another
-            length than the roots, or missing from both the constructor and ``context["gt_steps"]``.
+        ValueError: (in the constructor or :meth:`start`) steps not a 1D non-negative integer array.
+        ConfigError: (a ValueError, in :meth:`start`) steps of another length than the roots, or missing from
+            both the constructor and ``context["gt_steps"]`` (e.g. ``reconstruct`` from a photo).
     """
 
     def __init__(self, steps: Any = None) -> None:
@@ -137,9 +138,11 @@ class FixedLengthEnder(Ender):
         elif context.get("gt_steps") is not None:
             steps, name = _as_steps(context["gt_steps"], "context['gt_steps']"), "context['gt_steps']"
         else:
-            raise ValueError("FixedLengthEnder needs steps: pass steps=... or context['gt_steps'] (n,)")
+            raise ConfigError("pipeline/ender=lengths needs the ground-truth lengths of the roots "
+                              "(context['gt_steps']) or pipeline.ender.params.steps, and neither was given")
         if len(steps) != len(roots):
-            raise ValueError(f"{name} has {len(steps)} entries but there are {len(roots)} roots")
+            raise ConfigError(f"pipeline/ender=lengths: {name} has {len(steps)} entries but there are "
+                              f"{len(roots)} roots")
         self.steps = steps.to(roots.device)
         self.max_steps = int(steps.max()) if len(steps) else 0
 

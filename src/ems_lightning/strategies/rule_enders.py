@@ -135,7 +135,9 @@ class MeanLengthEnder(Ender):
 # ---------------------------------------------------------------------------------------- mesh cut
 def _gt_fibers(value: Any) -> tuple[Any, Any]:
     if value is None:
-        raise ValueError("mesh_cut with mesh='gt' needs context['gt_fibers'] (N, T, 3) ground-truth fibers")
+        raise ConfigError("pipeline/ender=mesh_cut with mesh=gt needs the view's ground-truth fibers "
+                          "(context['gt_fibers']), and none were given: set pipeline.ender.params.mesh=PATH "
+                          "(a watertight mesh) or choose an ender that runs from the image (e.g. rnn)")
     if hasattr(value, "points") and hasattr(value, "counts"):
         return value.points, value.counts
     return value, None
