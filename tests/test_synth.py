@@ -207,6 +207,15 @@ def test_density_integral_counts_roots_in_the_image(tiny_dataset):
     np.testing.assert_allclose(crowded[:, 42:], lone[:, 42:], rtol=1e-5)
 
 
+def test_a_kernel_narrower_than_a_pixel_keeps_its_root_on_the_nearest_pixel():
+    """σ = 0.15 px: 3σ reaches no pixel centre of a root at (10.4, 5.4) (the nearest lies 0.57 px away),
+    and the map still counts it, on that pixel."""
+    roots = np.array([[10.4, 5.4], [30.0, 12.0]])
+    dens = density_map(roots, 20, 40, sigma_min=0.15, sigma_max=0.15)
+    assert dens.sum() == pytest.approx(2.0) and dens[5, 10] == pytest.approx(1.0)
+    assert dens[12, 30] == pytest.approx(1.0)  # on a pixel centre: its own pixel, as before
+
+
 def test_same_seed_same_bytes_and_different_seed_differs(tmp_path):
     cfg = SynthConfig(seed=5, num_identities=2, val_identities=0, test_identities=1, views_per_model=1,
                       image_width=128, image_height=64, head_samples=5000)

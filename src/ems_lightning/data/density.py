@@ -4,7 +4,8 @@ As in crowd counting (Zhang et al. 2016, "MCNN"), each root gets a Gaussian whos
 σ is ``beta`` times the mean distance to its ``k`` nearest projected roots,
 clamped to ``[sigma_min, sigma_max]`` pixels. Each kernel is truncated at 3σ and
 normalised *over the pixels inside the image*, so the map's integral equals the
-number of roots that project inside the image (count-preserving).
+number of roots that project inside the image (count-preserving). A kernel too narrow to cover any pixel
+centre puts its root on its nearest pixel.
 """
 
 from __future__ import annotations
@@ -56,6 +57,10 @@ def density_map(
     weight = np.exp(-d2 / (2 * sigma[:, None] ** 2))
     weight *= d2 <= (3 * sigma[:, None]) ** 2
     weight *= (px >= 0) & (px < width) & (py >= 0) & (py < height)
+    # a kernel narrower than the distance to every pixel centre (3σ < 0.5 px, or exp underflow) holds no
+    # pixel: its root goes whole to its nearest pixel, which is always inside the image, so no root is lost
+    empty = weight.sum(1) == 0
+    weight[empty, (2 * radius + 1) * radius + radius] = 1.0  # the offset (0, 0): the pixel (cx, cy)
     weight /= weight.sum(1, keepdims=True)
     valid = weight > 0
     out = np.bincount((py * width + px)[valid], weights=weight[valid], minlength=height * width)
