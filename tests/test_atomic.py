@@ -29,6 +29,19 @@ def test_a_failed_atomic_file_names_its_destination_and_leaves_nothing(tmp_path)
     assert err.value.filename == str(target) and list(tmp_path.iterdir()) == []
 
 
+@pytest.mark.parametrize("writer", [atomic_path, atomic_directory])
+def test_a_failed_write_removes_the_parent_folders_it_made_and_keeps_the_others(tmp_path, writer):
+    (tmp_path / "kept").mkdir()
+    with pytest.raises(OSError), writer(tmp_path / "kept" / "new" / "deeper" / "out"):
+        raise _full_disk()
+    assert [p.name for p in tmp_path.iterdir()] == ["kept"] and list((tmp_path / "kept").iterdir()) == []
+    # a folder that another writer filled meanwhile stays, with its contents
+    with pytest.raises(OSError), writer(tmp_path / "kept" / "shared" / "out"):
+        (tmp_path / "kept" / "shared" / "other.txt").write_text("not ours")
+        raise _full_disk()
+    assert [p.name for p in (tmp_path / "kept" / "shared").iterdir()] == ["other.txt"]
+
+
 def test_a_failed_atomic_folder_names_files_by_where_they_were_going(tmp_path):
     target = tmp_path / "dataset"
     with pytest.raises(OSError) as err, atomic_directory(target) as staging:

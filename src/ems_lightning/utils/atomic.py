@@ -44,6 +44,22 @@ def naming(path: str | Path, staging: Path | None = None) -> Iterator[None]:
         raise OSError(err.errno, err.strerror or str(err) or type(err).__name__, str(name or path)) from err
 
 
+def _make_parents(path: Path) -> list[Path]:
+    """Make ``path``'s missing ancestors; return the ones made, deepest first (for :func:`_remove_if_empty`)."""
+    made = [parent for parent in path.absolute().parents if not parent.exists()]
+    path.parent.mkdir(parents=True, exist_ok=True)
+    return made
+
+
+def _remove_if_empty(folders: list[Path]) -> None:
+    """Remove the folders a failed write made for its target, deepest first, while they are empty."""
+    for folder in folders:
+        try:
+            folder.rmdir()
+        except OSError:  # not empty (another writer's), or gone: leave it and the ones above
+            return
+
+
 @contextlib.contextmanager
 def atomic_path(path: str | Path, suffix: str = "") -> Iterator[Path]:
     """Yield a temporary path beside ``path``; on success sync it to disk and rename it over ``path``.
@@ -54,7 +70,7 @@ def atomic_path(path: str | Path, suffix: str = "") -> Iterator[Path]:
     folder is synced after the rename, so the new name itself survives a power loss.
     """
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
+    made = _make_parents(path)
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=suffix or path.suffix, dir=path.parent)
     os.close(fd)
     tmp_path = Path(tmp)
@@ -66,6 +82,7 @@ def atomic_path(path: str | Path, suffix: str = "") -> Iterator[Path]:
         os.replace(tmp_path, path)
     except BaseException:
         tmp_path.unlink(missing_ok=True)
+        _remove_if_empty(made)
         raise
     _fsync_folder(path.parent)
 
@@ -124,7 +141,7 @@ def atomic_directory(path: str | Path, overwrite: bool = False) -> Iterator[Path
         FileExistsError: ``path`` exists and ``overwrite`` is False (checked before and after the build).
     """
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
+    made = _make_parents(path)
     for stale in _orphans(path, ".partial-"):
         shutil.rmtree(stale, ignore_errors=True)
     for previous in _orphans(path, ".old-"):
@@ -152,6 +169,7 @@ def atomic_directory(path: str | Path, overwrite: bool = False) -> Iterator[Path
             os.replace(tmp, path)
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
+        _remove_if_empty(made)  # a failed build leaves no trace, not even the parents it made
         raise
     _fsync_folder(path.parent)
 
