@@ -1,5 +1,6 @@
 """The command line: help, one-line user errors with exit code 2, pending tasks, configs."""
 
+import csv
 import json
 import shutil
 
@@ -231,6 +232,10 @@ def test_resume_continues_from_the_checkpoint_epoch(isolated_env, tmp_path, tiny
     assert "Restored all states from the checkpoint" in second.stderr + second.stdout
     (run2,) = [r for r in (tmp_path / "outputs/train/runs").iterdir() if r != run1]
     assert torch.load(run2 / "checkpoints" / "last.ckpt", weights_only=True)["epoch"] == 1
+    # the schedule is the resumed run's: lr_decay 0.1 spread over 2 epochs, not the checkpoint's 1 epoch
+    (csv_file,) = run2.rglob("metrics.csv")
+    rates = [row["lr-Adam"] for row in csv.DictReader(csv_file.open()) if row.get("lr-Adam")]
+    assert rates and float(rates[0]) == pytest.approx(1e-3 * 0.1 ** 0.5), rates
     assert "test/loss" in json.loads((run2 / "metrics.json").read_text())
     # the same checkpoint with another architecture, and exported weights, are refused before any folder
     wider = run_cli([*common, "module.params.base_channels=8", f"ckpt_path={last}"], env=isolated_env, cwd=tmp_path)

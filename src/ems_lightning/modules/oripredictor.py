@@ -56,7 +56,7 @@ from ..nets.pixel_aligned import sample_in_view
 from ..registry import MODULES
 from ..utils.checks import config_float, config_int
 from .checkpoints import MODULE_TYPE_KEY
-from .schedules import check_optimizer_settings, multistep_milestones
+from .schedules import RunMultiStepLR, check_optimizer_settings, multistep_milestones
 
 __all__ = ["OriPredictorModule", "fiber_segment_midpoints", "sample_fiber_points"]
 
@@ -373,5 +373,5 @@ class OriPredictorModule(pl.LightningModule):
     def configure_optimizers(self):
         opt = torch.optim.Adam(self.parameters(), lr=self.hparams.lr, weight_decay=self.hparams.weight_decay)
         milestones = multistep_milestones(self.hparams)
-        sched = torch.optim.lr_scheduler.MultiStepLR(opt, milestones=milestones, gamma=self.hparams.lr_gamma)
+        sched = RunMultiStepLR(opt, milestones=milestones, gamma=self.hparams.lr_gamma)
         return {"optimizer": opt, "lr_scheduler": {"scheduler": sched, "interval": "epoch"}}

@@ -28,7 +28,7 @@ from ..nets.unet import UNet
 from ..registry import MODULES
 from ..utils.checks import config_int
 from .checkpoints import MODULE_TYPE_KEY
-from .schedules import check_optimizer_settings
+from .schedules import RunExponentialLR, check_optimizer_settings
 
 
 @MODULES.register("rootfinder")
@@ -118,7 +118,7 @@ class RootFinderModule(pl.LightningModule):
     def configure_optimizers(self):
         opt = torch.optim.Adam(self.parameters(), lr=self.hparams.lr, weight_decay=self.hparams.weight_decay)
         gamma = self.hparams.lr_decay ** (1.0 / self.hparams.max_epochs)
-        sched = torch.optim.lr_scheduler.ExponentialLR(opt, gamma=gamma)
+        sched = RunExponentialLR(opt, gamma=gamma)
         return {"optimizer": opt, "lr_scheduler": {"scheduler": sched, "interval": "epoch"}}
 
 

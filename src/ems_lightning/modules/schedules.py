@@ -2,6 +2,10 @@
 
 from __future__ import annotations
 
+import copy
+
+import torch
+
 from ..errors import ConfigError
 from ..utils.checks import config_float
 
@@ -41,3 +45,40 @@ def multistep_milestones(hp) -> list[int]:
     if any(not 0 < float(f) <= 1 for f in fractions):
         raise ConfigError(f"module.params.lr_milestone_fractions must lie in (0, 1], got {fractions}")
     return sorted(max(1, round(float(f) * hp.max_epochs)) for f in fractions)
+
+
+class _FollowsTheRunOnResume:
+    """Mixin for a torch epoch scheduler: on resume the schedule is the run's, not the checkpoint's.
+
+    Lightning restores a scheduler by ``load_state_dict``, which would bring back the checkpoint's decay
+    (``gamma``, the milestones, the base learning rates): a run resumed with another ``max_epochs`` (over
+    which RootFinder spreads ``lr_decay``, and from which the CPU presets place their milestones) or another
+    ``lr`` would keep the old schedule. When the restored settings differ from the ones this scheduler was
+    built with, the built ones stay and the learning rate becomes theirs at the restored epoch (the closed
+    form); when they agree, the restore is exact, so a resume with the same settings continues bit for bit.
+    """
+
+    SCHEDULE_KEYS: tuple[str, ...] = ()
+
+    def load_state_dict(self, state_dict: dict) -> None:
+        built = {key: copy.deepcopy(getattr(self, key)) for key in ("base_lrs", *self.SCHEDULE_KEYS)}
+        super().load_state_dict(state_dict)
+        if all(getattr(self, key) == value for key, value in built.items()):
+            return
+        self.__dict__.update(built)
+        for group, base, lr in zip(self.optimizer.param_groups, self.base_lrs, self._get_closed_form_lr(),
+                                   strict=True):
+            group["initial_lr"], group["lr"] = base, lr
+        self._last_lr = [group["lr"] for group in self.optimizer.param_groups]
+
+
+class RunExponentialLR(_FollowsTheRunOnResume, torch.optim.lr_scheduler.ExponentialLR):
+    """``ExponentialLR`` whose ``gamma`` and base rates on resume are the run's (:class:`_FollowsTheRunOnResume`)."""
+
+    SCHEDULE_KEYS = ("gamma",)
+
+
+class RunMultiStepLR(_FollowsTheRunOnResume, torch.optim.lr_scheduler.MultiStepLR):
+    """``MultiStepLR`` whose milestones, ``gamma`` and base rates on resume are the run's."""
+
+    SCHEDULE_KEYS = ("milestones", "gamma")
