@@ -291,8 +291,9 @@ def test_a_write_failing_midway_leaves_no_file(tmp_path, monkeypatch):
     target = tmp_path / "out" / "brow.hair"
     with pytest.raises(OSError, match="disk full"):
         write_hair(target, _fibers())
-    assert list(target.parent.iterdir()) == []
+    assert not target.parent.exists()  # not even the folder the write made for it
 
+    target.parent.mkdir()
     target.write_bytes(b"previous")  # an existing file is kept whole
     with pytest.raises(OSError, match="disk full"):
         write_hair(target, _fibers())
