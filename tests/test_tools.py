@@ -6,6 +6,7 @@ import importlib.util
 from pathlib import Path
 
 import numpy as np
+import pytest
 
 TOOLS = Path(__file__).resolve().parents[1] / "tools"
 
@@ -112,3 +113,42 @@ def test_first_step_elevation_is_the_angle_over_the_skin_with_its_sign():
     elevation = first_step_elevation(torch.from_numpy(points), counts, head)
     assert elevation.shape == (3,)
     np.testing.assert_allclose(elevation, [30.0, -45.0, 0.0], atol=0.5)
+
+
+def _fake_reproduction(run: Path, names: tuple[str, ...], scale: float = 1.0) -> None:
+    import torch
+
+    for name in names:
+        ckpt = run / "train" / name / "checkpoints" / "best.ckpt"
+        ckpt.parent.mkdir(parents=True)
+        torch.save({"state_dict": {"w": torch.full((4,), scale)}, "hyper_parameters": {}, "ems_module_type": name,
+                    "epoch": 3}, ckpt)
+
+
+def test_export_weights_writes_all_or_nothing(tmp_path, monkeypatch):
+    """A refused export (a missing checkpoint, over the size limit) leaves ``--to`` byte for byte as it was:
+    the bundled weights must never disagree with their manifest."""
+    import json
+
+    from ems_lightning.weights import WEIGHT_NAMES
+
+    tool = _tool("export_weights")
+    to = tmp_path / "weights"
+    _fake_reproduction(tmp_path / "first", WEIGHT_NAMES)
+    tool.export(tmp_path / "first", to, "cmd", "abc")
+    (to / "NOTICE.txt").write_text("kept")  # a file of the folder that is not an export's
+    before = {p.name: p.read_bytes() for p in to.iterdir()}
+    assert set(before) == {"manifest.json", "NOTICE.txt", *(f"{n}.ckpt" for n in WEIGHT_NAMES)}
+    _fake_reproduction(tmp_path / "partial", WEIGHT_NAMES[:1], scale=2.0)
+    with pytest.raises(tool.ExportRefused, match="checkpoint not found"):
+        tool.export(tmp_path / "partial", to, "cmd", "def")
+    _fake_reproduction(tmp_path / "second", WEIGHT_NAMES, scale=2.0)
+    monkeypatch.setattr(tool, "LIMIT_BYTES", 100)
+    with pytest.raises(tool.ExportRefused, match="exceeds the 30 MB limit"):
+        tool.export(tmp_path / "second", to, "cmd", "def")
+    assert {p.name: p.read_bytes() for p in to.iterdir()} == before
+    monkeypatch.undo()
+    tool.export(tmp_path / "second", to, "cmd", "def")
+    assert (to / "NOTICE.txt").read_text() == "kept"
+    assert json.loads((to / "manifest.json").read_text())["commit"] == "def"
+    assert (to / "rootfinder.ckpt").read_bytes() != before["rootfinder.ckpt"]

@@ -6,13 +6,14 @@ Takes ``<run>/train/{rootfinder,oripredictor,fiberender}/checkpoints/best.ckpt``
 hyper-parameters only (:func:`ems_lightning.weights.slim_checkpoint`) and writes ``manifest.json`` with
 each file's SHA-256, the commit that trained it (``<run>/train/<name>/DONE``, which ``reproduce.sh`` writes)
 and the command and commit of the reproduction (read from ``<run>/header.md`` when present). Refuses to write
-more than 30 MB in all.
+more than 30 MB in all; a refused or failed export leaves ``--to`` as it was (built beside it, moved at once).
 """
 
 from __future__ import annotations
 
 import argparse
 import re
+import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -30,6 +31,47 @@ def reproduction_provenance(header_text: str) -> tuple[str, str] | None:
     return (made_by.group(1), made_by.group(2)) if made_by else None
 
 
+class ExportRefused(Exception):
+    """The export stops, and ``--to`` stays as it was."""
+
+
+def export(run: Path, to: Path, command: str, commit: str) -> dict:
+    """Slim the three checkpoints of ``run`` and write them with ``manifest.json`` to ``to``, all at once.
+
+    Every source is checked first, then the new folder is built beside ``to`` (keeping any other file it
+    holds) and moved into place only when complete and within :data:`LIMIT_BYTES`, so a refused or failed
+    export leaves the weights and the manifest of ``to`` as they were, never one without the other.
+
+    Raises:
+        ExportRefused: a missing checkpoint, or more than 30 MB in all.
+    """
+    from ems_lightning.utils.atomic import atomic_directory
+
+    sources = {name: run / "train" / name / "checkpoints" / "best.ckpt" for name in WEIGHT_NAMES}
+    for src in sources.values():
+        if not src.is_file():
+            raise ExportRefused(f"{src}: checkpoint not found")
+    ours = {"manifest.json", *(f"{name}.ckpt" for name in WEIGHT_NAMES)}
+    with atomic_directory(to, overwrite=True) as staging:
+        for other in sorted(to.iterdir()) if to.is_dir() else ():
+            if other.name not in ours and other.is_file():
+                shutil.copy2(other, staging / other.name)
+        files = {}
+        for name, src in sources.items():
+            files[name] = slim_checkpoint(src, staging / f"{name}.ckpt")
+            files[name]["source"] = str(src.relative_to(run))  # inside the reproduction folder
+            done = run / "train" / name / "DONE"
+            files[name]["trained_at_commit"] = (done.read_text().strip() if done.is_file() else "") or "unknown"
+        total = sum(f["bytes"] for f in files.values())
+        if total > LIMIT_BYTES:
+            raise ExportRefused(f"{total / 2**20:.1f} MB exceeds the 30 MB limit")
+        provenance = {"command": command, "commit": commit, "total_bytes": total, "reproduction_folder": str(run),
+                      "note": "FiberEnder trained with pseudo-labels from the OriPredictor above (labels reset to "
+                              "gt in the hyper-parameters: training-only)."}
+        write_manifest(staging, files, provenance)
+    return files
+
+
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("run", type=Path, help="a reproduction folder (tools/reproduce.sh's OUT)")
@@ -42,30 +84,15 @@ def main() -> int:
     command = args.command or (made_by[0] if made_by else "unknown")
     commit = made_by[1] if made_by else subprocess.run(
         ["git", "rev-parse", "HEAD"], capture_output=True, text=True).stdout.strip()
-    args.to.mkdir(parents=True, exist_ok=True)
-    files = {}
-    for name in WEIGHT_NAMES:
-        src = args.run / "train" / name / "checkpoints" / "best.ckpt"
-        if not src.is_file():
-            print(f"export_weights: error: {src}: checkpoint not found", file=sys.stderr)
-            return 2
-        files[name] = slim_checkpoint(src, args.to / f"{name}.ckpt")
-        files[name]["source"] = str(src.relative_to(args.run))  # inside the reproduction folder
-        done = args.run / "train" / name / "DONE"
-        files[name]["trained_at_commit"] = (done.read_text().strip() if done.is_file() else "") or "unknown"
-    total = sum(f["bytes"] for f in files.values())
-    if total > LIMIT_BYTES:
-        for f in files.values():
-            (args.to / f["file"]).unlink(missing_ok=True)
-        print(f"export_weights: error: {total / 2**20:.1f} MB exceeds the 30 MB limit", file=sys.stderr)
+    try:
+        files = export(args.run, args.to, command, commit)
+    except ExportRefused as err:
+        print(f"export_weights: error: {err} ({args.to} left as it was)", file=sys.stderr)
         return 2
-    provenance = {"command": command, "commit": commit, "total_bytes": total, "reproduction_folder": str(args.run),
-                  "note": "FiberEnder trained with pseudo-labels from the OriPredictor above (labels reset to gt "
-                          "in the hyper-parameters: training-only)."}
-    path = write_manifest(args.to, files, provenance)
     for name, f in files.items():
         print(f"{name}: {f['file']} {f['bytes'] / 2**20:.2f} MB sha256 {f['sha256'][:16]}… (epoch {f['epoch']})")
-    print(f"total {total / 2**20:.2f} MB -> {path}")
+    total = sum(f["bytes"] for f in files.values())
+    print(f"total {total / 2**20:.2f} MB -> {args.to / 'manifest.json'}")
     return 0
 
 
