@@ -5,8 +5,10 @@ For the first views of the test split of the default dataset (384×160) it times
 * ``unet``: the CPU-default RootFinder U-Net forward pass (untrained weights: the cost does not
   depend on them), or a given checkpoint's;
 * ``extract[dbscan]`` / ``extract[integral]``: :func:`extract_roots_2d` on the view's
-  *ground-truth* density (so the root count is realistic, ~1000 per view, whatever the weights);
-* ``lift``: :meth:`RootLifter.lift` of those roots (visibility z-buffer + 2D KD-tree per view);
+  *ground-truth* density, with the training target's kernels (``data.density``), so the integral's root
+  count is realistic, ~1000 per view, whatever the weights;
+* ``lift[dbscan]`` / ``lift[integral]``: :meth:`RootLifter.lift` of the roots that rule found
+  (visibility z-buffer + 2D KD-tree per view);
 * ``lifter_init``: building the 50k dense brow samples of a head (once per head, not per view).
 
 Prints the median over views in milliseconds. Single process; torch uses ``--threads`` threads.
@@ -49,11 +51,11 @@ def main() -> None:
     torch.set_num_threads(args.threads)
     warnings.simplefilter("ignore", RuntimeWarning)
     _, dm = evaluate_config_and_data()
-    views = EyebrowViews(dm.dataset_dir, "test", load_photo=False)
+    views = EyebrowViews(dm.dataset_dir, "test", load_photo=False, density=dm.density)  # the training target
     module = load_module_checkpoint(args.checkpoint, "rootfinder") if args.checkpoint else RootFinderModule().eval()
     times: dict[str, list[float]] = {}
     heads: dict[str, tuple[Head, RootLifter]] = {}
-    counts = []
+    counts: dict[str, list[int]] = {}
     for i in range(min(args.views, len(views))):
         item = views[i]
         if item["head"] not in heads:
@@ -68,17 +70,19 @@ def main() -> None:
             t, _ = _ms(lambda item=item: module.predict_density(item["orientation"][None]))
         times.setdefault("unet", []).append(t)
         density = item["density"][0].numpy()
-        for count in ("dbscan", "integral"):
+        for count in ("dbscan", "integral"):  # each rule lifts its own roots (DBSCAN's are far fewer here)
             t, (uv, info) = _ms(lambda count=count, density=density: extract_roots_2d(density, count=count))
             times.setdefault(f"extract[{count}]", []).append(t)
-        counts.append(len(uv))
-        t, _ = _ms(lambda uv=uv, camera=camera, lifter=lifter: lifter.lift(uv, camera))
-        times.setdefault("lift", []).append(t)
-    print(f"views: {len(counts)} at {w}x{h}, roots per view (integral): median {statistics.median(counts):.0f}")
+            counts.setdefault(count, []).append(len(uv))
+            lifter._cache_key = None  # a strategy lifts once per view: each rule pays the view's visibility
+            t, _ = _ms(lambda uv=uv, camera=camera, lifter=lifter: lifter.lift(uv, camera))
+            times.setdefault(f"lift[{count}]", []).append(t)
+    roots = ", ".join(f"{count} {statistics.median(n):.0f}" for count, n in counts.items())
+    print(f"views: {len(counts['integral'])} at {w}x{h}, roots per view (median): {roots}")
     for key, values in times.items():
         print(f"{key:24s} median {statistics.median(values):8.1f} ms   max {max(values):8.1f} ms")
     for count in ("dbscan", "integral"):
-        per_view = sum(statistics.median(times[k]) for k in ("unet", f"extract[{count}]", "lift"))
+        per_view = sum(statistics.median(times[k]) for k in ("unet", f"extract[{count}]", f"lift[{count}]"))
         print(f"per view (unet + {count} extraction + lift): {per_view:.1f} ms")
 
 

@@ -44,7 +44,7 @@ def main() -> None:
     args = parser.parse_args()
     warnings.simplefilter("ignore", RuntimeWarning)
     _, dm = evaluate_config_and_data(args.overrides)
-    views = EyebrowViews(dm.dataset_dir, args.split, load_photo=False)
+    views = EyebrowViews(dm.dataset_dir, args.split, load_photo=False, density=dm.density)  # the training target
     module = load_module_checkpoint(args.checkpoint, "rootfinder") if args.checkpoint else None
     maps = {"ground truth": []}
     if module is not None:
