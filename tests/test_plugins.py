@@ -45,6 +45,19 @@ def test_entry_point_plugin_shows_up_with_its_origin(tmp_path, isolated_env):
     assert "my_brows" in line and "entry-point my_brows (my-brows)" in line
 
 
+def test_a_broken_entry_point_is_skipped_with_a_warning_and_the_others_load(tmp_path, isolated_env):
+    site = _install_plugin(tmp_path, with_entry_point=True)
+    broken = site / "broken_pkg-0.1.dist-info"
+    broken.mkdir()
+    (broken / "METADATA").write_text("Metadata-Version: 2.1\nName: broken-pkg\nVersion: 0.1\n")
+    (broken / "entry_points.txt").write_text("[ems_lightning.plugins]\nbroken = no_such_module_xyz\n")
+    res = run_cli(["plugins", "format=json"], env=_env(isolated_env, site))
+    assert res.returncode == 0, res.stderr
+    assert "tiny_density" in json.loads(res.stdout)["modules"]  # the working plugin still registers
+    assert ("plugin entry point broken = no_such_module_xyz (broken-pkg) failed to load and is skipped: "
+            "ModuleNotFoundError") in res.stderr
+
+
 def test_config_list_plugin_is_loaded(tmp_path, isolated_env):
     site = _install_plugin(tmp_path, with_entry_point=False)
     env = _env(isolated_env, site)

@@ -11,6 +11,7 @@ Two routes, both tag their entries with an origin shown by ``plugins``:
 from __future__ import annotations
 
 import importlib
+import warnings
 from collections.abc import Iterable, Mapping
 from importlib.metadata import entry_points
 
@@ -34,6 +35,9 @@ def load_builtins() -> None:
 def load_entry_point_plugins() -> list[str]:
     """Import every not-yet-loaded entry point of the ``ems_lightning.plugins`` group.
 
+    An entry point that fails to import or to register (a broken or outdated plugin package) is skipped
+    with a ``RuntimeWarning`` naming it and its error, so the built-ins and the other plugins still work.
+
     Returns:
         The names of the entry points loaded by this call.
     """
@@ -45,10 +49,15 @@ def load_entry_point_plugins() -> list[str]:
             continue
         _loaded_entry_points.add(key)
         dist = getattr(ep.dist, "name", None) or ep.value
-        with registration_origin(f"entry-point {ep.name} ({dist})"):
-            obj = ep.load()
-            if callable(obj) and ":" in ep.value:
-                obj()
+        try:
+            with registration_origin(f"entry-point {ep.name} ({dist})"):
+                obj = ep.load()
+                if callable(obj) and ":" in ep.value:
+                    obj()
+        except Exception as err:  # a broken third-party package must not stop every task (nor `plugins`)
+            warnings.warn(f"plugin entry point {ep.name} = {ep.value} ({dist}) failed to load and is skipped: "
+                          f"{type(err).__name__}: {err}", RuntimeWarning, stacklevel=2)
+            continue
         loaded.append(ep.name)
     return loaded
 
