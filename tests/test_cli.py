@@ -105,6 +105,24 @@ def test_errors_of_tasks_without_a_validator_are_one_line_exit_2(args, needle, i
     assert not (tmp_path / "outputs").exists()
 
 
+@pytest.mark.parametrize(
+    "args,needle",
+    [
+        (["pipeline/roots=random", "pipeline.roots.params.seed=-1"],
+         "pipeline.roots.params.seed must be an integer in [0, 4294967295], got -1"),
+        (["stage=orientation", "pipeline/orienter=image_lift", "pipeline.orienter.params.seed=4294967296"],
+         "pipeline.orienter.params.seed must be an integer in [0, 4294967295], got 4294967296"),
+    ],
+)
+def test_a_stage_seed_out_of_range_is_one_line_exit_2(args, needle, isolated_env, tmp_path, tiny_dataset):
+    """A stage's own seed reaches numpy and K-Means: checked when the stage is built, before any view, and
+    the run folder goes."""
+    res = run_cli(["evaluate", *args, f"data.root={tiny_dataset}", "max_views=1"], env=isolated_env, cwd=tmp_path)
+    lines = [ln for ln in res.stderr.splitlines() if ln.strip()]
+    assert res.returncode == 2 and lines == [f"ems_lightning: error: {needle}"], res.stderr[-2000:]
+    assert not list(tmp_path.glob("outputs/evaluate/runs/*"))
+
+
 def test_the_in_process_checks_match_the_command_line(isolated_env, tmp_path, cli_check):
     """``cli_check`` (used above) gives the same line and code as a real ``python -m ems_lightning``."""
     args = ["evaluate", "+max_view=2"]

@@ -39,7 +39,7 @@ from ..geometry.camera import Camera, project
 from ..geometry.head import Head
 from ..modules.checkpoints import load_module_checkpoint
 from ..registry import ROOTS
-from ..utils.checks import config_float, config_int
+from ..utils.checks import config_float, config_int, config_seed
 from .lifting import RootLifter
 from .root_extraction import count_from_integral, extract_roots_2d
 
@@ -79,7 +79,7 @@ class _Lifting:
 
     def __init__(self, lift_samples: int = 50_000, seed: int = 0) -> None:
         self.lift_samples = config_int(lift_samples, "pipeline.roots.params.lift_samples", minimum=1)
-        self.seed = int(seed)
+        self.seed = config_seed(seed, "pipeline.roots.params.seed")  # reaches K-Means' random_state
         self._lifters: dict[int, tuple[Head, RootLifter]] = {}
 
     def lift(self, head: Head, uv: np.ndarray, camera: Camera) -> np.ndarray:
@@ -258,7 +258,7 @@ class DenseUniformRoots:
     def __init__(self, num_roots: int = 4000, seed: int = 0) -> None:
         if int(num_roots) < 1:
             raise ConfigError(f"pipeline.roots.params.num_roots must be >= 1, got {num_roots!r}")
-        self.num_roots, self.seed = int(num_roots), int(seed)
+        self.num_roots, self.seed = int(num_roots), config_seed(seed, "pipeline.roots.params.seed")
 
     def __call__(self, view: RootView) -> RootResult:
         points, _ = view.head.sample_brow_region(self.num_roots, seed=self.seed)
