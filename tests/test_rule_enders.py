@@ -227,3 +227,19 @@ def test_mesh_cut_removes_fibers_rooted_outside_the_mesh():
     assert ender.inside(kept.points[:, 0].numpy()).all() and len(eyebrow.roots_uv) == len(kept)
     keep_all = reconstruct()
     assert len(keep_all.fibers) == 2000 and keep_all.info["num_roots_removed"] == 0
+
+
+def test_a_pipeline_needs_fitting_only_while_a_stage_lacks_its_statistics():
+    """``mean_length`` / ``mean_direction`` with ``level`` / ``direction`` given run from an image alone
+    (``reconstruct`` refuses only a pipeline that ``needs_fit``); without them they need the training split."""
+    from ems_lightning.pipeline import EyebrowPipeline
+
+    def pipeline(ender: dict, orienter: dict) -> EyebrowPipeline:
+        return EyebrowPipeline(roots={"name": "dense_uniform", "params": {"num_roots": 10}}, orienter=orienter,
+                               ender=ender)
+
+    fixed = {"name": "mean_length", "params": {"level": 5}}
+    given = {"name": "mean_direction", "params": {"direction": [1.0, 0.2, 0.1]}}
+    assert not pipeline(fixed, given).needs_fit
+    assert pipeline({"name": "mean_length", "params": {}}, given).needs_fit
+    assert pipeline(fixed, {"name": "mean_direction", "params": {}}).needs_fit

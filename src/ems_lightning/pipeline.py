@@ -121,8 +121,10 @@ class EyebrowPipeline:
 
     @property
     def needs_fit(self) -> bool:
-        """Whether a stage has a ``fit`` (training-split statistics, e.g. ``mean_length``)."""
-        return any(callable(getattr(stage, "fit", None)) for stage in (self.roots, self.orienter, self.ender))
+        """Whether a stage still needs its ``fit`` (training-split statistics, e.g. ``mean_length`` without a
+        ``level``): its ``needs_fit`` when it has one, else whether it has a ``fit`` at all."""
+        return any(getattr(stage, "needs_fit", callable(getattr(stage, "fit", None)))
+                   for stage in (self.roots, self.orienter, self.ender))
 
     def fit(self, train_views) -> None:
         """Fit every stage that has a ``fit`` (training-split statistics) on ``train_views``."""

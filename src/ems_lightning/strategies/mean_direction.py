@@ -52,6 +52,11 @@ class MeanDirectionOrienter:
                 )
             self.direction = d / np.linalg.norm(d)
 
+    @property
+    def needs_fit(self) -> bool:
+        """True until ``direction`` is known (given, or set by :meth:`fit`)."""
+        return self.direction is None
+
     def fit(self, train_views) -> None:
         """Set ``m`` from every model of a training :class:`~ems_lightning.data.dataset.EyebrowViews`."""
         if self.direction is not None:

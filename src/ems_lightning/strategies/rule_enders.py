@@ -108,6 +108,11 @@ class MeanLengthEnder(Ender):
         self.mean_length: float | None = None
         self.max_steps = self.level
 
+    @property
+    def needs_fit(self) -> bool:
+        """True until ``level`` is known (given, or set by :meth:`fit`)."""
+        return self.level is None
+
     def fit(self, train_views) -> None:
         """Set ``level`` from every model of a training split (``train_views.models``, ``model_fibers(m)``).
 
