@@ -29,7 +29,7 @@ from .geometry.skin import AboveSkin
 from .modules.checkpoints import check_stage_checkpoint
 from .registry import ENDERS, ORIENTERS, ROOTS
 from .strategies.orienters import OrientationView
-from .strategies.roots import RootView
+from .strategies.roots import RootView, find_roots
 from .synthesis import grow, skin_clearance_setting, synthesis_settings
 
 
@@ -143,7 +143,7 @@ class EyebrowPipeline:
         seconds = {}
         start = time.perf_counter()
         gt_count = None if gt_fibers is None else len(gt_fibers)
-        roots = self.roots(RootView(orientation, camera, head, gt_count=gt_count))
+        roots = find_roots(self.roots, RootView(orientation, camera, head, gt_count=gt_count), self.names["roots"])
         seconds["roots"] = time.perf_counter() - start
         start = time.perf_counter()
         field_ = self.orienter.bind(OrientationView(orientation, camera, head, gt_fibers=gt_fibers))

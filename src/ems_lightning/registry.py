@@ -6,7 +6,7 @@ Calling contract of the built-in registries:
 ==================== ====================================================================
 registry             what an entry is
 ==================== ====================================================================
-``roots``            ``cls(**params)``; ``obj(view) -> roots (n, 3)`` 3D roots for one view
+``roots``            ``cls(**params)``; ``obj(view: RootView) -> RootResult`` (points (n, 3), uv, info)
 ``orienters``        ``cls(**params)``; ``obj.bind(view)(points (n, 3)) -> unit directions (n, 3)``
 ``enders``           ``cls(**params)``; ``start(roots, context)`` then ``should_stop(...)`` once per step
 ``modules``          a ``LightningModule`` subclass built with ``cls(**module_params)``

@@ -12,7 +12,7 @@ import warnings
 
 from ..metrics import root_metrics
 from ..pipeline import build_stage
-from ..strategies.roots import RootView
+from ..strategies.roots import RootView, find_roots
 from .views import EvalView, fit_on_training_split
 
 
@@ -30,7 +30,8 @@ def evaluate_view(strategy, view: EvalView, cfg) -> dict:
     item = view.item
     gt = item["fibers"][:, 0].double().numpy()
     start = time.perf_counter()
-    result = strategy(RootView(view.orientation, view.camera, view.head, gt_count=len(gt)))
+    result = find_roots(strategy, RootView(view.orientation, view.camera, view.head, gt_count=len(gt)),
+                        cfg.pipeline.roots.name)
     row = {
         "num_roots": len(result.points),
         "num_gt_roots": len(gt),

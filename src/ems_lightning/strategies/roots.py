@@ -70,6 +70,20 @@ class RootResult:
     info: dict = field(default_factory=dict)
 
 
+def find_roots(strategy, view: RootView, name: str) -> RootResult:
+    """``strategy(view)``, checked: a root strategy returns a :class:`RootResult`.
+
+    Raises:
+        ConfigError: naming ``pipeline/roots=<name>`` when the strategy (a plugin's, say) returns anything else,
+            e.g. a bare ``(n, 3)`` array, whose missing ``uv`` and ``info`` would fail far from the cause.
+    """
+    result = strategy(view)
+    if not isinstance(result, RootResult):
+        raise ConfigError(f"pipeline/roots={name} returned a {type(result).__name__}, not a RootResult "
+                          "(points (n, 3), uv (n, 2), info): see ems_lightning.strategies.roots.RootResult")
+    return result
+
+
 class _Lifting:
     """Shared lifter cache (one dense sample set per head).
 
