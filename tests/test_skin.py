@@ -6,7 +6,7 @@ import torch
 
 from ems_lightning.errors import ConfigError
 from ems_lightning.geometry import procedural_head
-from ems_lightning.geometry.skin import AboveSkin
+from ems_lightning.geometry.skin import AboveSkin, lift_above_skin
 from ems_lightning.strategies.enders import FixedLengthEnder
 from ems_lightning.synthesis import grow, skin_clearance_setting, synthesis_settings
 
@@ -60,3 +60,15 @@ def test_the_setting_is_null_or_a_height():
               "ender": {"name": "max_steps"}}
     with pytest.raises(ConfigError, match=r"^synthesis\.skin_clearance must be a finite number >= 0"):
         EyebrowPipeline(**stages, skin_clearance=-1.0)
+
+
+def test_no_points_give_empty_answers():
+    """The skin queries on 0 points (a view whose every fiber has stopped) return empty arrays of the right
+    shapes instead of failing to reshape."""
+    head = procedural_head()
+    samples = head.brow_samples(5000)
+    foot, normal, height = samples.closest(np.zeros((0, 3)))
+    assert foot.shape == (0, 3) and normal.shape == (0, 3) and height.shape == (0,)
+    lifted, moved = lift_above_skin(np.zeros((0, 3)), samples, 8e-4)
+    assert lifted.shape == (0, 3) and moved.shape == (0,)
+    assert AboveSkin(head, 8e-4)(torch.zeros(0, 3), torch.zeros(0, 3)).shape == (0, 3)
