@@ -9,6 +9,11 @@ Conventions (see :mod:`ems_lightning.geometry` and :mod:`ems_lightning.nets.hour
   ``[s·i, s·i + s) × [s·j, s·j + s)``; its centre is therefore at input pixel coordinate
   ``s·j + (s − 1)/2`` (and the same for rows). So input coordinate ``x`` sits at the
   fractional feature coordinate ``f = (x − (s − 1)/2) / s``; ``s = 1`` is the identity.
+  This is the tiling convention, not the receptive field: the hourglass stem (7×7 conv of stride 2,
+  padding 3, then a 2×2 average pool for ``s = 4``) centres cell ``j`` on input pixel ``4j + 1``
+  (``2j`` for ``s = 2``), half an input pixel before the tile centre. The networks are trained with
+  this mapping, so the constant half-pixel shift is learned around; changing it would change what the
+  bundled weights read.
 * ``grid_sample`` is called with ``align_corners=True`` (the project's one choice): normalised
   −1/+1 are the centres of the first/last feature cells, ``g = 2 f / (w − 1) − 1``. This is the
   same sampling as ``align_corners=False`` normalised by the map's pixel span ``s·w`` (the hourglass
