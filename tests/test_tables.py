@@ -366,6 +366,24 @@ def test_a_checkpoint_or_mesh_replaced_in_place_changes_the_run_identity(tmp_pat
     assert config_sha256(cfg) != before
 
 
+def test_run_identity_ignores_threads_null_and_files_named_like_config_words(tmp_path, monkeypatch):
+    """``threads: null`` (torch's default) hashes as a config without the key, so runs made before it keep
+    their identity; a file that happens to be named like a config value (``split: test``) is no input."""
+    from ems_lightning.tasks.evaluate import config_sha256, input_files
+
+    monkeypatch.chdir(tmp_path)
+    with initialize_config_dir(config_dir=str(config_dir()), version_base=None):
+        cfg = compose("evaluate", overrides=["stage=roots", f"paths.log_dir={tmp_path}"])
+        pinned = compose("evaluate", overrides=["stage=roots", f"paths.log_dir={tmp_path}", "threads=2"])
+    digest = config_sha256(cfg)
+    without = OmegaConf.create(OmegaConf.to_container(cfg, resolve=True))
+    del without["threads"]
+    assert config_sha256(without) == digest and config_sha256(pinned) != digest
+    for word in ("test", "density_count", "gt"):
+        (tmp_path / word).write_bytes(b"not an input")
+    assert input_files(OmegaConf.to_container(cfg, resolve=True)) == {} and config_sha256(cfg) == digest
+
+
 def test_a_new_metrics_format_changes_the_run_identity(tmp_path, monkeypatch):
     """A stored metrics.json whose metrics meant something else (an older METRICS_FORMAT) is recomputed."""
     from ems_lightning.tasks import evaluate

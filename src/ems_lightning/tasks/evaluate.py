@@ -72,7 +72,7 @@ def _check_lengths_ender(cfg) -> None:
     if cfg.stage == "full":
         raise ConfigError("pipeline/ender=lengths ends fibers at their ground-truth lengths, which the predicted "
                           "roots of stage=full do not have: use it with stage=length")
-    if cfg.pipeline.ender.get("params", {}).get("steps") is not None:
+    if (cfg.pipeline.ender.get("params") or {}).get("steps") is not None:
         raise ConfigError("pipeline.ender.params.steps fixes the steps of one set of roots (the Python API); "
                           "evaluate's views each have their own roots: leave it null (the ground-truth lengths)")
 
@@ -110,38 +110,34 @@ def validate_evaluate(cfg) -> None:
     check_stage_checkpoints(cfg.pipeline, STAGE_KEYS[cfg.stage])
 
 
-def input_files(data) -> dict[str, str]:
-    """``{path: SHA-256 of its bytes}`` of every existing file a resolved config names.
+FILE_KEYS = ("checkpoint", "mesh")
+"""Stage parameters that name an input file (besides every ``ckpt.*``), hashed into the run's identity."""
 
-    That is the string values of ``ckpt.*`` and of any ``checkpoint`` key (the stage params), and any other
-    string that names an existing file (e.g. the ``mesh`` of ``pipeline/ender=mesh_cut``), so that a file
-    replaced at the same path makes a new run identity. Folders (``data.root``) are not hashed here: the
-    dataset has :func:`dataset_identity`.
+
+def input_files(data) -> dict[str, str]:
+    """``{path: SHA-256 of its bytes}`` of every existing input file a resolved config names.
+
+    Those are the string values of ``ckpt.*`` and of the stage parameters in :data:`FILE_KEYS` (a stage's
+    ``checkpoint``; the ``mesh`` of ``pipeline/ender=mesh_cut`` unless ``gt``), so that a file replaced at
+    the same path makes a new run identity. Other strings are not paths, even where a file of that name
+    happens to exist (``split: test``). Folders (``data.root``) are not hashed here: the dataset has
+    :func:`dataset_identity`.
     """
     paths: set[str] = set()
-
-    def is_file(value: str) -> bool:
-        try:
-            return Path(value).is_file()
-        except (OSError, ValueError):  # a name too long or with a NUL byte names no file
-            return False
 
     def walk(node, in_ckpt: bool = False) -> None:
         if isinstance(node, dict):
             for key, value in node.items():
-                if isinstance(value, str) and (in_ckpt or key == "checkpoint" or is_file(value)):
+                if isinstance(value, str) and (in_ckpt or key in FILE_KEYS) and not (key == "mesh" and value == "gt"):
                     paths.add(value)
                 else:
                     walk(value, in_ckpt or key == "ckpt")
         elif isinstance(node, list):
             for value in node:
-                if isinstance(value, str) and is_file(value):
-                    paths.add(value)
-                else:
-                    walk(value, in_ckpt)
+                walk(value, in_ckpt)
 
     walk(data)
-    return {p: sha256_file(p) for p in sorted(paths) if is_file(p)}
+    return {p: sha256_file(p) for p in sorted(paths) if Path(p).is_file()}
 
 
 METRICS_FORMAT = 2
@@ -172,6 +168,8 @@ def config_sha256(cfg, dataset: str | None = None) -> str:
     data = OmegaConf.to_container(cfg, resolve=True)
     data.pop("resume", None)
     data.pop("hydra", None)
+    if data.get("threads") is None:  # torch's default, as before the key existed: earlier runs keep their identity
+        data.pop("threads", None)
     # the key keeps its first name, so runs that name only checkpoints keep their identity
     identity = {"config": data, "checkpoint_sha256": input_files(data), "dataset": dataset,
                 "metrics_format": METRICS_FORMAT}
