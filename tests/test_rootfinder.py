@@ -381,3 +381,18 @@ def test_random_roots_of_a_view_do_not_depend_on_the_views_before_it():
     np.testing.assert_array_equal(RandomRoots(lift_samples=2000, seed=3)(b_again).uv, alone.uv)
     assert not np.array_equal(RandomRoots(lift_samples=2000, seed=4)(b).uv, alone.uv)
     assert len(alone.uv) == 12 and (alone.uv[:, 0] >= 19.5).all() and (alone.uv[:, 1] < 21.5).all()
+
+
+def test_a_checkpoint_trained_without_an_epoch_limit_still_loads(tmp_path):
+    """``max_epochs`` only shapes the training schedule: a RootFinder saved with -1 (trained to max_steps)
+    builds for inference; only training it refuses that setting (train checks it before any run folder)."""
+    from ems_lightning.modules.checkpoints import MODULE_TYPE_KEY, load_module_checkpoint
+    from ems_lightning.modules.rootfinder import RootFinderModule
+
+    module = RootFinderModule(base_channels=4, depth=2, max_epochs=-1)
+    path = tmp_path / "no_epoch_limit.ckpt"
+    torch.save({"state_dict": module.state_dict(), "hyper_parameters": dict(module.hparams),
+                MODULE_TYPE_KEY: "rootfinder"}, path)
+    assert load_module_checkpoint(path, "rootfinder").hparams.max_epochs == -1
+    with pytest.raises(ConfigError, match=r"module.params.max_epochs \(trainer.max_epochs"):
+        module.configure_optimizers()

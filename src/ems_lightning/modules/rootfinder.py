@@ -59,9 +59,6 @@ class RootFinderModule(pl.LightningModule):
         super().__init__()
         self.save_hyperparameters()
         check_optimizer_settings(self.hparams, "lr_decay")
-        # the exponential schedule spreads lr_decay over max_epochs: null or -1 (no epoch limit) has no rate
-        config_int(max_epochs, "module.params.max_epochs (trainer.max_epochs: lr decays by lr_decay over it)",
-                   minimum=1)
         self.net = UNet(in_channels=3, out_channels=1, base_channels=base_channels, depth=depth, norm=norm)
 
     def forward(self, orientation: torch.Tensor) -> torch.Tensor:
@@ -115,7 +112,19 @@ class RootFinderModule(pl.LightningModule):
     def on_save_checkpoint(self, checkpoint: dict) -> None:
         checkpoint[MODULE_TYPE_KEY] = "rootfinder"
 
+    def check_training(self) -> None:
+        """The settings only training reads (the train task calls this before any run folder is made; a
+        checkpoint of any ``max_epochs`` still loads for inference).
+
+        Raises:
+            ConfigError: ``max_epochs`` null or -1 (no epoch limit): the exponential schedule spreads
+                ``lr_decay`` over ``max_epochs``, so it needs a number of epochs.
+        """
+        config_int(self.hparams.max_epochs,
+                   "module.params.max_epochs (trainer.max_epochs: lr decays by lr_decay over it)", minimum=1)
+
     def configure_optimizers(self):
+        self.check_training()
         opt = torch.optim.Adam(self.parameters(), lr=self.hparams.lr, weight_decay=self.hparams.weight_decay)
         gamma = self.hparams.lr_decay ** (1.0 / self.hparams.max_epochs)
         sched = RunExponentialLR(opt, gamma=gamma)

@@ -14,7 +14,7 @@ import cv2
 import numpy as np
 import torch
 
-from ..errors import ConfigError
+from ..errors import ConfigError, EMSUserError
 from ..registry import ORIENTATION_FILTERS
 
 
@@ -34,6 +34,8 @@ class OrientationMapper:
         cls = ORIENTATION_FILTERS.get(name)
         try:
             self.filter = cls(**params)
+        except EMSUserError:  # the filter's own check names its key already
+            raise
         except (TypeError, ValueError) as err:  # an unknown key, or a value of the wrong type
             raise ConfigError(f"prepare.orientation.params: {err}") from None
         self.device = torch.device(device)

@@ -31,7 +31,7 @@ import numpy as np
 import torch
 from omegaconf import OmegaConf
 
-from ..errors import ConfigError
+from ..errors import ConfigError, EMSUserError
 from ..geometry.camera import Camera
 from ..geometry.head import Head
 from ..registry import BROW_MASKERS, BROW_REGIONS, FACE_DETECTORS, Registry
@@ -65,6 +65,8 @@ def _build(registry: Registry, stage: str, node: dict) -> Any:
     cls = registry.get(node["name"])
     try:
         return cls(**node["params"])
+    except EMSUserError:  # the stage's own check names its key already
+        raise
     except (TypeError, ValueError) as err:  # an unknown key, or a value of the wrong type (crop_width=abc)
         raise ConfigError(f"prepare.{stage}.params ({node['name']}): {err}") from None
 

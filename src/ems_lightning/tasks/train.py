@@ -46,6 +46,8 @@ def validate_train(cfg) -> None:
         if params.get(key):  # e.g. the FiberEnder's pseudo-label OriPredictor, read only once fit starts
             check_checkpoint_param(f"module.params.{key}", params[key], accepted)
     module = build_module(cfg)  # the module's own parameter checks (cheap: no checkpoint is read)
+    if callable(getattr(module, "check_training", None)):  # settings only fitting reads (RootFinder's schedule)
+        module.check_training()
     if cfg.get("ckpt_path") is not None:  # resuming: a training checkpoint of this module, weights that fit
         check_resume_checkpoint(cfg.ckpt_path, module, cfg.module.name)
 
