@@ -136,8 +136,11 @@ def test_export_weights_writes_all_or_nothing(tmp_path, monkeypatch):
     to = tmp_path / "weights"
     _fake_reproduction(tmp_path / "first", WEIGHT_NAMES)
     tool.export(tmp_path / "first", to, "cmd", "abc")
-    (to / "NOTICE.txt").write_text("kept")  # a file of the folder that is not an export's
-    before = {p.name: p.read_bytes() for p in to.iterdir()}
+    (to / "NOTICE.txt").write_text("kept")  # what the folder holds besides an export's files
+    (to / "archive").mkdir()
+    (to / "archive" / "old.ckpt").write_bytes(b"old weights")
+    (to / "latest").symlink_to("archive/old.ckpt")
+    before = {p.name: p.read_bytes() for p in to.iterdir() if p.is_file() and not p.is_symlink()}
     assert set(before) == {"manifest.json", "NOTICE.txt", *(f"{n}.ckpt" for n in WEIGHT_NAMES)}
     _fake_reproduction(tmp_path / "partial", WEIGHT_NAMES[:1], scale=2.0)
     with pytest.raises(tool.ExportRefused, match="checkpoint not found"):
@@ -146,9 +149,10 @@ def test_export_weights_writes_all_or_nothing(tmp_path, monkeypatch):
     monkeypatch.setattr(tool, "LIMIT_BYTES", 100)
     with pytest.raises(tool.ExportRefused, match="exceeds the 30 MB limit"):
         tool.export(tmp_path / "second", to, "cmd", "def")
-    assert {p.name: p.read_bytes() for p in to.iterdir()} == before
+    assert {p.name: p.read_bytes() for p in to.iterdir() if p.is_file() and not p.is_symlink()} == before
     monkeypatch.undo()
     tool.export(tmp_path / "second", to, "cmd", "def")
-    assert (to / "NOTICE.txt").read_text() == "kept"
+    assert (to / "NOTICE.txt").read_text() == "kept" and (to / "archive" / "old.ckpt").read_bytes() == b"old weights"
+    assert (to / "latest").is_symlink() and str((to / "latest").readlink()) == "archive/old.ckpt"
     assert json.loads((to / "manifest.json").read_text())["commit"] == "def"
     assert (to / "rootfinder.ckpt").read_bytes() != before["rootfinder.ckpt"]

@@ -12,6 +12,7 @@ more than 30 MB in all; a refused or failed export leaves ``--to`` as it was (bu
 from __future__ import annotations
 
 import argparse
+import os
 import re
 import shutil
 import subprocess
@@ -38,9 +39,10 @@ class ExportRefused(Exception):
 def export(run: Path, to: Path, command: str, commit: str) -> dict:
     """Slim the three checkpoints of ``run`` and write them with ``manifest.json`` to ``to``, all at once.
 
-    Every source is checked first, then the new folder is built beside ``to`` (keeping any other file it
-    holds) and moved into place only when complete and within :data:`LIMIT_BYTES`, so a refused or failed
-    export leaves the weights and the manifest of ``to`` as they were, never one without the other.
+    Every source is checked first, then the new folder is built beside ``to`` (with a copy of everything
+    else it holds: files, folders, links) and moved into place only when complete and within
+    :data:`LIMIT_BYTES`, so a refused or failed export leaves the weights and the manifest of ``to`` as
+    they were, never one without the other.
 
     Raises:
         ExportRefused: a missing checkpoint, or more than 30 MB in all.
@@ -53,8 +55,14 @@ def export(run: Path, to: Path, command: str, commit: str) -> dict:
             raise ExportRefused(f"{src}: checkpoint not found")
     ours = {"manifest.json", *(f"{name}.ckpt" for name in WEIGHT_NAMES)}
     with atomic_directory(to, overwrite=True) as staging:
-        for other in sorted(to.iterdir()) if to.is_dir() else ():
-            if other.name not in ours and other.is_file():
+        for other in sorted(to.iterdir()) if to.is_dir() else ():  # the rest of the folder, as it is
+            if other.name in ours:
+                continue
+            if other.is_symlink():
+                os.symlink(os.readlink(other), staging / other.name)
+            elif other.is_dir():
+                shutil.copytree(other, staging / other.name, symlinks=True)
+            else:
                 shutil.copy2(other, staging / other.name)
         files = {}
         for name, src in sources.items():
