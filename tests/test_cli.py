@@ -109,9 +109,9 @@ def test_errors_of_tasks_without_a_validator_are_one_line_exit_2(args, needle, i
     "args,needle",
     [
         (["pipeline/roots=random", "pipeline.roots.params.seed=-1"],
-         "pipeline.roots.params.seed must be an integer in [0, 4294967295], got -1"),
-        (["stage=orientation", "pipeline/orienter=image_lift", "pipeline.orienter.params.seed=4294967296"],
-         "pipeline.orienter.params.seed must be an integer in [0, 4294967295], got 4294967296"),
+         "pipeline.roots.params.seed must be an integer >= 0, got -1"),
+        (["stage=orientation", "pipeline/orienter=image_lift", "pipeline.orienter.params.seed=-1"],
+         "pipeline.orienter.params.seed must be an integer >= 0, got -1"),
     ],
 )
 def test_a_stage_seed_out_of_range_is_one_line_exit_2(args, needle, isolated_env, tmp_path, tiny_dataset):

@@ -124,6 +124,17 @@ def test_negative_weight_power_is_an_error():
             ROOTS.get("density_count")(module=torch.nn.Identity(), weight_power=bad)
 
 
+def test_stage_seeds_are_checked_where_they_go():
+    """Every root strategy's seed is a non-negative integer (numpy generators take any); the density ones
+    also seed K-Means, whose random_state stops at 2**32 - 1."""
+    ROOTS.get("random")(seed=2**40)  # numpy only
+    with pytest.raises(ConfigError, match=r"pipeline.roots.params.seed must be an integer >= 0, got -1"):
+        ROOTS.get("random")(seed=-1)
+    for name in ("density", "density_count"):
+        with pytest.raises(ConfigError, match=r"pipeline.roots.params.seed must be an integer in \[0, 4294967295\]"):
+            ROOTS.get(name)(module=torch.nn.Identity(), seed=2**32)
+
+
 def test_all_zero_density_gives_zero_roots_and_a_warning():
     with pytest.warns(RuntimeWarning, match="zero roots"):
         roots, info = extract_roots_2d(np.zeros((40, 60)))

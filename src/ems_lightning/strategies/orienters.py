@@ -39,7 +39,7 @@ from ..geometry.head import Head
 from ..modules import oripredictor as _oripredictor  # noqa: F401  (registers modules: oripredictor)
 from ..modules.checkpoints import load_module_checkpoint
 from ..registry import ORIENTERS
-from ..utils.checks import config_seed
+from ..utils.checks import config_int
 
 __all__ = ["ImageLiftOrienter", "LearnedOrienter", "OracleOrienter", "OrientationView", "lateral_sign_rule"]
 
@@ -294,7 +294,8 @@ class ImageLiftOrienter:
                  up_weight: float = 0.0) -> None:
         if int(normal_samples) < 3:
             raise ConfigError(f"pipeline.orienter.params.normal_samples must be >= 3, got {normal_samples!r}")
-        self.normal_samples, self.seed = int(normal_samples), config_seed(seed, "pipeline.orienter.params.seed")
+        self.normal_samples = int(normal_samples)
+        self.seed = config_int(seed, "pipeline.orienter.params.seed", minimum=0)
         self.mask_threshold, self.up_weight = float(mask_threshold), float(up_weight)
 
     def bind(self, view: OrientationView) -> Field:

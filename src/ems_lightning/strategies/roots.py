@@ -93,7 +93,7 @@ class _Lifting:
 
     def __init__(self, lift_samples: int = 50_000, seed: int = 0) -> None:
         self.lift_samples = config_int(lift_samples, "pipeline.roots.params.lift_samples", minimum=1)
-        self.seed = config_seed(seed, "pipeline.roots.params.seed")  # reaches K-Means' random_state
+        self.seed = config_int(seed, "pipeline.roots.params.seed", minimum=0)  # numpy generators
         self._lifters: dict[int, tuple[Head, RootLifter]] = {}
 
     def lift(self, head: Head, uv: np.ndarray, camera: Camera) -> np.ndarray:
@@ -189,6 +189,7 @@ class DensityRoots(_Lifting):
                  min_samples: int = 2, mask_dilate_px: int = 2, weight_power: float = 2.0,
                  lift_samples: int = 50_000, seed: int = 0, module=None, device: str | None = None) -> None:
         super().__init__(lift_samples, seed)
+        config_seed(seed, "pipeline.roots.params.seed")  # also K-Means' random_state: below 2**32
         self.threshold = config_float(threshold, "pipeline.roots.params.threshold", positive=True)
         self.eps = config_float(eps, "pipeline.roots.params.eps", positive=True)
         self.min_samples = config_int(min_samples, "pipeline.roots.params.min_samples", minimum=1)
@@ -272,7 +273,7 @@ class DenseUniformRoots:
     def __init__(self, num_roots: int = 4000, seed: int = 0) -> None:
         if int(num_roots) < 1:
             raise ConfigError(f"pipeline.roots.params.num_roots must be >= 1, got {num_roots!r}")
-        self.num_roots, self.seed = int(num_roots), config_seed(seed, "pipeline.roots.params.seed")
+        self.num_roots, self.seed = int(num_roots), config_int(seed, "pipeline.roots.params.seed", minimum=0)
 
     def __call__(self, view: RootView) -> RootResult:
         points, _ = view.head.sample_brow_region(self.num_roots, seed=self.seed)
