@@ -83,8 +83,8 @@ class SurfaceSamples:
             ``(foot (N, 3), normal (N, 3), height (N,))`` where ``height`` is the signed
             distance along the outward normal (negative = inside the head).
         """
-        query = np.asarray(query, dtype=np.float64).reshape(-1, 3)
-        if not len(query):  # no points: empty answers (the reshape below cannot infer a width from 0 rows)
+        query = np.asarray(query, dtype=np.float64)
+        if query.size == 0:  # no points: empty answers (the reshape below cannot infer a width from 0 rows)
             return np.zeros((0, 3)), np.zeros((0, 3)), np.zeros(0)
         dist, idx = self.tree.query(query, k=max(k, candidates))
         dist, idx = dist.reshape(len(query), -1), idx.reshape(len(query), -1)
