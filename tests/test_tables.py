@@ -338,6 +338,17 @@ def test_multirun_with_the_parallel_launcher(tiny_dataset, isolated_env, tmp_pat
     assert seeds[0] != seeds[1]
 
 
+def test_threads_null_after_a_pinned_job_of_a_sequential_multirun_gets_torchs_default(tiny_dataset, isolated_env,
+                                                                                       tmp_path):
+    """``torch.set_num_threads`` is process-wide and Hydra's basic launcher runs the jobs in one process."""
+    res = run_cli(["evaluate", "-m", "stage=roots", "pipeline/roots=random", f"data.root={tiny_dataset}",
+                   "max_views=1", "threads=1,null", f"hydra.sweep.dir={tmp_path / 'sweep'}"],
+                  env={**isolated_env, "OMP_NUM_THREADS": "2"}, cwd=tmp_path)
+    assert res.returncode == 0, res.stderr[-2000:]
+    jobs = sorted((tmp_path / "sweep").glob("*/metrics.json"), key=lambda p: int(p.parent.name))
+    assert [json.loads(p.read_text())["torch_threads"] for p in jobs] == [1, 2]
+
+
 def test_a_checkpoint_or_mesh_replaced_in_place_changes_the_run_identity(tmp_path):
     from ems_lightning.tasks.evaluate import config_sha256, input_files
 

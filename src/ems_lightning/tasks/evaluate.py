@@ -204,6 +204,10 @@ def view_mean(rows: list[dict], key: str, weight: str | None = None) -> float:
     return float((values * weights).sum() / weights.sum()) if weights.sum() > 0 else float("nan")
 
 
+_DEFAULT_THREADS: int | None = None
+"""torch's thread count when this process first ran an evaluation (``threads=null`` restores it)."""
+
+
 def run_evaluate(cfg) -> dict:
     import torch
     from hydra.core.hydra_config import HydraConfig
@@ -211,8 +215,12 @@ def run_evaluate(cfg) -> dict:
     from ..data.datamodule import EyebrowDataModule
     from ..evaluation.views import iter_views
 
-    if cfg.get("threads") is not None:
-        torch.set_num_threads(config_int(cfg.threads, "threads (or null)", minimum=1))
+    global _DEFAULT_THREADS
+    if _DEFAULT_THREADS is None:  # torch's own count, before any run of this process set one
+        _DEFAULT_THREADS = torch.get_num_threads()
+    # process-wide: a sequential multirun's threads=null job after a threads=1 job gets torch's default back
+    threads = cfg.get("threads")
+    torch.set_num_threads(_DEFAULT_THREADS if threads is None else config_int(threads, "threads (or null)", minimum=1))
     load_config_plugins(cfg.get("plugins"))
     _check_paths_and_devices(cfg)  # an int path (ckpt.rootfinder=123) becomes the string the run reads
     out = Path(HydraConfig.get().runtime.output_dir)
