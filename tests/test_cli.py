@@ -432,11 +432,11 @@ def test_synth_into_the_cache_is_reused(isolated_env, tmp_path):
 
 def test_bad_strategy_params_are_one_line_and_leave_no_run_folder(tiny_dataset, isolated_env, tmp_path):
     """A parameter the strategy cannot convert surfaces when it is built: one line, its run folder removed."""
-    res = run_cli(["evaluate", "stage=roots", "pipeline/roots=random", f"data.root={tiny_dataset}",
-                   "pipeline.roots.params.seed=abc"], env=isolated_env, cwd=tmp_path)
+    res = run_cli(["evaluate", "stage=roots", "pipeline/roots=dense_uniform", f"data.root={tiny_dataset}",
+                   "pipeline.roots.params.num_roots=abc"], env=isolated_env, cwd=tmp_path)
     assert res.returncode == 2, res.stderr
     assert res.stderr.strip().splitlines()[-1] == (
-        "ems_lightning: error: pipeline/roots=random: bad params under pipeline.roots.params "
+        "ems_lightning: error: pipeline/roots=dense_uniform: bad params under pipeline.roots.params "
         "(invalid literal for int() with base 10: 'abc')"
     )
     assert "Traceback" not in res.stderr
