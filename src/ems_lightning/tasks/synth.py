@@ -17,7 +17,8 @@ from ..utils.checks import check_output_folder, config_int, config_path_key
 def _check_synth_paths(cfg) -> str | None:
     """``data.cache_dir`` and ``out`` (or null: the cache) as paths, written back as strings when Hydra
     parsed them as ints (``out=123``); returns ``out``. Run by the validator and again by the task."""
-    config_path_key(cfg, "data.cache_dir")
+    if "cache_dir" in cfg.data:  # as train and evaluate: a data config without a cache has nothing to check
+        config_path_key(cfg, "data.cache_dir")
     return config_path_key(cfg, "out", optional=True)
 
 
