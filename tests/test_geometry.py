@@ -207,3 +207,9 @@ def test_padded_fibers_masks_tips_and_lengths():
     assert len(PaddedFibers.full(np.zeros((5, 20, 3)))) == 5
     with pytest.raises(ValueError, match=r"\(n, T, 3\)"):
         PaddedFibers(torch.zeros(2, 3), torch.tensor([1, 1]))
+
+
+def test_fiber_lengths_ignore_whatever_the_padding_holds():
+    """A 3-point fiber of segments 0.3 and 0.4 padded with NaN (or far-away points) has length 0.7."""
+    pts = torch.tensor([[[0.0, 0, 0], [0.3, 0, 0], [0.3, 0.4, 0], [float("nan")] * 3, [9.0, 9, 9]]])
+    assert float(fiber_lengths(pts, torch.tensor([3]))[0]) == pytest.approx(0.7)

@@ -16,7 +16,7 @@ import cv2
 import numpy as np
 
 from ..geometry.camera import Camera, project
-from ..geometry.fibers import PaddedFibers
+from ..geometry.fibers import PaddedFibers, fiber_lengths
 from ..utils.atomic import atomic_path
 
 AZIMUTHS_DEG = (0.0, -35.0, 35.0)
@@ -62,12 +62,8 @@ SHADES = 32
 
 
 def _arc_lengths(fibers: PaddedFibers) -> np.ndarray:
-    """``(n,)`` polyline length of each fiber over its valid points, in world units (NaN when one of them
-    is not finite; padding is ignored whatever it holds)."""
-    pts = fibers.points.detach().cpu().double().numpy()
-    seg = np.linalg.norm(np.diff(pts, axis=1), axis=-1)
-    inside = np.arange(1, pts.shape[1])[None] < fibers.counts.cpu().numpy()[:, None]
-    return np.where(inside, seg, 0.0).sum(1)
+    """``(n,)`` polyline length of each fiber in world units (:func:`fiber_lengths`, in float64)."""
+    return fiber_lengths(fibers.points.detach().cpu().double(), fibers.counts.cpu()).numpy()
 
 
 def _longest(*sets: PaddedFibers) -> float:

@@ -30,9 +30,8 @@ def evaluate_view(strategy, view: EvalView, cfg) -> dict:
     item = view.item
     gt = item["fibers"][:, 0].double().numpy()
     start = time.perf_counter()
-    name = getattr(getattr(getattr(cfg, "pipeline", None), "roots", None), "name", None)  # a bare cfg has none
-    result = find_roots(strategy, RootView(view.orientation, view.camera, view.head, gt_count=len(gt)),
-                        name or type(strategy).__name__)
+    name = cfg.pipeline.roots.name if hasattr(cfg, "pipeline") else None  # a bare cfg (tests) has no pipeline
+    result = find_roots(strategy, RootView(view.orientation, view.camera, view.head, gt_count=len(gt)), name)
     row = {
         "num_roots": len(result.points),
         "num_gt_roots": len(gt),

@@ -76,7 +76,8 @@ def fiber_lengths(points, counts=None):
 
     Args:
         points: (n, T, 3) fibers (numpy or torch).
-        counts: (n,) valid points per fiber; all ``T`` when omitted.
+        counts: (n,) valid points per fiber; all ``T`` when omitted. The padding after them is ignored
+            whatever it holds (NaN included).
 
     Returns:
         (n,) lengths, same array type as ``points``.
@@ -85,7 +86,7 @@ def fiber_lengths(points, counts=None):
     seg = (pts[:, 1:] - pts[:, :-1]).norm(dim=-1)
     if counts is not None:
         cnt, _ = _as_tensor(counts)
-        seg = seg * _valid_mask(pts.shape[1], cnt.to(pts.device))[:, 1:]
+        seg = torch.where(_valid_mask(pts.shape[1], cnt.to(pts.device))[:, 1:], seg, torch.zeros_like(seg))
     out = seg.sum(-1)
     return out.numpy() if to_np else out
 

@@ -70,15 +70,17 @@ class RootResult:
     info: dict = field(default_factory=dict)
 
 
-def find_roots(strategy, view: RootView, name: str) -> RootResult:
+def find_roots(strategy, view: RootView, name: str | None = None) -> RootResult:
     """``strategy(view)``, checked: a root strategy returns a :class:`RootResult`.
 
     Raises:
-        ConfigError: naming ``pipeline/roots=<name>`` when the strategy (a plugin's, say) returns anything else,
-            e.g. a bare ``(n, 3)`` array, whose missing ``uv`` and ``info`` would fail far from the cause.
+        ConfigError: naming ``pipeline/roots=<name>`` (the strategy's class when ``name`` is None) when the
+            strategy (a plugin's, say) returns anything else, e.g. a bare ``(n, 3)`` array, whose missing
+            ``uv`` and ``info`` would fail far from the cause.
     """
     result = strategy(view)
     if not isinstance(result, RootResult):
+        name = name or type(strategy).__name__
         raise ConfigError(f"pipeline/roots={name} returned a {type(result).__name__}, not a RootResult "
                           "(points (n, 3), uv (n, 2), info): see ems_lightning.strategies.roots.RootResult")
     return result
