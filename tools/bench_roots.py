@@ -74,7 +74,7 @@ def main() -> None:
             t, (uv, info) = _ms(lambda count=count, density=density: extract_roots_2d(density, count=count))
             times.setdefault(f"extract[{count}]", []).append(t)
             counts.setdefault(count, []).append(len(uv))
-            lifter._cache_key = None  # a strategy lifts once per view: each rule pays the view's visibility
+            lifter.forget_view()  # a strategy lifts once per view: each rule pays the view's visibility
             t, _ = _ms(lambda uv=uv, camera=camera, lifter=lifter: lifter.lift(uv, camera))
             times.setdefault(f"lift[{count}]", []).append(t)
     roots = ", ".join(f"{count} {statistics.median(n):.0f}" for count, n in counts.items())

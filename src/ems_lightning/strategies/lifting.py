@@ -194,6 +194,10 @@ class RootLifter:
             return self.cell_px
         return max(1.0, self.AUTO_CELL_SPACINGS * self.spacing * pixels_per_unit(camera, self._centroid))
 
+    def forget_view(self) -> None:
+        """Drop the cached last view, so the next lift recomputes its visibility (benchmarks time it)."""
+        self._cache_key = self._cache = None
+
     def _view(self, camera: Camera) -> tuple[np.ndarray, np.ndarray, cKDTree | None]:
         """Indices of the samples ``camera`` sees, their pixels and a KD-tree on them (last view cached)."""
         key = (camera.P.tobytes(), camera.width, camera.height)

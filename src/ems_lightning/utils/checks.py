@@ -54,12 +54,13 @@ def config_seed(value: Any, key: str = "seed") -> int:
     Raises:
         ConfigError: ``"seed must be an integer in [0, 4294967295], got -1"`` (names the config key).
     """
+    bad = ConfigError(f"{key} must be an integer in [0, {MAX_SEED}], got {value!r}")
     try:
         seed = config_int(value, key, minimum=0)
     except ConfigError:
-        seed = -1
-    if not 0 <= seed <= MAX_SEED:
-        raise ConfigError(f"{key} must be an integer in [0, {MAX_SEED}], got {value!r}")
+        raise bad from None
+    if seed > MAX_SEED:
+        raise bad
     return seed
 
 
