@@ -1,5 +1,7 @@
 """Learning-rate schedules (modules/schedules.py): torch's, except that a resume follows the run's settings."""
 
+import warnings
+
 import pytest
 import torch
 
@@ -70,3 +72,18 @@ def test_a_resume_with_the_same_settings_restores_the_state_exactly():
     opt.step()
     sched.step()
     assert opt.param_groups[0]["lr"] == _rates(old, 3)[-1]
+
+
+def test_milestones_a_run_never_reaches_are_warned_about():
+    """The paper's ``lr_milestones: [60]`` in a 20-epoch run never decays the learning rate: say so."""
+    from ems_lightning.modules.schedules import warn_unreached_milestones
+
+    with pytest.warns(UserWarning, match=r"milestones \[60\].*trainer.max_epochs=20"):
+        assert warn_unreached_milestones([60], 20) == [60]
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        assert warn_unreached_milestones([60], 100) == []
+        assert warn_unreached_milestones([59], 60) == []  # fires at epoch 59, the run's last
+        assert warn_unreached_milestones([60], None) == [] and warn_unreached_milestones([60], -1) == []
+    with pytest.warns(UserWarning, match=r"\[60\]"):
+        assert warn_unreached_milestones([30, 60], 60) == [60]

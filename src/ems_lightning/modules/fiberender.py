@@ -105,7 +105,12 @@ from ..registry import MODULES
 from ..utils.checks import config_float, config_int
 from .checkpoints import MODULE_TYPE_KEY, load_module_checkpoint
 from .fiber_pairs import FiberPairs, extend_straight, fibers_at_levels, first_stop, length_error_image, make_pairs
-from .schedules import RunMultiStepLR, check_optimizer_settings, multistep_milestones
+from .schedules import (
+    RunMultiStepLR,
+    check_optimizer_settings,
+    multistep_milestones,
+    warn_unreached_milestones,
+)
 
 __all__ = [
     "FIBERENDER_TYPES",
@@ -571,7 +576,9 @@ class FiberEnderModule(pl.LightningModule):
 
     def configure_optimizers(self):
         opt = torch.optim.Adam(self.parameters(), lr=self.hparams.lr, weight_decay=self.hparams.weight_decay)
-        sched = RunMultiStepLR(opt, milestones=multistep_milestones(self.hparams), gamma=self.hparams.lr_gamma)
+        milestones = multistep_milestones(self.hparams)
+        warn_unreached_milestones(milestones, self.trainer.max_epochs if self._trainer is not None else None)
+        sched = RunMultiStepLR(opt, milestones=milestones, gamma=self.hparams.lr_gamma)
         return {"optimizer": opt, "lr_scheduler": {"scheduler": sched, "interval": "epoch"}}
 
 

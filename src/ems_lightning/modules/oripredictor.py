@@ -56,7 +56,12 @@ from ..nets.pixel_aligned import sample_in_view
 from ..registry import MODULES
 from ..utils.checks import config_float, config_int
 from .checkpoints import MODULE_TYPE_KEY
-from .schedules import RunMultiStepLR, check_optimizer_settings, multistep_milestones
+from .schedules import (
+    RunMultiStepLR,
+    check_optimizer_settings,
+    multistep_milestones,
+    warn_unreached_milestones,
+)
 
 __all__ = ["OriPredictorModule", "fiber_segment_midpoints", "sample_fiber_points"]
 
@@ -373,5 +378,6 @@ class OriPredictorModule(pl.LightningModule):
     def configure_optimizers(self):
         opt = torch.optim.Adam(self.parameters(), lr=self.hparams.lr, weight_decay=self.hparams.weight_decay)
         milestones = multistep_milestones(self.hparams)
+        warn_unreached_milestones(milestones, self.trainer.max_epochs if self._trainer is not None else None)
         sched = RunMultiStepLR(opt, milestones=milestones, gamma=self.hparams.lr_gamma)
         return {"optimizer": opt, "lr_scheduler": {"scheduler": sched, "interval": "epoch"}}

@@ -47,6 +47,26 @@ def multistep_milestones(hp) -> list[int]:
     return sorted(max(1, round(float(f) * hp.max_epochs)) for f in fractions)
 
 
+def warn_unreached_milestones(milestones: list[int], max_epochs) -> list[int]:
+    """Warn (once per run, rank zero) about milestones that a run of ``max_epochs`` epochs never reaches.
+
+    MultiStepLR multiplies the learning rate by ``lr_gamma`` from epoch ``m`` (0-based) on, so a milestone
+    ``m >= max_epochs`` never fires: e.g. the paper's ``lr_milestones: [60]`` in a 20-epoch run.
+
+    Returns:
+        The unreached milestones (empty when all fire, or when ``max_epochs`` is not a positive int).
+    """
+    from lightning.pytorch.utilities import rank_zero_warn
+
+    if not isinstance(max_epochs, int) or max_epochs < 1:
+        return []
+    late = [m for m in milestones if m >= max_epochs]
+    if late:
+        rank_zero_warn(f"learning-rate milestones {late} (module.params.lr_milestones or lr_milestone_fractions) "
+                       f"lie at or after trainer.max_epochs={max_epochs}: the learning rate is not decayed there")
+    return late
+
+
 class _FollowsTheRunOnResume:
     """Mixin for a torch epoch scheduler: on resume the schedule is the run's, not the checkpoint's.
 
