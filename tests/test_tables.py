@@ -66,6 +66,21 @@ def test_launcher_configs_select_the_plugins_launcher(launcher, plugin):
     assert target.startswith(plugin + ".") and get_class(target).__name__.endswith("Launcher")
 
 
+def test_a_launcher_without_its_plugin_names_the_extra_to_install(monkeypatch, capsys):
+    """Without hydra-submitit-launcher (the optional [slurm] extra), launcher=slurm says what to install."""
+    import importlib.util
+
+    if importlib.util.find_spec("hydra_plugins.hydra_submitit_launcher") is not None:
+        pytest.skip("the [slurm] extra is installed here")
+    from ems_lightning.__main__ import TASKS, compose_config
+
+    with pytest.raises(SystemExit) as err:
+        compose_config(TASKS["evaluate"], ["launcher=slurm"])
+    assert err.value.code == 2
+    assert capsys.readouterr().err.strip().endswith(
+        "launcher=slurm needs Hydra's submitit_slurm launcher plugin: pip install 'ems_lightning[slurm]'")
+
+
 def test_check_ordering_hand_cases():
     assert check_ordering({"a": 0.9, "b": 0.5, "c": 0.4}, ["a", "b", "c"], "higher") is True
     assert check_ordering({"a": 0.9, "b": 0.95, "c": 0.4}, ["a", "b", "c"], "higher") is False
@@ -322,6 +337,10 @@ def test_every_row_of_a_table_sweep_is_checked_before_any_row_runs(tmp_path, mon
         compose_config(spec, ["stage=roots", "pipeline/roots=random,density"])
     message = capsys.readouterr().err.strip()
     assert message.endswith("pipeline/roots=density needs a checkpoint: give ckpt.rootfinder=PATH")
+    # a table's rows go to fixed folders: another swept key would write two runs into each row's folder
+    with pytest.raises(SystemExit) as err:
+        compose_config(spec, ["experiment=table_length", "seed=0,1", *given])
+    assert err.value.code == 2 and "sweeping seed as well" in capsys.readouterr().err
     assert not (tmp_path / "outputs").exists()
 
 
@@ -375,6 +394,31 @@ def test_a_checkpoint_or_mesh_replaced_in_place_changes_the_run_identity(tmp_pat
     before = config_sha256(cfg)
     mesh.write_bytes(b"ply two")
     assert config_sha256(cfg) != before
+
+
+def test_run_identity_counts_only_the_pipeline_stages_and_checkpoints_the_stage_uses(tmp_path):
+    """Retraining the FiberEnder (or choosing another ender) leaves a ``stage=roots`` row's identity alone;
+    the RootFinder it reads does not."""
+    from ems_lightning.tasks.evaluate import config_sha256
+
+    rootfinder, fiberender = tmp_path / "rootfinder.ckpt", tmp_path / "fiberender.ckpt"
+    rootfinder.write_bytes(b"rootfinder")
+    fiberender.write_bytes(b"fiberender one")
+
+    def digest(*extra):
+        with initialize_config_dir(config_dir=str(config_dir()), version_base=None):
+            cfg = compose("evaluate", overrides=["pipeline/roots=density_count", f"ckpt.rootfinder={rootfinder}",
+                                                 f"paths.log_dir={tmp_path}", *extra])
+        return config_sha256(cfg)
+
+    roots = digest("stage=roots")
+    assert digest("stage=roots", f"ckpt.fiberender={fiberender}", "pipeline/ender=mean_length") == roots
+    full = digest("stage=full", f"ckpt.fiberender={fiberender}")
+    fiberender.write_bytes(b"fiberender two")
+    assert digest("stage=roots", f"ckpt.fiberender={fiberender}") == roots
+    assert digest("stage=full", f"ckpt.fiberender={fiberender}") != full  # the full pipeline reads it
+    rootfinder.write_bytes(b"rootfinder retrained")
+    assert digest("stage=roots") != roots
 
 
 def test_run_identity_ignores_threads_null_and_files_named_like_config_words(tmp_path, monkeypatch):

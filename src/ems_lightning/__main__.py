@@ -215,6 +215,10 @@ def _remove_fresh_run_folder(out_dir: Path) -> None:
             break
 
 
+# Hydra launcher configs that conf/launcher/<name>.yaml selects, and the extra that installs their plugin.
+_LAUNCHER_EXTRAS = {"hydra/launcher/joblib": ("joblib", "sweep"), "hydra/launcher/submitit_slurm": ("slurm", "slurm")}
+
+
 def _one_line_hydra_error(err: Exception) -> str:
     from hydra.errors import MissingConfigException
 
@@ -222,6 +226,10 @@ def _one_line_hydra_error(err: Exception) -> str:
         import difflib
 
         missing = (err.missing_cfg_file or "").strip("'")
+        if missing in _LAUNCHER_EXTRAS:  # launcher=<name> selects a Hydra plugin that is not installed
+            name, extra = _LAUNCHER_EXTRAS[missing]
+            plugin = missing.rsplit("/", 1)[-1]
+            return f"launcher={name} needs Hydra's {plugin} launcher plugin: pip install 'ems_lightning[{extra}]'"
         group = missing.rsplit("/", 1)[0] if "/" in missing else missing
         close = difflib.get_close_matches(missing.rsplit("/", 1)[-1], [str(o) for o in err.options], n=1)
         hint = f"; did you mean '{close[0]}'?" if close else ""
@@ -240,7 +248,8 @@ def compose_config(spec: TaskSpec, overrides: list[str]):
     value. That covers sweeps on the command line (``a=1,2``) and the sweep a config defines itself
     (``hydra.sweeper.params``, e.g. the ``row`` of a paper-table experiment; the command line replaces
     a key it also sweeps), so a row needing a checkpoint that was not given stops the sweep before any
-    row runs.
+    row runs. A config that sweeps itself puts each run in a fixed folder, so sweeping any other key with
+    it is refused.
 
     Raises:
         SystemExit(2): with a one-line message on any composition or validation error.
@@ -248,6 +257,14 @@ def compose_config(spec: TaskSpec, overrides: list[str]):
     fixed, swept = _split_sweeps(overrides)
     base = [*fixed, *(first for values in swept.values() for first in values[:1])]
     _, config_sweep = _compose_one(spec, base, validate=False)
+    extra = [key for key in swept if key not in config_sweep]
+    if config_sweep and extra:
+        # a config that sweeps itself (a paper table's rows) writes each of its runs to a fixed folder
+        # (hydra.sweep.subdir), so the runs of another swept key would overwrite each other there
+        own = ", ".join(sorted(config_sweep))
+        fail(f"this config sweeps {own} into one fixed folder per value, so sweeping {', '.join(extra)} as well "
+             f"would write several runs into each; run one sweep per value of {extra[0]} "
+             f"(each with its own tables_name=... or hydra.sweep.dir=...)")
     for key, values in config_sweep.items():
         if key not in swept:
             swept[key] = _split_sweeps([f"{key}={values}"])[1].get(key, [f"{key}={values}"])

@@ -21,8 +21,8 @@ run folder, ``metrics.json`` last: a run killed halfway leaves no ``metrics.json
 earlier config left in the folder (a recomputing run removes it before its first view).
 
 **Resuming.** ``metrics.json`` also records ``config_sha256``, the hash of the run's resolved config
-(everything but ``resume`` and Hydra's own node), of the bytes of every file it names (checkpoints, a
-cut mesh) and of the
+(everything but ``resume`` and Hydra's own node, and of ``pipeline`` only the stages ``stage`` builds), of
+the bytes of every file those name (checkpoints, a cut mesh) and of the
 dataset it reads (:func:`dataset_identity`: the ``content_hash`` of its ``dataset.json``, so a dataset
 regenerated at the same ``data.root`` is not mistaken for the old one). With
 ``resume=true`` (default) a run whose folder already holds a ``metrics.json`` with the same hash returns
@@ -162,12 +162,20 @@ def config_sha256(cfg, dataset: str | None = None) -> str:
     """SHA-256 of the run's identity: the resolved task config without ``resume`` (and Hydra's node), plus
     the SHA-256 of every file it names (:func:`input_files`: checkpoints, meshes), so that a checkpoint
     retrained in place is not mistaken for the one a stored ``metrics.json`` was computed with, ``dataset`` (its
-    :func:`dataset_identity`) and :data:`METRICS_FORMAT`."""
+    :func:`dataset_identity`) and :data:`METRICS_FORMAT`. Of ``pipeline`` only the stages that ``stage``
+    builds (:data:`STAGE_KEYS`) count, with the checkpoints their params name: retraining a network that a
+    row does not use (the FiberEnder, for a ``stage=roots`` row) leaves that row's identity alone."""
     from omegaconf import OmegaConf
 
     data = OmegaConf.to_container(cfg, resolve=True)
     data.pop("resume", None)
     data.pop("hydra", None)
+    used = STAGE_KEYS.get(data.get("stage"))
+    if used is not None and isinstance(data.get("pipeline"), dict):
+        # only the pipeline stages this stage builds; they name their own checkpoints in their params, so
+        # the ``ckpt`` node (which also lists checkpoints this stage never reads) is left out
+        data["pipeline"] = {key: value for key, value in data["pipeline"].items() if key in used}
+        data.pop("ckpt", None)
     if data.get("threads") is None:  # torch's default, as before the key existed: earlier runs keep their identity
         data.pop("threads", None)
     # the key keeps its first name, so runs that name only checkpoints keep their identity
