@@ -364,6 +364,17 @@ def test_encoder_init_refuses_a_checkpoint_that_matches_nothing(ori_checkpoint):
         module.setup("fit")
 
 
+def test_train_refuses_an_init_checkpoint_that_matches_nothing_before_any_data_is_made(ori_checkpoint, cli_check,
+                                                                                      tmp_path):
+    """The validator runs the module's check_training: a CPU-size OriPredictor for a wider FiberEnder stops
+    the train task up front, not after the dataset was generated."""
+    code, stderr = cli_check(["train", "module=fiberender", f"module.params.init_from={ori_checkpoint[0]}",
+                              "module.params.width=32", "module.params.out_channels=8"])
+    lines = [ln for ln in stderr.splitlines() if ln.strip()]
+    assert code == 2 and len(lines) == 1 and "module.params.init_from: no encoder tensor" in lines[0], stderr
+    assert not (tmp_path / "cache").exists() and not (tmp_path / "outputs").exists()
+
+
 def test_pseudo_label_fibers_grow_from_the_ground_truth_roots(ori_checkpoint, batch, one_thread):
     with pytest.raises(ConfigError, match="pseudo_oripredictor"):
         FiberEnderModule(**TINY, labels="pseudo")

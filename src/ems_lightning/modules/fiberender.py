@@ -75,7 +75,8 @@ the OriPredictor's encoder tensors are copied into this encoder **by parameter n
 (others keep their initialisation). Names encode the stack: with one FiberEnder stack the stem and the
 OriPredictor's *first* stack (``hourglasses.0``, ``features.0``, ``heads.0``) are copied — the stack that
 reads the stem directly, so the copied weights see the inputs they were trained on. Nothing matching is an
-error. The copied/skipped counts are kept in ``init_report``.
+error, which the train task reports before any run folder or dataset is made (``check_training``). The
+copied/skipped counts are kept in ``init_report``.
 
 Optimiser: Adam and MultiStepLR (× ``lr_gamma``); milestones in epochs (``lr_milestones``, the paper: [50] of
 100) or as fractions of ``max_epochs`` (``lr_milestone_fractions``, the CPU default [0.5]); exactly one.
@@ -550,19 +551,41 @@ class FiberEnderModule(pl.LightningModule):
         experiment.add_images("val/length_error", grid[None].clamp(0, 1), self.global_step)
 
     # --------------------------------------------------------------- lifecycle
-    def init_encoder_from(self, path: str) -> dict[str, int]:
-        """Copy an OriPredictor checkpoint's encoder tensors whose names and shapes match (see the module docs)."""
+    def _matching_encoder_tensors(self, path: str) -> tuple[dict[str, torch.Tensor], int]:
+        """The encoder tensors of the OriPredictor checkpoint ``path`` (read weights-only) whose names and shapes
+        match this encoder's, and the number of encoder tensors in the checkpoint.
+
+        Raises:
+            ConfigError: none match, naming ``module.params.init_from`` and the file.
+        """
         source = load_module_checkpoint(path, "oripredictor").encoder.state_dict()
         target = self.encoder.state_dict()
-        copied = {k: v for k, v in source.items() if k in target and target[k].shape == v.shape}
-        if not copied:
+        matching = {k: v for k, v in source.items() if k in target and target[k].shape == v.shape}
+        if not matching:
             raise ConfigError(
                 f"module.params.init_from: no encoder tensor of {path} matches this encoder's names and shapes "
                 "(use the same width/out_channels/depth/stem as the OriPredictor)"
             )
+        return matching, len(source)
+
+    def check_training(self) -> None:
+        """The settings only training reads, checked by the train task before any run folder or dataset is
+        made: an ``init_from`` checkpoint must share encoder tensors with this encoder (a CPU-size
+        OriPredictor for the paper-size FiberEnder shares none).
+
+        Raises:
+            ConfigError: as :meth:`_matching_encoder_tensors`.
+        """
+        if self.hparams.init_from:
+            self._matching_encoder_tensors(self.hparams.init_from)
+
+    def init_encoder_from(self, path: str) -> dict[str, int]:
+        """Copy an OriPredictor checkpoint's encoder tensors whose names and shapes match (see the module docs)."""
+        copied, num_source = self._matching_encoder_tensors(path)
+        target = self.encoder.state_dict()
         self.encoder.load_state_dict(copied, strict=False)
         self.init_report = {"copied": len(copied), "skipped": len(target) - len(copied),
-                            "source_unused": len(source) - len(copied)}
+                            "source_unused": num_source - len(copied)}
         rank_zero_info(f"FiberEnder encoder initialised from {path}: {self.init_report}")
         return self.init_report
 
