@@ -25,6 +25,8 @@ ckpt:
   rootfinder: ${ems_weights:rootfinder}
   oripredictor: ${ems_weights:oripredictor}
   fiberender: ${ems_weights:fiberender}
+  fiberender_nope: null          # pipeline/ender=rnn_nope (no bundled weights)
+  fiberender_norecurrent: null   # pipeline/ender=rnn_norecurrent (no bundled weights)
 synthesis:
   step_length: 0.014
   theta_deg: 30.0

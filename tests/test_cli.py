@@ -77,6 +77,10 @@ def test_help_lists_every_task(isolated_env):
          "hydra.run.dir (paths.log_dir): cannot make /dev/null/run: /dev/null is a file"),
         (["evaluate", "-m", "experiment=table_ablation", "--cfg", "job"], "--multirun and --cfg cannot be combined"),
         (["evaluate", "--info", "-m", "-m"], "--info and --multirun cannot be combined"),
+        (["train", "module=rootfinder", "experiment=table_roots"],
+         "experiment=table_roots is not an experiment of the train task: it sets 'row'"),
+        (["evaluate", "experiment=paper_rootfinder"], "experiment=paper_rootfinder is not an experiment of the"),
+        (["evaluate", "stage=rootz"], "got 'rootz'; did you mean 'roots'?"),
     ],
 )
 def test_user_errors_are_one_line_exit_2(args, needle, cli_check, tmp_path):

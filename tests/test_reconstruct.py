@@ -222,7 +222,7 @@ def test_existing_output_and_unknown_format_stop_before_any_work(tmp_path, isola
 
 
 @pytest.mark.parametrize(("override", "needle"), [
-    ("pipeline/ender=mesh_cut", "pipeline/ender=mesh_cut with mesh=gt needs the view's ground-truth fibers"),
+    ("pipeline/ender=mesh_cut", "reconstruct: pipeline/ender=mesh_cut needs the ground truth of a dataset view"),
     ("prepare.region.params.crop_width=abc", "prepare.region.params (eye_similarity): invalid literal for int()"),
 ])
 def test_stages_that_need_ground_truth_or_bad_prepare_values_are_one_line_errors(override, needle, tmp_path,
@@ -289,3 +289,24 @@ def test_images_of_a_folder_that_share_a_stem_get_their_own_output_folders():
     assert output_names(inputs) == {inputs[0]: "a_jpg", inputs[1]: "a_png", inputs[2]: "b"}
     with pytest.raises(ConfigError, match="would share an output folder"):
         output_names([*inputs, Path("in/a_png.bmp")])
+
+
+@pytest.mark.parametrize(("overrides", "expected"), [
+    (["pipeline/orienter=oracle"], ["pipeline/orienter=oracle"]),
+    (["pipeline/roots=random"], ["pipeline/roots=random"]),  # the oracle count
+    (["pipeline/roots=random", "pipeline.roots.params.count_source=fixed"], []),
+    (["pipeline/ender=lengths"], ["pipeline/ender=lengths"]),
+    (["pipeline/ender=mesh_cut", "pipeline/orienter=oracle"], ["pipeline/orienter=oracle", "pipeline/ender=mesh_cut"]),
+    ([], []),
+])
+def test_pipeline_names_the_stages_that_need_a_views_ground_truth(overrides, expected):
+    """``reconstruct`` refuses these before any photo is prepared (``ground_truth_stages``)."""
+    from hydra import compose, initialize_config_dir
+
+    from ems_lightning.config_paths import config_dir
+    from ems_lightning.pipeline import EyebrowPipeline
+
+    with initialize_config_dir(config_dir=str(config_dir()), version_base=None):
+        cfg = compose("evaluate", overrides=["pipeline/roots=dense_uniform", "pipeline/orienter=image_lift",
+                                             "pipeline/ender=max_steps", *overrides])
+    assert EyebrowPipeline.from_config(cfg.pipeline, cfg.synthesis).ground_truth_stages == expected

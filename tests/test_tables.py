@@ -501,3 +501,17 @@ def test_dataset_identity_is_the_content_hash_or_the_index_bytes(tmp_path):
     assert first.startswith("dataset.json:") and len(first) == len("dataset.json:") + 64
     (tmp_path / "dataset.json").write_text(json.dumps({"format": "ems-ebstore", "splits": {"test": []}}))
     assert dataset_identity(tmp_path) != first
+
+
+def test_a_table_whose_rows_saw_different_views_names_each_rows_count(tmp_path):
+    from ems_lightning.tasks.tables import collect_runs, render_table
+
+    runs = tmp_path / "runs"
+    _fake_row(runs, "roots", "random", **{"dcd@0.04": 0.06})
+    _fake_row(runs, "roots", "rootfinder", **{"dcd@0.04": 0.04, "num_views": 2})
+    spec = {"columns": ["dcd@0.04"], "rows": {"random": {"label": "Random"}, "rootfinder": {"label": "RootFinder"}}}
+    text, _ = render_table("roots", spec, collect_runs([runs])[0], 4)
+    assert text.rstrip().endswith("Views per row: Random: 36, RootFinder: 2.")
+    (runs / "roots/rootfinder").rename(tmp_path / "gone")
+    text, _ = render_table("roots", spec, collect_runs([runs])[0], 4)
+    assert text.rstrip().endswith("Views per row: 36.")

@@ -241,6 +241,17 @@ def _one_line_hydra_error(err: Exception) -> str:
     return " ".join(text.replace("\t", " ").split())
 
 
+def _experiment_of_another_task(spec: TaskSpec, overrides: list[str], err: Exception) -> str | None:
+    """The message for ``experiment=<name>`` of another task (a paper table under ``train``, a training
+    recipe under ``evaluate``): its defaults override a config group this task does not have."""
+    group = re.search(r"Could not override '([^']+)'\. No match in the defaults list", str(err))
+    names = [o.split("=", 1)[1] for o in overrides if o.startswith("experiment=")]
+    if not group or not names:
+        return None
+    return (f"experiment={names[-1]} is not an experiment of the {spec.name} task: it sets '{group.group(1)}', "
+            f"which {spec.name} has no config group for (see the usage line in conf/experiment/{names[-1]}.yaml)")
+
+
 def compose_config(spec: TaskSpec, overrides: list[str]):
     """Compose (and validate) the task's config the way Hydra will, without running anything.
 
@@ -309,7 +320,7 @@ def _compose_one(spec: TaskSpec, overrides: list[str], validate: bool = True):
     except EMSUserError as err:
         fail(str(err))
     except Exception as err:  # hydra and omegaconf raise several types
-        fail(_one_line_hydra_error(err))
+        fail(_experiment_of_another_task(spec, overrides, err) or _one_line_hydra_error(err))
     finally:
         GlobalHydra.instance().clear()
         HydraConfig.instance().cfg = None

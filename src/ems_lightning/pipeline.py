@@ -90,7 +90,10 @@ def check_stage_checkpoints(pipeline_cfg, keys=tuple(STAGE_REGISTRIES)) -> None:
     """
     for key in keys:
         name, params = _stage(pipeline_cfg[key])
-        check_stage_checkpoint(STAGE_REGISTRIES[key].get(name), f"pipeline/{key}={name}", params)
+        label = f"pipeline/{key}={name}"
+        if params.get("module_type"):  # e.g. pipeline/ender=rnn_nope: the rnn ender of a fiberender_nope
+            label += f" (module_type {params['module_type']})"
+        check_stage_checkpoint(STAGE_REGISTRIES[key].get(name), label, params)
 
 
 class EyebrowPipeline:
@@ -125,6 +128,15 @@ class EyebrowPipeline:
         ``level``): its ``needs_fit`` when it has one, else whether it has a ``fit`` at all."""
         return any(getattr(stage, "needs_fit", callable(getattr(stage, "fit", None)))
                    for stage in (self.roots, self.orienter, self.ender))
+
+    @property
+    def ground_truth_stages(self) -> list[str]:
+        """The stages that read the view's ground truth (``needs_ground_truth``: the oracle orienter, the
+        oracle root count, ``mesh_cut`` with ``mesh=gt``, ``lengths``), as ``pipeline/<key>=<name>``: they
+        evaluate on a dataset and cannot run from a photo."""
+        stages = {"roots": self.roots, "orienter": self.orienter, "ender": self.ender}
+        return [f"pipeline/{key}={self.names[key]}" for key, stage in stages.items()
+                if getattr(stage, "needs_ground_truth", False)]
 
     def fit(self, train_views) -> None:
         """Fit every stage that has a ``fit`` (training-split statistics) on ``train_views``."""

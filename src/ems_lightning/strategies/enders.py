@@ -51,6 +51,11 @@ class Ender(ABC):
     max_steps: int | None = None
     """Upper bound on the steps of any fiber (``None``: no bound); read by the synthesis after :meth:`start`."""
 
+    @property
+    def needs_ground_truth(self) -> bool:
+        """Without constructor ``steps`` it reads the ground-truth lengths (``context["gt_steps"]``)."""
+        return self._fixed is None
+
     def start(self, roots: torch.Tensor, context: dict[str, Any]) -> None:  # noqa: B027  (optional hook)
         """Reset per-fiber state before growing ``roots (n, 3)``; ``context`` carries optional inputs."""
 

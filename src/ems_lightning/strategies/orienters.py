@@ -168,6 +168,8 @@ class OracleOrienter:
     spacing) the ground-truth fibers; zero-length segments are ignored.
     """
 
+    needs_ground_truth = True  # reads the view's ground-truth fibers: evaluation only, never a photo
+
     def __init__(self, candidates: int = 8) -> None:
         if int(candidates) < 1:
             raise ConfigError(f"pipeline.orienter.params.candidates must be >= 1, got {candidates!r}")

@@ -247,6 +247,11 @@ class RandomRoots(_Lifting):
         self.mask_dilate_px = config_int(mask_dilate_px, "pipeline.roots.params.mask_dilate_px", minimum=-1)
         self.model = _DensityModel(checkpoint, module, device) if count_source == "density" else None
 
+    @property
+    def needs_ground_truth(self) -> bool:
+        """The oracle count (``count_source=gt``) reads the view's ground-truth count: evaluation only."""
+        return self.count_source == "gt"
+
     def _count(self, view: RootView) -> int:
         if self.count_source == "gt":
             if view.gt_count is None:

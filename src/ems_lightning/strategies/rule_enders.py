@@ -213,6 +213,11 @@ class MeshCutEnder(Ender):
         self._field: ParticleField | None = None
         self._trimesh = None if self.mesh == "gt" else self._load(self.mesh)
 
+    @property
+    def needs_ground_truth(self) -> bool:
+        """``mesh=gt`` builds the cut mesh from the view's ground-truth fibers: evaluation only."""
+        return self.mesh == "gt"
+
     @staticmethod
     def _load(path: str):
         import trimesh

@@ -79,7 +79,11 @@ def _check_lengths_ender(cfg) -> None:
 
 def validate_evaluate(cfg) -> None:
     if cfg.stage not in STAGES:
-        raise ConfigError(f"stage must be one of {list(STAGES)}, got {cfg.stage!r}")
+        import difflib
+
+        close = difflib.get_close_matches(str(cfg.stage), STAGES, n=1)
+        hint = f"; did you mean {close[0]!r}?" if close else ""
+        raise ConfigError(f"stage must be one of {list(STAGES)}, got {cfg.stage!r}{hint}")
     _check_paths_and_devices(cfg)
     if cfg.get("max_views") is not None:
         config_int(cfg.max_views, "max_views (or null)", minimum=1)

@@ -168,7 +168,7 @@ def reconstruct_one(path: Path, dest: Path, prep, pipe, cfg, formats) -> dict:
             "num_fibers": len(eyebrow.fibers),
             "inside_region_fraction": inside_fraction(eyebrow.fibers.points, eyebrow.fibers.counts, prepared.camera),
             "pipeline": {k: eyebrow.info[f"{k}_strategy"] for k in ("roots", "orienter", "ender")},
-            "checkpoints": {k: cfg.ckpt.get(k) for k in ("rootfinder", "oripredictor", "fiberender")},
+            "checkpoints": {k: v for k, v in cfg.ckpt.items() if v is not None},
             "detection": prepared.detection.to_json(),
             "mean_steps": float(np.mean(eyebrow.fiber_meta["steps"])),
             "files": sorted(p.name for p in files.values()),
@@ -201,6 +201,9 @@ def run_reconstruct(cfg) -> dict:
     if pipe.needs_fit:
         raise ConfigError("reconstruct: the selected pipeline stages need fitting on a dataset (e.g. mean_length); "
                           "choose stages that run from an image alone (e.g. pipeline/ender=rnn)")
+    if pipe.ground_truth_stages:
+        raise ConfigError(f"reconstruct: {', '.join(pipe.ground_truth_stages)} needs the ground truth of a dataset "
+                          "view; choose stages that run from an image alone (the defaults do)")
     if single:
         info = reconstruct_one(inputs[0], out, prep, pipe, cfg, formats)
         print(f"{info['num_fibers']} fibers in {info['seconds']['total']:.2f} s -> {out}")

@@ -192,8 +192,11 @@ def render_table(name: str, spec: dict, runs: dict[tuple[str, str], RowRun], dig
             if c["held"] is False:  # the chain is the paper's order, not the measured one
                 chain = f"expected {chain}; does not hold"
             lines.append(f"- {mark} {c['metric']}: {chain}{note}")
-    n_views = {runs[(name, r)].metrics.get("num_views") for r in order}
-    shown = [str(n) for n in sorted(n for n in n_views if n is not None)] + ["unknown"] * (None in n_views)
+    n_views = {r: runs[(name, r)].metrics.get("num_views") for r in order}
+    counts = set(n_views.values())
+    shown = [str(n) for n in sorted(n for n in counts if n is not None)] + ["unknown"] * (None in counts)
+    if len(counts) > 1:  # rows over different views do not compare: say which row has which
+        shown = [f"{known.get(r, {}).get('label', r)}: {'unknown' if n is None else n}" for r, n in n_views.items()]
     lines += ["", f"Views per row: {', '.join(shown)}."]
     return "\n".join(lines) + "\n", checks
 
