@@ -65,12 +65,46 @@ def test_checkpoint_whose_weights_or_hparams_do_not_fit_is_a_data_error(trained_
     ckpt = torch.load(path, weights_only=True)
     wider = {**ckpt, "hyper_parameters": {**ckpt["hyper_parameters"], "base_channels": 8}}
     torch.save(wider, tmp_path / "wider.ckpt")
-    with pytest.raises(DataError, match=r"wider\.ckpt: its weights do not fit the rootfinder module \(Error"):
+    with pytest.raises(DataError, match=r"wider\.ckpt: its weights do not fit the rootfinder module \(size mismatch"):
         load_module_checkpoint(tmp_path / "wider.ckpt", "rootfinder")
     alien = {**ckpt, "hyper_parameters": {**ckpt["hyper_parameters"], "no_such_param": 1}}
     torch.save(alien, tmp_path / "alien.ckpt")
     with pytest.raises(DataError, match=r"alien\.ckpt: its hyper-parameters do not build a rootfinder module"):
         load_module_checkpoint(tmp_path / "alien.ckpt", "rootfinder")
+
+
+def test_a_checkpoint_damaged_on_disk_or_with_nan_weights_or_odd_containers_is_refused(trained_checkpoint,
+                                                                                       tmp_path):
+    """Bytes flipped inside a tensor load fine with torch (its zip's CRC-32 is not checked) and would give
+    wrong metrics; NaN weights would give NaN roots. Both, and containers of the wrong kind, are DataErrors
+    naming the file."""
+    import struct
+    import zipfile
+
+    path, _ = trained_checkpoint
+    data = bytearray(Path(path).read_bytes())
+    with zipfile.ZipFile(path) as archive:
+        entry = max((info for info in archive.infolist() if "/data/" in info.filename), key=lambda i: i.file_size)
+    name_len, extra_len = struct.unpack("<HH", data[entry.header_offset + 26:entry.header_offset + 30])
+    start = entry.header_offset + 30 + name_len + extra_len
+    data[start + 8:start + 40] = bytes(b ^ 0xFF for b in data[start + 8:start + 40])
+    flipped = tmp_path / "flipped.ckpt"
+    flipped.write_bytes(bytes(data))
+    assert torch.load(flipped, weights_only=True)["ems_module_type"] == "rootfinder"  # torch does not notice
+    with pytest.raises(DataError, match=re.escape(f"{flipped}: damaged checkpoint (the bytes of ")):
+        checkpoint_module_type(flipped)  # the validators' type check reads the whole file for it too
+    ckpt = torch.load(path, weights_only=True)
+    cases = {
+        "nan": ({**ckpt, "state_dict": {k: v * float("nan") if v.is_floating_point() else v
+                                         for k, v in ckpt["state_dict"].items()}},
+                "its weights hold NaN or infinite values (first: "),
+        "hparams": ({**ckpt, "hyper_parameters": [1, 2]}, "its hyper_parameters are a list, not a mapping"),
+        "state": ({**ckpt, "state_dict": [1, 2]}, "its weights do not fit the rootfinder module (Expected state_dict"),
+    }
+    for name, (content, reason) in cases.items():
+        torch.save(content, tmp_path / f"{name}.ckpt")
+        with pytest.raises(DataError, match=re.escape(f"{tmp_path / name}.ckpt: {reason}")):
+            load_module_checkpoint(tmp_path / f"{name}.ckpt", "rootfinder")
 
 
 class _Payload:

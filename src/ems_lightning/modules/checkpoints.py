@@ -30,6 +30,8 @@ def read_checkpoint(path: str | Path, mmap: bool = False) -> dict:
         raise DataError(f"{path}: cannot load checkpoint safely (a truncated or damaged zip archive)")
     if kind is None:
         raise DataError(f"{path}: not a PyTorch checkpoint (neither a zip archive nor a pickle)")
+    if kind == "zip":  # every entry's CRC-32, also for the validators' type checks: a flipped byte loads fine
+        _check_zip_crc(path)
     try:  # only torch's zip format can be memory-mapped; its older pickle format is read whole
         ckpt = torch.load(path, map_location="cpu", weights_only=True, mmap=mmap and kind == "zip")
     except Exception as err:  # pickle errors, truncated files, refused globals
@@ -37,6 +39,25 @@ def read_checkpoint(path: str | Path, mmap: bool = False) -> dict:
     if not isinstance(ckpt, dict) or "state_dict" not in ckpt:
         raise DataError(f"{path}: not a Lightning checkpoint")
     return ckpt
+
+
+def _check_zip_crc(path: Path) -> None:
+    """Raise a DataError naming ``path`` and the entry when an entry's bytes do not match its CRC-32
+    (torch's zip format stores one per tensor; ``torch.load`` does not check them)."""
+    try:
+        with zipfile.ZipFile(path) as archive:
+            bad = archive.testzip()
+    except (OSError, zipfile.BadZipFile, EOFError) as err:
+        raise DataError(f"{path}: cannot load checkpoint safely (a damaged zip archive: {err})") from None
+    if bad is not None:
+        raise DataError(f"{path}: damaged checkpoint (the bytes of {bad} do not match their CRC-32)")
+
+
+def _load_failure_detail(err: Exception) -> str:
+    """torch's ``load_state_dict`` error without its heading line ("Error(s) in loading state_dict ..."):
+    the line that names the missing, unexpected or mis-shaped key."""
+    lines = [line.strip() for line in str(err).strip().splitlines() if line.strip()]
+    return lines[1] if len(lines) > 1 else (lines[0] if lines else type(err).__name__)
 
 
 def _file_kind(path: Path) -> str | None:
@@ -141,9 +162,8 @@ def check_resume_checkpoint(path, module, module_type: str) -> None:
                           "from it")
     try:
         module.load_state_dict(ckpt["state_dict"])
-    except (KeyError, RuntimeError) as err:
-        lines = [line.strip() for line in str(err).strip().splitlines() if line.strip()]
-        detail = lines[1] if len(lines) > 1 else lines[0]  # torch's first line only says "Error(s) in loading"
+    except (KeyError, RuntimeError, TypeError, AttributeError) as err:
+        detail = _load_failure_detail(err)
         raise ConfigError(f"{key}: {path}: its weights do not fit module.params ({detail})") from None
 
 
@@ -156,11 +176,14 @@ def load_module_checkpoint(path: str | Path, expected: str | tuple[str, ...]):
     the module of the stored type is rebuilt from its saved hyper-parameters and weights.
 
     Raises:
-        DataError: missing/unreadable file, a checkpoint of another module type, or one whose
-            hyper-parameters or weights do not fit the module (e.g. written by another version).
+        DataError: missing/unreadable/damaged file, a checkpoint of another module type, one whose
+            hyper-parameters or weights do not fit the module (e.g. written by another version), or weights
+            that hold NaN or infinite values.
     """
     ckpt = read_checkpoint(path)
-    hparams = dict(ckpt.get("hyper_parameters") or {})
+    hparams = ckpt.get("hyper_parameters") or {}
+    if not isinstance(hparams, dict):
+        raise DataError(f"{path}: its hyper_parameters are a {type(hparams).__name__}, not a mapping")
     kind = ckpt.get(MODULE_TYPE_KEY)
     accepted = (expected,) if isinstance(expected, str) else tuple(expected)
     if kind not in accepted:
@@ -172,8 +195,11 @@ def load_module_checkpoint(path: str | Path, expected: str | tuple[str, ...]):
         raise DataError(f"{path}: its hyper-parameters do not build a {kind} module ({err})") from None
     try:
         module.load_state_dict(ckpt["state_dict"])
-    except (KeyError, RuntimeError) as err:
-        detail = str(err).strip().splitlines()[0]
-        raise DataError(f"{path}: its weights do not fit the {kind} module ({detail})") from None
+    except (KeyError, RuntimeError, TypeError, AttributeError) as err:  # TypeError: a state_dict not a mapping
+        raise DataError(f"{path}: its weights do not fit the {kind} module ({_load_failure_detail(err)})") from None
+    bad = next((name for name, value in module.state_dict().items()
+                if value.is_floating_point() and not bool(torch.isfinite(value).all())), None)
+    if bad is not None:  # a diverged training run: every prediction would be NaN
+        raise DataError(f"{path}: its weights hold NaN or infinite values (first: {bad})")
     module.eval()
     return module

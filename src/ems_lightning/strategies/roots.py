@@ -34,7 +34,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import torch
 
-from ..errors import ConfigError
+from ..errors import ConfigError, DataError
 from ..geometry.camera import Camera, project
 from ..geometry.head import Head
 from ..modules.checkpoints import load_module_checkpoint
@@ -121,8 +121,10 @@ class _DensityModel:
 
     def density(self, orientation: torch.Tensor) -> np.ndarray:
         """Predicted count-preserving density (H, W) of one ``(3, H, W)`` orientation map."""
-        dens = self.module.predict_density(orientation[None].to(next(self.module.parameters())))
-        return dens[0, 0].cpu().numpy()
+        dens = self.module.predict_density(orientation[None].to(next(self.module.parameters())))[0, 0].cpu().numpy()
+        if not np.isfinite(dens).all():
+            raise DataError("the RootFinder predicted a density map with NaN or infinite values for this view")
+        return dens
 
     def gated_density(self, orientation: torch.Tensor, dilate_px: int) -> np.ndarray:
         """:meth:`density`, zero outside the fiber mask (channel 0 of ``orientation``) dilated by
