@@ -6,6 +6,7 @@ import subprocess
 import sys
 import time
 
+import numpy as np
 import pytest
 import torch
 from hydra import compose, initialize_config_dir
@@ -515,3 +516,21 @@ def test_a_table_whose_rows_saw_different_views_names_each_rows_count(tmp_path):
     (runs / "roots/rootfinder").rename(tmp_path / "gone")
     text, _ = render_table("roots", spec, collect_runs([runs])[0], 4)
     assert text.rstrip().endswith("Views per row: 36.")
+
+
+def test_a_dataset_file_edited_after_generation_changes_the_run_identity(tiny_dataset, tmp_path):
+    """``content_hash`` is stored at generation and not recomputed on load: the identity also covers the
+    files as they are now (an edited ``fibers.npy``), but not the preview picture."""
+    import shutil
+
+    from ems_lightning.tasks.evaluate import dataset_identity
+
+    copy = tmp_path / "copy"
+    shutil.copytree(tiny_dataset, copy)
+    before = dataset_identity(copy)
+    assert dataset_identity(copy) == before
+    (copy / "preview.png").write_bytes(b"another picture")
+    assert dataset_identity(copy) == before
+    fibers = next((copy / "models").glob("*/fibers.npy"))
+    np.save(fibers, np.load(fibers) + 0.05)
+    assert dataset_identity(copy) != before

@@ -23,8 +23,9 @@ earlier config left in the folder (a recomputing run removes it before its first
 **Resuming.** ``metrics.json`` also records ``config_sha256``, the hash of the run's resolved config
 (everything but ``resume`` and Hydra's own node, and of ``pipeline`` only the stages ``stage`` builds), of
 the bytes of every file those name (checkpoints, a cut mesh) and of the
-dataset it reads (:func:`dataset_identity`: the ``content_hash`` of its ``dataset.json``, so a dataset
-regenerated at the same ``data.root`` is not mistaken for the old one). With
+dataset it reads (:func:`dataset_identity`: the ``content_hash`` of its ``dataset.json`` and the size and
+time of each of its files, so a dataset regenerated or edited at the same ``data.root`` is not mistaken for
+the old one). With
 ``resume=true`` (default) a run whose folder already holds a ``metrics.json`` with the same hash returns
 it without recomputing, so re-running an interrupted sweep in the same folder (the paper-table
 experiments use fixed folders) completes only the rows that have none. A folder with a ``metrics.json``
@@ -150,16 +151,31 @@ metric changes meaning, so that resuming recomputes runs made before. 2: ``mle``
 pooled over fibers (before: means of per-view values)."""
 
 
+DATASET_PARTS = ("dataset.json", "heads", "models")
+"""What the loaders read of a dataset folder (its ``preview.png`` is not data)."""
+
+
 def dataset_identity(dataset_dir: Path) -> str:
     """What identifies the dataset in ``dataset_dir``: the ``content_hash`` of its ``dataset.json`` (every
     generated dataset has one: SHA-256 over every file), else the SHA-256 of ``dataset.json`` itself (a
-    hand-made dataset without one)."""
+    hand-made dataset without one), plus a fingerprint of the files it holds now (relative path, size and
+    modification time of each file under :data:`DATASET_PARTS`): the stored hash is not recomputed on
+    load, so a file edited by hand after generation (or real data fixed in place) makes a new identity.
+    A dataset copied elsewhere gets new times, so its runs are recomputed once."""
     index = dataset_dir / "dataset.json"
     try:
         content = json.loads(index.read_text()).get("content_hash")
     except (OSError, ValueError, AttributeError):
         content = None
-    return str(content) if content else f"dataset.json:{sha256_file(index)}"
+    stored = str(content) if content else f"dataset.json:{sha256_file(index)}"
+    files = []
+    for part in DATASET_PARTS:
+        top = dataset_dir / part
+        for path in sorted([top] if top.is_file() else top.rglob("*")):
+            if path.is_file():
+                stat = path.stat()
+                files.append(f"{path.relative_to(dataset_dir).as_posix()}:{stat.st_size}:{stat.st_mtime_ns}")
+    return f"{stored}:files:{hashlib.sha256(chr(10).join(files).encode()).hexdigest()}"
 
 
 def config_sha256(cfg, dataset: str | None = None) -> str:
