@@ -1,6 +1,7 @@
 """EyebrowDataModule: splits, collation, Gabor orientation source, augmentation, bad data files."""
 
 import json
+import re
 import shutil
 
 import cv2
@@ -164,6 +165,36 @@ def test_corrupt_files_name_the_file(broken):
     (root / "dataset.json").write_text("{ truncated")
     with pytest.raises(DataError, match=r"dataset\.json: not valid JSON"):
         EyebrowViews(root, "train")
+
+
+def test_files_that_load_but_hold_no_valid_data_name_the_file(broken):
+    """Each of these used to load and train or evaluate on damaged data (or crash later with a traceback)."""
+    from ems_lightning.geometry.head import Head
+
+    root, mdir = broken
+    view = mdir / "views/0"
+    cam = json.loads((view / "camera.json").read_text())
+    (view / "camera.json").write_text(json.dumps({**cam, "P": [[0.0] * 4] * 3}))
+    with pytest.raises(DataError, match=r"camera\.json: the left 3x3 block of P is singular"):
+        _first_item(root)
+    (view / "camera.json").write_text(json.dumps(cam))
+    rgb = cv2.imread(str(view / "orientation.png"))
+    cv2.imwrite(str(view / "orientation.png"), rgb[..., 1])  # one channel: mask and angles indistinguishable
+    with pytest.raises(DataError, match=r"orientation\.png: a grey PNG; expected RGB"):
+        _first_item(root)
+    cv2.imwrite(str(view / "orientation.png"), rgb)
+    head = next((root / "heads").glob("*.ply"))
+    brow = head.with_suffix(".brow.npy")
+    np.save(brow, np.full(len(np.load(brow)), 0.3))
+    with pytest.raises(DataError, match=r"brow\.npy: the brow-region vertex mask must be boolean \(or 0/1\)"):
+        Head.load(head)
+    index = json.loads((root / "dataset.json").read_text())
+    for change, needle in (({"splits": {**index["splits"], "test": index["splits"]["train"][:1]}},
+                            f"model '{index['splits']['train'][0]}' is listed in both 'test' and 'train'"),
+                           ({"format_version": 99}, "format_version 99; this version of ems_lightning reads")):
+        (root / "dataset.json").write_text(json.dumps({**index, **change}))
+        with pytest.raises(DataError, match=re.escape(needle)):
+            EyebrowViews(root, "train")
 
 
 def test_missing_files_name_the_file(broken):

@@ -113,6 +113,17 @@ def read_dataset_index(root: Path) -> dict:
         isinstance(models, list) and all(map(_is_folder_name, models)) for models in splits.values()
     ):
         raise DataError(f"{root / 'dataset.json'}: 'splits' must map split names to lists of model folder names")
+    version = index.get("format_version", FORMAT_VERSION)  # hand-made datasets may leave it out
+    if version != FORMAT_VERSION:
+        raise DataError(f"{root / 'dataset.json'}: format_version {version!r}; this version of ems_lightning reads "
+                        f"format_version {FORMAT_VERSION}")
+    seen: dict[str, str] = {}
+    for split, models in splits.items():
+        for model in models:
+            if model in seen:  # e.g. a test split that lists training models would evaluate on them
+                where = "twice" if seen[model] == split else f"in both {seen[model]!r} and {split!r}"
+                raise DataError(f"{root / 'dataset.json'}: model {model!r} is listed {where} in 'splits'")
+            seen[model] = split
     return index
 
 
@@ -144,10 +155,22 @@ def read_image(path: Path, color: bool) -> np.ndarray:
     """An 8-bit PNG: (H, W, 3) RGB when ``color`` else (H, W)."""
     if not path.is_file():
         raise DataError(f"{path}: file not found")
+    if color and _png_colour_type(path) in (0, 4):  # IMREAD_COLOR would copy the grey into all three channels
+        raise DataError(f"{path}: a grey PNG; expected RGB (R = mask, G/B = the orientation's cos 2θ / sin 2θ)")
     img = cv2.imread(str(path), cv2.IMREAD_COLOR if color else cv2.IMREAD_GRAYSCALE)
     if img is None:
         raise DataError(f"{path}: cannot decode image")
     return img[..., ::-1].copy() if color else img
+
+
+def _png_colour_type(path: Path) -> int | None:
+    """The colour type of a PNG's IHDR (0 grey, 2 RGB, 3 palette, 4 grey + alpha, 6 RGBA), None if not a PNG."""
+    try:
+        with open(path, "rb") as handle:
+            head = handle.read(26)
+    except OSError:
+        return None
+    return head[25] if len(head) == 26 and head[:8] == b"\x89PNG\r\n\x1a\n" and head[12:16] == b"IHDR" else None
 
 
 @dataclass

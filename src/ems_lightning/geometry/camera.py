@@ -69,6 +69,8 @@ class Camera:
             raise DataError(f"camera: P must be 3x4, got shape {self.P.shape}")
         if not np.all(np.isfinite(self.P)):
             raise DataError("camera: P contains NaN or infinite values")
+        if np.linalg.cond(self.P[:, :3]) > 1e12:  # no finite centre: not a perspective camera
+            raise DataError("camera: the left 3x3 block of P is singular (a perspective camera needs it invertible)")
         if int(self.width) <= 0 or int(self.height) <= 0:
             raise DataError(f"camera: width/height must be positive, got {self.width}x{self.height}")
         self.width, self.height = int(self.width), int(self.height)

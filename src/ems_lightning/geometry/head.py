@@ -114,6 +114,18 @@ class SurfaceSamples:
         return foot, normal, height
 
 
+def _boolean_mask(values, label: str) -> np.ndarray:
+    """``values`` as a bool array; booleans or exact 0/1 numbers only (a float 0.3 is not a mask).
+
+    Raises:
+        DataError: ``"<label> must be boolean (or 0/1), got dtype float64"``.
+    """
+    raw = np.asarray(values)
+    if raw.dtype != bool and not (raw.dtype.kind in "fiu" and np.isin(raw, (0, 1)).all()):
+        raise DataError(f"{label} must be boolean (or 0/1), got dtype {raw.dtype}")
+    return raw.astype(bool)
+
+
 class Head:
     """A closed head mesh with a brow-bone vertex mask.
 
@@ -124,7 +136,9 @@ class Head:
     """
 
     def __init__(self, mesh: trimesh.Trimesh, brow_mask: np.ndarray, name: str = "head") -> None:
-        brow_mask = np.asarray(brow_mask, dtype=bool)
+        brow_mask = _boolean_mask(brow_mask, f"{name}: the brow mask")
+        if not np.isfinite(np.asarray(mesh.vertices)).all():
+            raise DataError(f"{name}: the head mesh's vertices contain NaN or infinite values")
         if brow_mask.shape != (len(mesh.vertices),):
             raise DataError(
                 f"{name}: brow mask has {brow_mask.shape} entries for {len(mesh.vertices)} vertices"
@@ -159,6 +173,7 @@ class Head:
                 brow_mask = np.load(mask_path, allow_pickle=False)
             except Exception as err:
                 raise DataError(f"{mask_path}: cannot read brow mask ({err})") from None
+            brow_mask = _boolean_mask(brow_mask, f"{mask_path}: the brow-region vertex mask")
         return cls(mesh, brow_mask, name=str(path))
 
     def save(self, path: str | Path) -> None:
