@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import re
 
 import cv2
 import numpy as np
@@ -237,6 +238,19 @@ def test_load_image_grey_and_16bit(tmp_path):
     out = load_image(tmp_path / "a.png")
     np.testing.assert_allclose(out[0, 0], [1, 0, 0])
     np.testing.assert_allclose(out[0, 63], [1, 1, 1])  # composited over white
+
+
+def test_a_truncated_jpeg_is_refused_not_filled_in_grey(tmp_path):
+    """libjpeg decodes the first third of a JPEG and fills the rest with grey (printing a warning only)."""
+    photo = (np.random.default_rng(0).uniform(0, 255, (120, 160, 3))).astype(np.uint8)
+    ok, data = cv2.imencode(".jpg", photo)
+    whole, cut = tmp_path / "whole.jpg", tmp_path / "cut.jpg"
+    whole.write_bytes(data.tobytes())
+    cut.write_bytes(data.tobytes()[: len(data) // 3])
+    assert ok and cv2.imread(str(cut)) is not None  # OpenCV alone accepts it
+    assert load_image(whole).shape == (120, 160, 3)
+    with pytest.raises(DataError, match=re.escape(f"{cut}: a truncated or damaged JPEG (image file is truncated")):
+        load_image(cut)
 
 
 def test_load_image_rejects_bad_files(tmp_path):

@@ -86,6 +86,26 @@ def to_gray_u8(image: np.ndarray) -> np.ndarray:
     return np.clip(np.rint(to_gray(image) * 255.0), 0, 255).astype(np.uint8)
 
 
+def _check_whole_jpeg(path: Path) -> None:
+    """Refuse a truncated or damaged JPEG. libjpeg (under ``cv2.imread``) only prints "Premature end of
+    JPEG file" and fills the missing rows with grey, which would be reconstructed as if it were the photo;
+    Pillow's full decode raises instead.
+
+    Raises:
+        DataError: ``"<path>: a truncated or damaged JPEG (image file is truncated ...)"``.
+    """
+    with open(path, "rb") as handle:
+        if handle.read(3) != b"\xff\xd8\xff":  # not a JPEG
+            return
+    from PIL import Image, UnidentifiedImageError
+
+    try:
+        with Image.open(path) as image:
+            image.load()
+    except (OSError, SyntaxError, ValueError, UnidentifiedImageError) as err:
+        raise DataError(f"{path}: a truncated or damaged JPEG ({err})") from None
+
+
 def load_image(path: str | Path, min_side: int = MIN_IMAGE_SIDE) -> np.ndarray:
     """Read a portrait from disk.
 
@@ -104,7 +124,8 @@ def load_image(path: str | Path, min_side: int = MIN_IMAGE_SIDE) -> np.ndarray:
 
     Raises:
         DataError: ``"<path>: file not found"``, ``"<path>: empty file (0 bytes), not an image"``,
-            ``"<path>: not an image (cannot decode)"``, ``"<path>: empty image"`` or
+            ``"<path>: not an image (cannot decode)"``, ``"<path>: a truncated or damaged JPEG (...)"``,
+            ``"<path>: empty image"`` or
             ``"<path>: image too small (WxH px, need at least NxN)"``.
     """
     path = Path(path)
@@ -112,6 +133,7 @@ def load_image(path: str | Path, min_side: int = MIN_IMAGE_SIDE) -> np.ndarray:
         raise DataError(f"{path}: file not found")
     if path.stat().st_size == 0:
         raise DataError(f"{path}: empty file (0 bytes), not an image")
+    _check_whole_jpeg(path)
     raw = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
     if raw is None:
         raise DataError(f"{path}: not an image (cannot decode)")
