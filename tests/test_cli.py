@@ -81,6 +81,10 @@ def test_help_lists_every_task(isolated_env):
          "experiment=table_roots is not an experiment of the train task: it sets 'row'"),
         (["evaluate", "experiment=paper_rootfinder"], "experiment=paper_rootfinder is not an experiment of the"),
         (["evaluate", "stage=rootz"], "got 'rootz'; did you mean 'roots'?"),
+        (["train", "module=rootfinder", "data.orientation_source=gabor", "data.gabor.name=gabr"],
+         "data.gabor.name: unknown orientation_filters 'gabr'; known: ['gabor']; did you mean 'gabor'?"),
+        (["train", "module=rootfinder", "trainer.log_every_n_steps=abc"],
+         "trainer.log_every_n_steps must be an integer >= 0, got 'abc'"),
     ],
 )
 def test_user_errors_are_one_line_exit_2(args, needle, cli_check, tmp_path):
@@ -152,6 +156,7 @@ def test_synth_into_a_file_is_a_one_line_error_before_any_work(isolated_env, tmp
         (["module=oripredictor", "module.params.lr_gamma=2"], "module.params.lr_gamma must lie in (0, 1]"),
         (["module=fiberender", "module.params.weight_decay=-1"], "module.params.weight_decay must be a finite number"),
         (["module=fiberender", "module.params.fiber_chunk=abc"], "module.params.fiber_chunk must be an integer >= 1"),
+        (["module=rootfinder", "module.params.depth=abc"], "module.params.depth must be a number (its default is 4)"),
         (["module=oripredictor", "module.params.point_jitter=abc"], "module.params.point_jitter must be a finite"),
         (["module=rootfinder", "+module.params.no_such=1"], "module.params: "),
         (["module=rootfinder", "trainer.max_epochs=null"], "module.params.max_epochs (trainer.max_epochs: lr decays"),

@@ -356,8 +356,11 @@ def _run_with_hydra(spec: TaskSpec, args: list[str], original_argv: list[str]) -
         silence_tensorboard_writer_tracebacks()  # their error is raised again here, and reported once
         try:
             return task_fn(cfg)
-        except (EMSUserError, OSError) as err:  # OSError: a file or folder the task could not read or write
-            message = str(err) if isinstance(err, EMSUserError) else os_error_message(err)
+        except (EMSUserError, OSError, MemoryError) as err:  # OSError: a file or folder it could not read or write
+            if isinstance(err, MemoryError):  # e.g. numpy's "Unable to allocate 74.5 GiB for an array ..."
+                message = f"out of memory: {' '.join(str(err).split()) or 'an allocation failed'}"
+            else:
+                message = str(err) if isinstance(err, EMSUserError) else os_error_message(err)
             if isinstance(err, OSError) and err.filename is None and err.errno in (errno.ENOSPC, errno.EDQUOT):
                 message = f"{out_dir}: {err.strerror} (writing this run's logs)"  # e.g. TensorBoard's event file
             if fresh and any(out_dir.rglob("*.ckpt")):  # finished epochs (e.g. before a failing test loop)

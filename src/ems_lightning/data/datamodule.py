@@ -18,7 +18,7 @@ import torch
 from omegaconf import OmegaConf
 from torch.utils.data import DataLoader
 
-from ..errors import ConfigError, DataError
+from ..errors import ConfigError, DataError, EMSUserError, RegistryError
 from ..registry import DATASETS, ORIENTATION_FILTERS
 from ..utils.checks import config_float, config_int
 from .dataset import DensityParams, EyebrowViews, collate_views
@@ -192,13 +192,32 @@ class EyebrowDataModule(pl.LightningDataModule):
             self._augment = BatchAugment.from_config(self.augment_kwargs, key_prefix="data.augment")
         return self._augment
 
+    def orientation_filter(self) -> torch.nn.Module:
+        """The ``data.gabor`` orientation filter (built once). The validators call it for
+        ``orientation_source=gabor``, after loading plugins, so that a bad name or parameter stops the task
+        before any run starts.
+
+        Raises:
+            ConfigError: an unknown ``data.gabor.name`` (listing the known ones), or parameters its class
+                refuses, naming ``data.gabor.params``.
+        """
+        if self._orientation_filter is None:
+            try:
+                cls = ORIENTATION_FILTERS.get(self.gabor_cfg["name"])
+            except RegistryError as err:
+                raise ConfigError(f"data.gabor.name: {err}") from None
+            try:
+                self._orientation_filter = cls(**(self.gabor_cfg.get("params") or {}))
+            except EMSUserError:
+                raise
+            except (TypeError, ValueError) as err:
+                raise ConfigError(f"data.gabor.params: {err}") from None
+        return self._orientation_filter
+
     def orientation_from_photo(self, batch: dict) -> dict:
         """Replace ``orientation`` by the Gabor estimate from ``photo`` (masked by ``mask``)."""
-        if self._orientation_filter is None:
-            cls = ORIENTATION_FILTERS.get(self.gabor_cfg["name"])
-            self._orientation_filter = cls(**self.gabor_cfg.get("params", {}))
         photo = batch["photo"]
-        filt = self._orientation_filter.to(photo.device)
+        filt = self.orientation_filter().to(photo.device)
         with torch.no_grad():
             field = filt(photo)
         mask = batch["mask"]

@@ -112,6 +112,8 @@ def validate_evaluate(cfg) -> None:
     if datamodule.root is not None:  # a missing data.root stops here, before Hydra makes a run folder
         read_dataset_index(datamodule.root)
     load_config_plugins(cfg.get("plugins"))
+    if datamodule.orientation_source == "gabor":
+        datamodule.orientation_filter()
     check_stage_checkpoints(cfg.pipeline, STAGE_KEYS[cfg.stage])
 
 

@@ -36,6 +36,8 @@ def validate_train(cfg) -> None:
     if datamodule.root is not None:
         read_dataset_index(datamodule.root)
     load_config_plugins(cfg.get("plugins"))
+    if datamodule.orientation_source == "gabor":  # its filter's name and parameters (plugins are loaded now)
+        datamodule.orientation_filter()
     MODULES.get(cfg.module.name)
     config_seed(cfg.seed)
     _check_trainer_values(cfg.trainer)
@@ -61,6 +63,8 @@ def _check_trainer_values(trainer) -> None:
     for key in ("check_val_every_n_epoch", "accumulate_grad_batches"):
         if trainer.get(key) is not None:
             config_int(trainer[key], f"trainer.{key}", minimum=1)
+    if trainer.get("log_every_n_steps") is not None:  # 0 turns step logging off
+        config_int(trainer.log_every_n_steps, "trainer.log_every_n_steps", minimum=0)
     if trainer.get("gradient_clip_val") is not None:
         config_float(trainer.gradient_clip_val, "trainer.gradient_clip_val", minimum=0.0)
     if trainer.get("val_check_interval") is not None:
@@ -78,7 +82,24 @@ def build_module(cfg):
     except EMSUserError:  # the module's own check, which names the parameter
         raise
     except (TypeError, ValueError) as err:  # an unknown parameter, or a value the module cannot convert
+        _check_numeric_params(cls, params)  # names a parameter given a string for a number, if that was it
         raise ConfigError(f"module.params: {err}") from None
+
+
+def _check_numeric_params(cls, params: dict) -> None:
+    """Name a string given for a constructor parameter whose default is a number (``module.params.depth=abc``),
+    after the constructor's own ``int()`` failed without saying which parameter it was.
+
+    Raises:
+        ConfigError: ``"module.params.depth must be a number (its default is 4), got 'abc'"``.
+    """
+    import inspect
+
+    for name, param in inspect.signature(cls.__init__).parameters.items():
+        default, value = param.default, params.get(name)
+        numeric = isinstance(default, int | float) and not isinstance(default, bool)
+        if numeric and isinstance(value, str):
+            raise ConfigError(f"module.params.{name} must be a number (its default is {default!r}), got {value!r}")
 
 
 def build_trainer(cfg, loggers: list, callbacks: list):
@@ -120,7 +141,12 @@ def run_train(cfg) -> dict:
         callbacks.append(instantiate(c))
     trainer = build_trainer(cfg, loggers, callbacks)
     # resuming (and the test loop's best checkpoint) reads tensors and plain containers only: no code runs
-    trainer.fit(module, datamodule=datamodule, ckpt_path=cfg.get("ckpt_path"), weights_only=True)
+    from lightning.fabric.utilities.exceptions import MisconfigurationException
+
+    try:
+        trainer.fit(module, datamodule=datamodule, ckpt_path=cfg.get("ckpt_path"), weights_only=True)
+    except MisconfigurationException as err:  # e.g. callbacks.model_checkpoint.monitor naming a key never logged
+        raise ConfigError(f"trainer: {' '.join(str(err).split())}") from None
     metrics = {k: float(v) for k, v in trainer.callback_metrics.items() if v.numel() == 1}
     if cfg.get("test_after_fit"):
         ckpt = "best" if trainer.checkpoint_callback and trainer.checkpoint_callback.best_model_path else None
