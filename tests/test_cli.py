@@ -309,6 +309,30 @@ def test_ctrl_c_is_one_line_and_exit_130(monkeypatch, capsys):
     assert capsys.readouterr().err == "ems_lightning: interrupted\n"
 
 
+def test_sigterm_cleans_up_like_ctrl_c_and_exits_143(monkeypatch, capsys, tmp_path):
+    """``kill`` / SLURM's time limit send SIGTERM: the atomic writes' clean-up runs as for Ctrl-C."""
+    import os
+    import signal
+
+    import ems_lightning.__main__ as cli
+    from ems_lightning.utils.atomic import atomic_directory
+
+    def killed_while_writing():
+        with atomic_directory(tmp_path / "out") as staging:
+            (staging / "half.txt").write_text("half")
+            os.kill(os.getpid(), signal.SIGTERM)
+        raise AssertionError("not reached")
+
+    previous = signal.getsignal(signal.SIGTERM)
+    monkeypatch.setattr(cli, "main", killed_while_writing)
+    try:
+        assert cli.run_main() == 143
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+    assert capsys.readouterr().err == "ems_lightning: terminated\n"
+    assert list(tmp_path.iterdir()) == []  # neither out nor its staging folder
+
+
 def test_a_folder_given_as_a_checkpoint_says_so(tmp_path):
     from ems_lightning.errors import DataError
     from ems_lightning.modules.checkpoints import read_checkpoint

@@ -400,10 +400,27 @@ def main(argv: list[str] | None = None) -> int:
     return 0
 
 
+class Terminated(KeyboardInterrupt):
+    """SIGTERM (``kill``, SLURM's time limit, ``docker stop``), raised in the main thread like Ctrl-C so that
+    the same clean-up runs: atomic writes and staging folders are removed on the way out."""
+
+
+def _raise_terminated(signum, frame) -> None:
+    raise Terminated
+
+
 def run_main() -> int:
-    """``main`` with Ctrl-C as one line and exit code 130 (writes are atomic: nothing half-written stays)."""
+    """``main`` with Ctrl-C as one line and exit code 130, SIGTERM as one line and 143 (128 + 15); writes are
+    atomic, so nothing half-written stays. Lightning installs its own SIGTERM handler while it fits (SLURM
+    requeue) and restores this one after."""
+    import signal
+
+    signal.signal(signal.SIGTERM, _raise_terminated)
     try:
         return main()
+    except Terminated:
+        print("ems_lightning: terminated", file=sys.stderr)
+        return 143
     except KeyboardInterrupt:
         print("ems_lightning: interrupted", file=sys.stderr)
         return 130
