@@ -1,6 +1,7 @@
 """Atomic writes name what they could not write, by its final path."""
 
 import errno
+import json
 from pathlib import Path
 
 import pytest
@@ -129,3 +130,15 @@ def test_an_atomic_folder_syncs_every_file_and_folder_before_the_move_and_its_pa
     before = {Path(p).relative_to(staging) for kind, p in events[: moves[0]] if kind == "fsync"}
     assert before == {Path("."), Path("views"), Path("views/0"), Path("dataset.json"), Path("views/0/mask.png")}
     assert events[moves[0] + 1 :] == [("fsync", str(tmp_path))]
+
+
+def test_json_is_written_strict_with_non_finite_floats_as_null(tmp_path):
+    """A metric with no value (NaN) is ``null``: a bare ``NaN`` is not JSON, and strict readers refuse it."""
+    from ems_lightning.utils.atomic import write_json_atomic
+
+    path = tmp_path / "metrics.json"
+    write_json_atomic(path, {"dcd@0.04": float("nan"), "rows": [1.5, float("inf"), {"x": -float("inf")}], "n": 3})
+    text = path.read_text()
+    assert "NaN" not in text and "Infinity" not in text
+    assert json.loads(text, parse_constant=lambda name: pytest.fail(f"non-JSON constant {name}")) == {
+        "dcd@0.04": None, "rows": [1.5, None, {"x": None}], "n": 3}

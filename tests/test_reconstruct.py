@@ -254,7 +254,7 @@ def test_out_that_is_or_holds_the_input_is_refused_and_the_photos_survive(tmp_pa
     assert sorted(p.name for p in photos.iterdir()) == ["me.png"]
 
 
-def test_bundled_weights_are_small_verified_and_weights_only(tmp_path, monkeypatch):
+def test_bundled_weights_are_small_verified_and_weights_only(tmp_path, monkeypatch, capsys):
     manifest = load_manifest()
     assert set(manifest["files"]) == set(WEIGHT_NAMES) and manifest["commit"] and manifest["command"]
     total = 0
@@ -278,6 +278,15 @@ def test_bundled_weights_are_small_verified_and_weights_only(tmp_path, monkeypat
 
     with pytest.raises(DataError, match="SHA-256 differs"):
         default_weight("rootfinder")
+    # the CLI reports it as the one line, not as OmegaConf's "DataError raised while resolving interpolation"
+    from ems_lightning.__main__ import TASKS, compose_config
+
+    photo = _write(tmp_path / "p.png", skimage.data.astronaut())
+    with pytest.raises(SystemExit) as err:
+        compose_config(TASKS["reconstruct"], [f"input={photo}", f"out={tmp_path / 'o'}"])
+    assert err.value.code == 2
+    assert capsys.readouterr().err == (f"ems_lightning: error: {copy / 'rootfinder.ckpt'}: SHA-256 differs from "
+                                       f"{copy / 'manifest.json'} (corrupt or replaced weights)\n")
 
 
 def test_images_of_a_folder_that_share_a_stem_get_their_own_output_folders():

@@ -241,7 +241,7 @@ def test_tables_null_and_nan_metrics_are_missing_and_other_types_are_errors(tmp_
     runs, _ = collect_runs([runs_dir])
     check_metrics(runs, {"ablation": spec})  # null and NaN pass: they are missing values
     text, checks = render_table("ablation", spec, runs, 4)
-    assert "| full |  | n/a |" in text and [c["held"] for c in checks] == [None, None]
+    assert "| full | n/a | n/a |" in text and [c["held"] for c in checks] == [None, None]
     for key, value in [("iou", True), ("fdo", {"mean": 0.2})]:  # a shown and an ordered-only metric
         runs[("ablation", "full")].metrics[key] = value
         with pytest.raises(DataError, match=rf"{run}: metric '{key}' must be a number or null"):

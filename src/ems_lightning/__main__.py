@@ -241,6 +241,18 @@ def _one_line_hydra_error(err: Exception) -> str:
     return " ".join(text.replace("\t", " ").split())
 
 
+def _user_error_cause(err: BaseException) -> EMSUserError | None:
+    """The project's own error that ``err`` wraps (OmegaConf reports a resolver's error as "DataError raised
+    while resolving interpolation: ..."), if any."""
+    seen = set()
+    while err is not None and id(err) not in seen:
+        if isinstance(err, EMSUserError):
+            return err
+        seen.add(id(err))
+        err = err.__cause__ or err.__context__
+    return None
+
+
 def _experiment_of_another_task(spec: TaskSpec, overrides: list[str], err: Exception) -> str | None:
     """The message for ``experiment=<name>`` of another task (a paper table under ``train``, a training
     recipe under ``evaluate``): its defaults override a config group this task does not have."""
@@ -320,7 +332,8 @@ def _compose_one(spec: TaskSpec, overrides: list[str], validate: bool = True):
     except EMSUserError as err:
         fail(str(err))
     except Exception as err:  # hydra and omegaconf raise several types
-        fail(_experiment_of_another_task(spec, overrides, err) or _one_line_hydra_error(err))
+        cause = _user_error_cause(err)  # e.g. a DataError of a resolver (${ems_weights:...}) that OmegaConf wraps
+        fail(str(cause) if cause else _experiment_of_another_task(spec, overrides, err) or _one_line_hydra_error(err))
     finally:
         GlobalHydra.instance().clear()
         HydraConfig.instance().cfg = None

@@ -153,7 +153,8 @@ def reconstruct_one(path: Path, dest: Path, prep, pipe, cfg, formats) -> dict:
     prepared = prep.prepare(load_image(path), source=str(path))
     eyebrow = pipe.reconstruct(prepared.orientation, prepared.camera, prepared.head)
     if len(eyebrow.fibers) == 0:
-        raise DataError(f"{path}: no fibers were grown (the eyebrow mask held no roots)")
+        raise DataError(f"{path}: no fibers were grown: pipeline/roots={eyebrow.info['roots_strategy']} found no "
+                        "roots (the warning above says why: an empty eyebrow mask, or no density in it)")
     grown = time.perf_counter()
     with atomic_directory(dest, overwrite=bool(cfg.get("overwrite", False))) as tmp:
         files = export_fibers(eyebrow.fibers, tmp, "eyebrow", formats, thickness=float(cfg.fiber_thickness))

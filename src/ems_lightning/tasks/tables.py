@@ -167,8 +167,8 @@ def render_table(name: str, spec: dict, runs: dict[tuple[str, str], RowRun], dig
         metrics = runs[(name, row)].metrics
         paper = info.get("paper") or {}
         cells = [str(info.get("label", row))]
-        for col in columns:
-            cells.append(_fmt(metrics.get(col), digits))
+        for col in columns:  # a key stored as null (written for NaN: no value defined) shows as n/a
+            cells.append("n/a" if col in metrics and metrics[col] is None else _fmt(metrics.get(col), digits))
             if col in with_paper:
                 cells.append(_fmt(paper.get(col), digits))
         lines.append("| " + " | ".join(cells) + " |")

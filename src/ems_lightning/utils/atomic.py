@@ -5,6 +5,7 @@ from __future__ import annotations
 import contextlib
 import errno
 import json
+import math
 import os
 import shutil
 import tempfile
@@ -121,8 +122,24 @@ def _fsync_tree(root: Path) -> None:
 
 
 def write_json_atomic(path: str | Path, data, indent: int = 2) -> None:
+    """Write ``data`` as strict JSON (RFC 8259), atomically (:func:`atomic_path`).
+
+    A NaN or infinite float (e.g. the DCD of a run whose views gave no roots) is written as ``null``:
+    Python's ``json`` would write a bare ``NaN``, which other JSON readers refuse.
+    """
     with atomic_path(path) as tmp:
-        tmp.write_text(json.dumps(data, indent=indent, sort_keys=False) + "\n")
+        tmp.write_text(json.dumps(_finite_or_null(data), indent=indent, sort_keys=False, allow_nan=False) + "\n")
+
+
+def _finite_or_null(value):
+    """``value`` with every non-finite float inside dicts, lists and tuples replaced by None."""
+    if isinstance(value, float):
+        return value if math.isfinite(value) else None
+    if isinstance(value, dict):
+        return {key: _finite_or_null(item) for key, item in value.items()}
+    if isinstance(value, list | tuple):
+        return [_finite_or_null(item) for item in value]
+    return value
 
 
 @contextlib.contextmanager
