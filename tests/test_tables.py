@@ -418,8 +418,13 @@ def test_run_identity_counts_only_the_pipeline_stages_and_checkpoints_the_stage_
     fiberender.write_bytes(b"fiberender two")
     assert digest("stage=roots", f"ckpt.fiberender={fiberender}") == roots
     assert digest("stage=full", f"ckpt.fiberender={fiberender}") != full  # the full pipeline reads it
+    random = digest("stage=roots", "pipeline/roots=random")  # the oracle count: the RootFinder is not read
+    density_random = digest("stage=roots", "pipeline/roots=random", "pipeline.roots.params.count_source=density")
     rootfinder.write_bytes(b"rootfinder retrained")
     assert digest("stage=roots") != roots
+    assert digest("stage=roots", "pipeline/roots=random") == random
+    counted = digest("stage=roots", "pipeline/roots=random", "pipeline.roots.params.count_source=density")
+    assert counted != density_random
 
 
 def test_run_identity_ignores_threads_null_and_files_named_like_config_words(tmp_path, monkeypatch):
@@ -496,10 +501,11 @@ def test_dataset_identity_is_the_content_hash_or_the_index_bytes(tmp_path):
     from ems_lightning.tasks.evaluate import dataset_identity
 
     (tmp_path / "dataset.json").write_text(json.dumps({"format": "ems-ebstore", "content_hash": "abc"}))
-    assert dataset_identity(tmp_path) == "abc"
+    assert dataset_identity(tmp_path).startswith("abc:files:")  # then the fingerprint of the files
     (tmp_path / "dataset.json").write_text(json.dumps({"format": "ems-ebstore", "splits": {}}))
     first = dataset_identity(tmp_path)
-    assert first.startswith("dataset.json:") and len(first) == len("dataset.json:") + 64
+    stored = first.split(":files:")[0]
+    assert stored.startswith("dataset.json:") and len(stored) == len("dataset.json:") + 64
     (tmp_path / "dataset.json").write_text(json.dumps({"format": "ems-ebstore", "splits": {"test": []}}))
     assert dataset_identity(tmp_path) != first
 

@@ -198,12 +198,32 @@ def config_sha256(cfg, dataset: str | None = None) -> str:
         # the ``ckpt`` node (which also lists checkpoints this stage never reads) is left out
         data["pipeline"] = {key: value for key, value in data["pipeline"].items() if key in used}
         data.pop("ckpt", None)
+        for key, stage in data["pipeline"].items():
+            _drop_unread_checkpoint(key, stage)
     if data.get("threads") is None:  # torch's default, as before the key existed: earlier runs keep their identity
         data.pop("threads", None)
     # the key keeps its first name, so runs that name only checkpoints keep their identity
     identity = {"config": data, "checkpoint_sha256": input_files(data), "dataset": dataset,
                 "metrics_format": METRICS_FORMAT}
     return hashlib.sha256(json.dumps(identity, sort_keys=True, default=str).encode()).hexdigest()
+
+
+def _drop_unread_checkpoint(key: str, stage) -> None:
+    """Remove a stage's ``checkpoint`` from its identity where its strategy says it is not read with these
+    params (``checkpoint_required``, e.g. ``random`` roots with the oracle count): a retrained RootFinder
+    leaves the ``random`` row alone."""
+    from ..errors import RegistryError
+    from ..pipeline import STAGE_REGISTRIES
+
+    if not isinstance(stage, dict) or not isinstance(stage.get("params"), dict):
+        return
+    try:
+        strategy = STAGE_REGISTRIES[key].get(stage.get("name"))
+    except RegistryError:  # an unknown name: the validator has said so; hash the stage as it is
+        return
+    required = getattr(strategy, "checkpoint_required", None)
+    if callable(required) and not required(stage["params"]):
+        stage["params"].pop("checkpoint", None)
 
 
 def _finished(out: Path, digest: str) -> dict | None:
