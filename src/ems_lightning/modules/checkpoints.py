@@ -197,8 +197,8 @@ def load_module_checkpoint(path: str | Path, expected: str | tuple[str, ...]):
         module.load_state_dict(ckpt["state_dict"])
     except (KeyError, RuntimeError, TypeError, AttributeError) as err:  # TypeError: a state_dict not a mapping
         raise DataError(f"{path}: its weights do not fit the {kind} module ({_load_failure_detail(err)})") from None
-    bad = next((name for name, value in module.state_dict().items()
-                if value.is_floating_point() and not bool(torch.isfinite(value).all())), None)
+    # the trained parameters, not the buffers (an uncalibrated FiberEnder's threshold is NaN by design)
+    bad = next((name for name, value in module.named_parameters() if not bool(torch.isfinite(value).all())), None)
     if bad is not None:  # a diverged training run: every prediction would be NaN
         raise DataError(f"{path}: its weights hold NaN or infinite values (first: {bad})")
     module.eval()
