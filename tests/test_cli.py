@@ -80,6 +80,7 @@ def test_help_lists_every_task(isolated_env):
         (["train", "module=rootfinder", "experiment=table_roots"],
          "experiment=table_roots is not an experiment of the train task: it sets 'row'"),
         (["evaluate", "experiment=paper_rootfinder"], "experiment=paper_rootfinder is not an experiment of the"),
+        (["evaluate", "-m", "experiment=table_roots", "logger=csv"], "Could not override 'logger'"),  # the user's
         (["evaluate", "stage=rootz"], "got 'rootz'; did you mean 'roots'?"),
         (["train", "module=rootfinder", "data.orientation_source=gabor", "data.gabor.name=gabr"],
          "data.gabor.name: unknown orientation_filters 'gabr'; known: ['gabor']; did you mean 'gabor'?"),
@@ -325,6 +326,7 @@ def test_sigterm_cleans_up_like_ctrl_c_and_exits_143(monkeypatch, capsys, tmp_pa
 
     previous = signal.getsignal(signal.SIGTERM)
     monkeypatch.setattr(cli, "main", killed_while_writing)
+    signal.signal(signal.SIGTERM, cli._raise_terminated)  # what main() installs for every task but train
     try:
         assert cli.run_main() == 143
     finally:

@@ -195,6 +195,10 @@ def test_files_that_load_but_hold_no_valid_data_name_the_file(broken):
         (root / "dataset.json").write_text(json.dumps({**index, **change}))
         with pytest.raises(DataError, match=re.escape(needle)):
             EyebrowViews(root, "train")
+    # validation on training models is allowed (the paper validates on training views)
+    (root / "dataset.json").write_text(json.dumps({**index, "splits": {**index["splits"],
+                                                                        "val": index["splits"]["train"][:1]}}))
+    assert len(EyebrowViews(root, "val")) > 0
 
 
 def test_missing_files_name_the_file(broken):

@@ -240,7 +240,7 @@ def test_load_image_grey_and_16bit(tmp_path):
     np.testing.assert_allclose(out[0, 63], [1, 1, 1])  # composited over white
 
 
-def test_a_truncated_jpeg_is_refused_not_filled_in_grey(tmp_path):
+def test_a_truncated_jpeg_is_refused_not_filled_in_grey(tmp_path, monkeypatch):
     """libjpeg decodes the first third of a JPEG and fills the rest with grey (printing a warning only)."""
     photo = (np.random.default_rng(0).uniform(0, 255, (120, 160, 3))).astype(np.uint8)
     ok, data = cv2.imencode(".jpg", photo)
@@ -251,6 +251,11 @@ def test_a_truncated_jpeg_is_refused_not_filled_in_grey(tmp_path):
     assert load_image(whole).shape == (120, 160, 3)
     with pytest.raises(DataError, match=re.escape(f"{cut}: a truncated or damaged JPEG (image file is truncated")):
         load_image(cut)
+    # Pillow's "decompression bomb" limit (179 MP: a 200 MP phone photo) is not ours; it is put back after
+    from PIL import Image
+
+    monkeypatch.setattr(Image, "MAX_IMAGE_PIXELS", 100)
+    assert load_image(whole).shape == (120, 160, 3) and Image.MAX_IMAGE_PIXELS == 100
 
 
 def test_load_image_rejects_bad_files(tmp_path):

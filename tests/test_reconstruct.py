@@ -319,3 +319,11 @@ def test_pipeline_names_the_stages_that_need_a_views_ground_truth(overrides, exp
         cfg = compose("evaluate", overrides=["pipeline/roots=dense_uniform", "pipeline/orienter=image_lift",
                                              "pipeline/ender=max_steps", *overrides])
     assert EyebrowPipeline.from_config(cfg.pipeline, cfg.synthesis).ground_truth_stages == expected
+
+
+def test_every_ender_answers_needs_ground_truth():
+    """The base class says False; only the stages that read a view's ground truth say True."""
+    from ems_lightning.strategies.enders import FixedLengthEnder, MaxStepsEnder
+
+    assert MaxStepsEnder(5).needs_ground_truth is False
+    assert FixedLengthEnder().needs_ground_truth is True and FixedLengthEnder([1, 2]).needs_ground_truth is False

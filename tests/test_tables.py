@@ -241,7 +241,7 @@ def test_tables_null_and_nan_metrics_are_missing_and_other_types_are_errors(tmp_
     runs, _ = collect_runs([runs_dir])
     check_metrics(runs, {"ablation": spec})  # null and NaN pass: they are missing values
     text, checks = render_table("ablation", spec, runs, 4)
-    assert "| full | n/a | n/a |" in text and [c["held"] for c in checks] == [None, None]
+    assert "full (n/a)" in text and "| full | n/a | n/a |" in text and [c["held"] for c in checks] == [None, None]
     for key, value in [("iou", True), ("fdo", {"mean": 0.2})]:  # a shown and an ordered-only metric
         runs[("ablation", "full")].metrics[key] = value
         with pytest.raises(DataError, match=rf"{run}: metric '{key}' must be a number or null"):
@@ -342,6 +342,8 @@ def test_every_row_of_a_table_sweep_is_checked_before_any_row_runs(tmp_path, mon
     with pytest.raises(SystemExit) as err:
         compose_config(spec, ["experiment=table_length", "seed=0,1", *given])
     assert err.value.code == 2 and "sweeping seed as well" in capsys.readouterr().err
+    # a key the sweep's folders are named by gives each value its own folders
+    compose_config(spec, ["experiment=table_length", "tables_name=a,b", *given])
     assert not (tmp_path / "outputs").exists()
 
 
@@ -497,19 +499,6 @@ def test_a_recompute_that_fails_leaves_no_stale_metrics(tiny_dataset, isolated_e
     assert not (tmp_path / "run/metrics.json").exists() and not (tmp_path / "run/per_view.csv").exists()
 
 
-def test_dataset_identity_is_the_content_hash_or_the_index_bytes(tmp_path):
-    from ems_lightning.tasks.evaluate import dataset_identity
-
-    (tmp_path / "dataset.json").write_text(json.dumps({"format": "ems-ebstore", "content_hash": "abc"}))
-    assert dataset_identity(tmp_path).startswith("abc:files:")  # then the fingerprint of the files
-    (tmp_path / "dataset.json").write_text(json.dumps({"format": "ems-ebstore", "splits": {}}))
-    first = dataset_identity(tmp_path)
-    stored = first.split(":files:")[0]
-    assert stored.startswith("dataset.json:") and len(stored) == len("dataset.json:") + 64
-    (tmp_path / "dataset.json").write_text(json.dumps({"format": "ems-ebstore", "splits": {"test": []}}))
-    assert dataset_identity(tmp_path) != first
-
-
 def test_a_table_whose_rows_saw_different_views_names_each_rows_count(tmp_path):
     from ems_lightning.tasks.tables import collect_runs, render_table
 
@@ -524,19 +513,42 @@ def test_a_table_whose_rows_saw_different_views_names_each_rows_count(tmp_path):
     assert text.rstrip().endswith("Views per row: 36.")
 
 
-def test_a_dataset_file_edited_after_generation_changes_the_run_identity(tiny_dataset, tmp_path):
-    """``content_hash`` is stored at generation and not recomputed on load: the identity also covers the
-    files as they are now (an edited ``fibers.npy``), but not the preview picture."""
+def test_the_dataset_identity_is_its_bytes_as_they_are_now(tiny_dataset, tmp_path):
+    """``content_hash`` is stored at generation and never checked: the identity hashes the files as they
+    are now. An edited ``fibers.npy`` or head changes it, also through a symbolic link or in a head kept
+    outside the folder; a copy with new file times and the preview picture do not."""
     import shutil
 
     from ems_lightning.tasks.evaluate import dataset_identity
 
+    original = dataset_identity(tiny_dataset)
     copy = tmp_path / "copy"
-    shutil.copytree(tiny_dataset, copy)
-    before = dataset_identity(copy)
-    assert dataset_identity(copy) == before
+    shutil.copytree(tiny_dataset, copy, copy_function=shutil.copy)  # new modification times
+    assert dataset_identity(copy) == original
     (copy / "preview.png").write_bytes(b"another picture")
-    assert dataset_identity(copy) == before
+    assert dataset_identity(copy) == original
     fibers = next((copy / "models").glob("*/fibers.npy"))
+    saved = fibers.read_bytes()
     np.save(fibers, np.load(fibers) + 0.05)
-    assert dataset_identity(copy) != before
+    assert dataset_identity(copy) != original
+    fibers.write_bytes(saved)
+    assert dataset_identity(copy) == original
+    # a model folder linked in from elsewhere is read through the link
+    model = fibers.parent
+    shutil.move(model, tmp_path / model.name)
+    model.symlink_to(tmp_path / model.name, target_is_directory=True)
+    assert dataset_identity(copy) == original
+    np.save(tmp_path / model.name / "fibers.npy", np.load(fibers) + 0.05)
+    assert dataset_identity(copy) != original
+    # a head that a meta.json names outside heads/
+    (tmp_path / model.name / "fibers.npy").write_bytes(saved)
+    meta = json.loads((model / "meta.json").read_text())
+    head = copy / meta["head"]
+    outside = tmp_path / "elsewhere" / head.name
+    outside.parent.mkdir()
+    shutil.copy(head, outside)
+    shutil.copy(head.with_suffix(".brow.npy"), outside.with_suffix(".brow.npy"))
+    (model / "meta.json").write_text(json.dumps({**meta, "head": str(outside)}))
+    with_outside = dataset_identity(copy)
+    outside.write_bytes(outside.read_bytes() + b"\n")
+    assert dataset_identity(copy) != with_outside

@@ -256,9 +256,18 @@ def _user_error_cause(err: BaseException) -> EMSUserError | None:
 def _experiment_of_another_task(spec: TaskSpec, overrides: list[str], err: Exception) -> str | None:
     """The message for ``experiment=<name>`` of another task (a paper table under ``train``, a training
     recipe under ``evaluate``): its defaults override a config group this task does not have."""
+    from .config_paths import config_dir
+
     group = re.search(r"Could not override '([^']+)'\. No match in the defaults list", str(err))
     names = [o.split("=", 1)[1] for o in overrides if o.startswith("experiment=")]
     if not group or not names:
+        return None
+    try:  # only when the experiment itself overrides that group (not the user's own `logger=...`)
+        text = (config_dir() / "experiment" / f"{names[-1]}.yaml").read_text()
+    except OSError:
+        return None
+    # `- override /module: ...` in its defaults, or `row: a,b` in its sweep
+    if not re.search(rf"^\s*(-\s*override\s+/)?{re.escape(group.group(1))}\s*:", text, re.MULTILINE):
         return None
     return (f"experiment={names[-1]} is not an experiment of the {spec.name} task: it sets '{group.group(1)}', "
             f"which {spec.name} has no config group for (see the usage line in conf/experiment/{names[-1]}.yaml)")
@@ -280,7 +289,9 @@ def compose_config(spec: TaskSpec, overrides: list[str]):
     fixed, swept = _split_sweeps(overrides)
     base = [*fixed, *(first for values in swept.values() for first in values[:1])]
     _, config_sweep = _compose_one(spec, base, validate=False)
-    extra = [key for key in swept if key not in config_sweep]
+    folders = config_sweep.pop(_SWEEP_FOLDERS, "")
+    # keys the sweep's folders are made of (`tables_name`, `paths.log_dir`) give each value its own folder
+    extra = [key for key in swept if key not in config_sweep and "${" + key not in folders]
     if config_sweep and extra:
         # a config that sweeps itself (a paper table's rows) writes each of its runs to a fixed folder
         # (hydra.sweep.subdir), so the runs of another swept key would overwrite each other there
@@ -298,6 +309,11 @@ def compose_config(spec: TaskSpec, overrides: list[str]):
         for value in values[1:]:
             _compose_one(spec, [*fixed, *others, value])
     return task_cfg
+
+
+_SWEEP_FOLDERS = "\0sweep folders"
+"""Key under which :func:`_compose_one` passes the unresolved ``hydra.sweep.dir`` and ``subdir`` along with
+a config's own sweep (not a config key: it holds a NUL)."""
 
 
 def _compose_one(spec: TaskSpec, overrides: list[str], validate: bool = True):
@@ -326,6 +342,9 @@ def _compose_one(spec: TaskSpec, overrides: list[str], validate: bool = True):
                 raise ValueError(f"missing value for {', '.join(missing)} (give {missing[0]}=...)")
             params = OmegaConf.select(cfg, "hydra.sweeper.params", default=None)
             sweep_params = {str(k): str(v) for k, v in (params or {}).items()}
+            if sweep_params:  # the unresolved folder names, e.g. ${paths.log_dir}/tables/${tables_name}/roots
+                raw = OmegaConf.to_container(cfg.hydra.sweep, resolve=False)
+                sweep_params[_SWEEP_FOLDERS] = f"{raw.get('dir', '')} {raw.get('subdir', '')}"
             if validate:
                 check_top_level_switches(task_cfg)
                 check_run_folder(cfg)
@@ -405,6 +424,13 @@ def main(argv: list[str] | None = None) -> int:
         fail(f"unknown task '{name}'; tasks: {', '.join(TASKS)}{hint}")
     if spec.target is None:
         fail(f"task '{name}' is not available yet: {spec.pending}")
+    if name != "train":
+        # SIGTERM as Ctrl-C. Not for train: Lightning's own handler (a graceful stop at the end of a batch,
+        # SLURM requeue, in step across DDP ranks) would call this one, and a KeyboardInterrupt inside fit
+        # is Lightning's cue for exit code 1
+        import signal
+
+        signal.signal(signal.SIGTERM, _raise_terminated)
     overrides, info = _split_flags(rest)
     if not info:
         compose_config(spec, overrides)
@@ -415,7 +441,8 @@ def main(argv: list[str] | None = None) -> int:
 
 class Terminated(KeyboardInterrupt):
     """SIGTERM (``kill``, SLURM's time limit, ``docker stop``), raised in the main thread like Ctrl-C so that
-    the same clean-up runs: atomic writes and staging folders are removed on the way out."""
+    the same clean-up runs: atomic writes and staging folders are removed on the way out. Every task but
+    ``train``, which leaves SIGTERM to Lightning."""
 
 
 def _raise_terminated(signum, frame) -> None:
@@ -424,11 +451,7 @@ def _raise_terminated(signum, frame) -> None:
 
 def run_main() -> int:
     """``main`` with Ctrl-C as one line and exit code 130, SIGTERM as one line and 143 (128 + 15); writes are
-    atomic, so nothing half-written stays. Lightning installs its own SIGTERM handler while it fits (SLURM
-    requeue) and restores this one after."""
-    import signal
-
-    signal.signal(signal.SIGTERM, _raise_terminated)
+    atomic, so nothing half-written stays."""
     try:
         return main()
     except Terminated:

@@ -117,13 +117,15 @@ def read_dataset_index(root: Path) -> dict:
     if version != FORMAT_VERSION:
         raise DataError(f"{root / 'dataset.json'}: format_version {version!r}; this version of ems_lightning reads "
                         f"format_version {FORMAT_VERSION}")
-    seen: dict[str, str] = {}
     for split, models in splits.items():
-        for model in models:
-            if model in seen:  # e.g. a test split that lists training models would evaluate on them
-                where = "twice" if seen[model] == split else f"in both {seen[model]!r} and {split!r}"
-                raise DataError(f"{root / 'dataset.json'}: model {model!r} is listed {where} in 'splits'")
-            seen[model] = split
+        twice = next((m for i, m in enumerate(models) if m in models[:i]), None)
+        if twice is not None:  # its views would count twice
+            raise DataError(f"{root / 'dataset.json'}: model {twice!r} is listed twice in split {split!r}")
+    test = set(splits.get("test") or ())
+    for split, models in splits.items():  # validating on training models is allowed (the paper does)
+        shared = sorted(test.intersection(models)) if split != "test" else []
+        if shared:  # the test metrics would be measured on models that split also holds
+            raise DataError(f"{root / 'dataset.json'}: model {shared[0]!r} is listed in both 'test' and {split!r}")
     return index
 
 

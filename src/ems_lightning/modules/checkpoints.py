@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import functools
 import zipfile
 from pathlib import Path
 
@@ -43,14 +44,23 @@ def read_checkpoint(path: str | Path, mmap: bool = False) -> dict:
 
 def _check_zip_crc(path: Path) -> None:
     """Raise a DataError naming ``path`` and the entry when an entry's bytes do not match its CRC-32
-    (torch's zip format stores one per tensor; ``torch.load`` does not check them)."""
-    try:
-        with zipfile.ZipFile(path) as archive:
-            bad = archive.testzip()
-    except (OSError, zipfile.BadZipFile, EOFError) as err:
-        raise DataError(f"{path}: cannot load checkpoint safely (a damaged zip archive: {err})") from None
+    (torch's zip format stores one per tensor; ``torch.load`` does not check them). A file checked once
+    is not read again while its size and modification time stay (the validators read a checkpoint's type
+    once per swept value, then the run loads it)."""
+    stat = path.stat()
+    bad = _first_bad_zip_entry(str(path.resolve()), stat.st_size, stat.st_mtime_ns)
     if bad is not None:
         raise DataError(f"{path}: damaged checkpoint (the bytes of {bad} do not match their CRC-32)")
+
+
+@functools.lru_cache(maxsize=64)
+def _first_bad_zip_entry(path: str, size: int, mtime_ns: int) -> str | None:
+    """``ZipFile.testzip`` of ``path`` (cached by its size and modification time)."""
+    try:
+        with zipfile.ZipFile(path) as archive:
+            return archive.testzip()
+    except (OSError, zipfile.BadZipFile, EOFError) as err:  # not cached: lru_cache keeps results only
+        raise DataError(f"{path}: cannot load checkpoint safely (a damaged zip archive: {err})") from None
 
 
 def _load_failure_detail(err: Exception) -> str:

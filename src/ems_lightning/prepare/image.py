@@ -97,13 +97,21 @@ def _check_whole_jpeg(path: Path) -> None:
     with open(path, "rb") as handle:
         if handle.read(3) != b"\xff\xd8\xff":  # not a JPEG
             return
-    from PIL import Image, UnidentifiedImageError
+    import warnings
 
+    from PIL import Image
+
+    limit = Image.MAX_IMAGE_PIXELS
     try:
-        with Image.open(path) as image:
-            image.load()
-    except (OSError, SyntaxError, ValueError, UnidentifiedImageError) as err:
+        Image.MAX_IMAGE_PIXELS = None  # no "decompression bomb" limit: OpenCV decodes the photo after this
+        with warnings.catch_warnings(), Image.open(path) as image:
+            warnings.simplefilter("ignore", Image.DecompressionBombWarning)
+            image.draft(image.mode, (max(1, image.width // 8), max(1, image.height // 8)))  # DCT-scaled: fast
+            image.load()  # reads the whole stream all the same, so a missing end is still found
+    except Exception as err:  # OSError (truncated), SyntaxError / ValueError (damaged markers) and others
         raise DataError(f"{path}: a truncated or damaged JPEG ({err})") from None
+    finally:
+        Image.MAX_IMAGE_PIXELS = limit
 
 
 def load_image(path: str | Path, min_side: int = MIN_IMAGE_SIDE) -> np.ndarray:

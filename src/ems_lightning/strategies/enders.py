@@ -51,10 +51,8 @@ class Ender(ABC):
     max_steps: int | None = None
     """Upper bound on the steps of any fiber (``None``: no bound); read by the synthesis after :meth:`start`."""
 
-    @property
-    def needs_ground_truth(self) -> bool:
-        """Without constructor ``steps`` it reads the ground-truth lengths (``context["gt_steps"]``)."""
-        return self._fixed is None
+    needs_ground_truth: bool = False
+    """Whether it reads the view's ground truth (evaluation only; ``reconstruct`` refuses such a stage)."""
 
     def start(self, roots: torch.Tensor, context: dict[str, Any]) -> None:  # noqa: B027  (optional hook)
         """Reset per-fiber state before growing ``roots (n, 3)``; ``context`` carries optional inputs."""
@@ -131,6 +129,11 @@ class FixedLengthEnder(Ender):
         ConfigError: (a ValueError, in :meth:`start`) steps of another length than the roots, or missing from
             both the constructor and ``context["gt_steps"]`` (e.g. ``reconstruct`` from a photo).
     """
+
+    @property
+    def needs_ground_truth(self) -> bool:
+        """Without constructor ``steps`` it reads the ground-truth lengths (``context["gt_steps"]``)."""
+        return self._fixed is None
 
     def __init__(self, steps: Any = None) -> None:
         self._fixed = None if steps is None else _as_steps(steps, "steps")

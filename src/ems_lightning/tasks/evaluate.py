@@ -23,9 +23,8 @@ earlier config left in the folder (a recomputing run removes it before its first
 **Resuming.** ``metrics.json`` also records ``config_sha256``, the hash of the run's resolved config
 (everything but ``resume`` and Hydra's own node, and of ``pipeline`` only the stages ``stage`` builds), of
 the bytes of every file those name (checkpoints, a cut mesh) and of the
-dataset it reads (:func:`dataset_identity`: the ``content_hash`` of its ``dataset.json`` and the size and
-time of each of its files, so a dataset regenerated or edited at the same ``data.root`` is not mistaken for
-the old one). With
+dataset it reads (:func:`dataset_identity`: the bytes of its files as they are now, so a dataset
+regenerated or edited at the same ``data.root`` is not mistaken for the old one). With
 ``resume=true`` (default) a run whose folder already holds a ``metrics.json`` with the same hash returns
 it without recomputing, so re-running an interrupted sweep in the same folder (the paper-table
 experiments use fixed folders) completes only the rows that have none. A folder with a ``metrics.json``
@@ -42,6 +41,7 @@ import hashlib
 import importlib
 import io
 import json
+import os
 import shutil
 from collections.abc import Sequence
 from pathlib import Path
@@ -158,26 +158,41 @@ DATASET_PARTS = ("dataset.json", "heads", "models")
 
 
 def dataset_identity(dataset_dir: Path) -> str:
-    """What identifies the dataset in ``dataset_dir``: the ``content_hash`` of its ``dataset.json`` (every
-    generated dataset has one: SHA-256 over every file), else the SHA-256 of ``dataset.json`` itself (a
-    hand-made dataset without one), plus a fingerprint of the files it holds now (relative path, size and
-    modification time of each file under :data:`DATASET_PARTS`): the stored hash is not recomputed on
-    load, so a file edited by hand after generation (or real data fixed in place) makes a new identity.
-    A dataset copied elsewhere gets new times, so its runs are recomputed once."""
-    index = dataset_dir / "dataset.json"
-    try:
-        content = json.loads(index.read_text()).get("content_hash")
-    except (OSError, ValueError, AttributeError):
-        content = None
-    stored = str(content) if content else f"dataset.json:{sha256_file(index)}"
-    files = []
+    """SHA-256 of the dataset in ``dataset_dir`` as it is now: the relative path and bytes of every file
+    under :data:`DATASET_PARTS` (following symbolic links) and of every head a ``meta.json`` names outside
+    ``heads/``. The ``content_hash`` that ``dataset.json`` stores is not trusted: it is written at
+    generation and never checked, so a file edited in place (real data fixed by hand) would keep it. A
+    byte-identical copy, or the deterministic generator's output made again, keeps the identity. About
+    0.3 s for the default dataset (83 MB)."""
+    files: dict[str, Path] = {}
     for part in DATASET_PARTS:
         top = dataset_dir / part
-        for path in sorted([top] if top.is_file() else top.rglob("*")):
-            if path.is_file():
-                stat = path.stat()
-                files.append(f"{path.relative_to(dataset_dir).as_posix()}:{stat.st_size}:{stat.st_mtime_ns}")
-    return f"{stored}:files:{hashlib.sha256(chr(10).join(files).encode()).hexdigest()}"
+        if top.is_file():
+            files[part] = top
+        for folder, subfolders, names in os.walk(top, followlinks=True):
+            subfolders.sort()
+            for name in names:
+                path = Path(folder) / name
+                files[path.relative_to(dataset_dir).as_posix()] = path
+    inside = {path.resolve() for path in files.values()}
+    for key in [k for k in files if k.endswith("/meta.json")]:
+        try:
+            head = json.loads(files[key].read_text()).get("head")
+        except (OSError, ValueError, AttributeError):
+            continue  # the loader reports it
+        if isinstance(head, str) and head:
+            for path in (dataset_dir / head, (dataset_dir / head).with_suffix(".brow.npy")):
+                if path.is_file() and path.resolve() not in inside:  # a head kept outside the dataset
+                    inside.add(path.resolve())
+                    files[str(path.resolve())] = path
+    digest = hashlib.sha256()
+    for key in sorted(files):
+        digest.update(key.encode() + b"\0")
+        with open(files[key], "rb") as handle:
+            for chunk in iter(lambda: handle.read(1 << 20), b""):
+                digest.update(chunk)
+        digest.update(b"\0")
+    return digest.hexdigest()
 
 
 def config_sha256(cfg, dataset: str | None = None) -> str:

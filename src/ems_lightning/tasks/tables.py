@@ -140,6 +140,12 @@ def _fmt(value, digits: int) -> str:
     return str(value)
 
 
+def _cell(metrics: dict, key: str, digits: int) -> str:
+    """``metrics[key]`` as printed: empty when the run has no such key, ``n/a`` when it is stored as null
+    (metrics.json writes a NaN, a value that is not defined, as null)."""
+    return "n/a" if key in metrics and metrics[key] is None else _fmt(metrics.get(key), digits)
+
+
 def check_ordering(values: dict[str, float], rows: list[str], better: str) -> bool | None:
     """True when ``values`` of ``rows`` go strictly from best to worst; None when one is missing."""
     seq = [values.get(r) for r in rows]
@@ -167,8 +173,8 @@ def render_table(name: str, spec: dict, runs: dict[tuple[str, str], RowRun], dig
         metrics = runs[(name, row)].metrics
         paper = info.get("paper") or {}
         cells = [str(info.get("label", row))]
-        for col in columns:  # a key stored as null (written for NaN: no value defined) shows as n/a
-            cells.append("n/a" if col in metrics and metrics[col] is None else _fmt(metrics.get(col), digits))
+        for col in columns:
+            cells.append(_cell(metrics, col, digits))
             if col in with_paper:
                 cells.append(_fmt(paper.get(col), digits))
         lines.append("| " + " | ".join(cells) + " |")
@@ -186,7 +192,7 @@ def render_table(name: str, spec: dict, runs: dict[tuple[str, str], RowRun], dig
             mark = {True: "✓", False: "✗", None: "–"}[c["held"]]
             rel = " > " if better.get(c["metric"], "lower") == "higher" else " < "
             chain = rel.join(
-                f"{known.get(r, {}).get('label', r)} ({_fmt(c['values'].get(r), digits)})" for r in c["rows"]
+                f"{known.get(r, {}).get('label', r)} ({_cell(c['values'], r, digits)})" for r in c["rows"]
             )
             note = f" — {c['note']}" if c["note"] else ""
             if c["held"] is False:  # the chain is the paper's order, not the measured one
