@@ -19,7 +19,7 @@ def read_checkpoint(path: str | Path, mmap: bool = False) -> dict:
     """A Lightning checkpoint as a dict, read with ``torch.load(weights_only=True)`` (no code runs).
 
     Raises:
-        DataError: missing or unreadable file, or not a Lightning checkpoint.
+        DataError: missing, unreadable or damaged (an entry whose CRC-32 fails) file, or not a Lightning checkpoint.
     """
     path = Path(path)
     if path.is_dir():

@@ -89,7 +89,9 @@ def to_gray_u8(image: np.ndarray) -> np.ndarray:
 def _check_whole_jpeg(path: Path) -> None:
     """Refuse a truncated or damaged JPEG. libjpeg (under ``cv2.imread``) only prints "Premature end of
     JPEG file" and fills the missing rows with grey, which would be reconstructed as if it were the photo;
-    Pillow's full decode raises instead.
+    Pillow's decode raises instead. It decodes at 1/8 scale (JPEG's DCT scaling: 0.05 s for 48 MP), which
+    still reads the whole stream, and without Pillow's "decompression bomb" size limit (a 200 MP photo is
+    a photo here; OpenCV decodes it next).
 
     Raises:
         DataError: ``"<path>: a truncated or damaged JPEG (image file is truncated ...)"``.
@@ -97,16 +99,13 @@ def _check_whole_jpeg(path: Path) -> None:
     with open(path, "rb") as handle:
         if handle.read(3) != b"\xff\xd8\xff":  # not a JPEG
             return
-    import warnings
-
     from PIL import Image
 
     limit = Image.MAX_IMAGE_PIXELS
     try:
-        Image.MAX_IMAGE_PIXELS = None  # no "decompression bomb" limit: OpenCV decodes the photo after this
-        with warnings.catch_warnings(), Image.open(path) as image:
-            warnings.simplefilter("ignore", Image.DecompressionBombWarning)
-            image.draft(image.mode, (max(1, image.width // 8), max(1, image.height // 8)))  # DCT-scaled: fast
+        Image.MAX_IMAGE_PIXELS = None  # no size limit and no DecompressionBombWarning (restored below)
+        with Image.open(path) as image:
+            image.draft(image.mode, (max(1, image.width // 8), max(1, image.height // 8)))
             image.load()  # reads the whole stream all the same, so a missing end is still found
     except Exception as err:  # OSError (truncated), SyntaxError / ValueError (damaged markers) and others
         raise DataError(f"{path}: a truncated or damaged JPEG ({err})") from None
