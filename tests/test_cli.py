@@ -516,3 +516,21 @@ def test_an_error_raised_in_a_dataloader_worker_keeps_only_its_message():
                "ems_lightning.errors.DataError: /data/models/m/views/0/orientation.png: cannot decode image\n")
     assert worker_message(wrapped) == "/data/models/m/views/0/orientation.png: cannot decode image"
     assert worker_message("out=x: plain message") == "out=x: plain message"
+
+
+def test_more_cpu_processes_than_cores_is_warned_about():
+    import os
+
+    from omegaconf import OmegaConf
+
+    from ems_lightning.tasks.train import _check_trainer_values
+
+    cores = os.cpu_count() or 1
+    with pytest.warns(UserWarning, match=rf"trainer.devices={cores + 1} CPU processes on {cores} cores"):
+        _check_trainer_values(OmegaConf.create({"accelerator": "cpu", "devices": cores + 1}))
+    import warnings
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        _check_trainer_values(OmegaConf.create({"accelerator": "cpu", "devices": cores}))
+        _check_trainer_values(OmegaConf.create({"accelerator": "gpu", "devices": cores + 1}))

@@ -11,6 +11,8 @@ the run directory.
 
 from __future__ import annotations
 
+import os
+import warnings
 from pathlib import Path
 
 from ..errors import ConfigError, EMSUserError
@@ -63,6 +65,10 @@ def _check_trainer_values(trainer) -> None:
     for key in ("check_val_every_n_epoch", "accumulate_grad_batches"):
         if trainer.get(key) is not None:
             config_int(trainer[key], f"trainer.{key}", minimum=1)
+    devices, cores = trainer.get("devices"), os.cpu_count() or 1
+    if trainer.get("accelerator") == "cpu" and isinstance(devices, int) and devices > cores:
+        warnings.warn(f"trainer.devices={devices} CPU processes on {cores} cores: each process gets a fraction of "
+                      "a core (trainer.devices counts processes on CPU)", UserWarning, stacklevel=2)
     if trainer.get("log_every_n_steps") is not None:  # 0 turns step logging off
         config_int(trainer.log_every_n_steps, "trainer.log_every_n_steps", minimum=0)
     if trainer.get("gradient_clip_val") is not None:
