@@ -275,6 +275,17 @@ def test_density_integral_is_kept():
     rel = (out["density"].double().sum((1, 2, 3)) / batch["density"].double().sum((1, 2, 3)) - 1).abs()
     assert rel.max() < 0.02, rel
     print(f"density: max relative integral error {rel.max():.2e} (|det A| in [{det.min():.3f}, {det.max():.3f}])")
+    # and the map moves with the image: an affine warp carries the density's centroid to A · centroid
+    def centroid(maps):
+        v, u = np.mgrid[0:maps.shape[-2], 0:maps.shape[-1]]
+        mass = maps.sum((1, 2))
+        return np.stack([(maps * u).sum((1, 2)) / mass, (maps * v).sum((1, 2)) / mass], 1)
+
+    A = out["image_transform"].double().numpy()
+    before, after = centroid(dens[:, 0]), centroid(out["density"][:, 0].double().numpy())
+    expected = np.einsum("bij,bj->bi", A[:, :2, :2], before) + A[:, :2, 2]
+    assert np.abs(after - expected).max() < 0.3, np.abs(after - expected).max()
+    assert np.abs(expected - before).max() > 1.0  # the warp really moves it (by more than the tolerance)
 
 
 # --------------------------------------------------------------------------- other behaviour

@@ -134,6 +134,9 @@ def test_resample_respects_counts_and_degenerate_fibers():
 
 def test_length_levels_paper_convention():
     assert length_levels(np.array([0.0714]))[0] == 5  # the paper: mean length 0.0714 is level 5
+    # rounded, not floored, in both branches: 5.61 and 4.43 steps
+    assert length_levels(np.array([0.0714 * 1.1, 0.062])).tolist() == [6, 4]
+    assert length_levels(torch.tensor([0.0714 * 1.1, 0.062], dtype=torch.float64)).tolist() == [6, 4]
     assert length_levels(torch.tensor([0.014 * 3, 0.001])).tolist() == [3, 1]
     with pytest.raises(ConfigError, match="step must be > 0"):
         length_levels(np.array([0.1]), step=0.0)

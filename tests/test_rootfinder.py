@@ -277,7 +277,10 @@ def test_validation_root_metrics_of_a_perfect_density(tiny_dataset):
     assert values["density_count/num_roots"] == round(float(in_mask))
     for r in ("0.04", "0.02", "0.01"):
         assert values[f"density_count/dcd@{r}"] > 0 and np.isfinite(values[f"density_count/nde@{r}"])
-    assert values["density/num_roots"] >= 1
+    # against the true roots (0.011 measured); against the fibers' tips it would be 0.096
+    assert values["density_count/dcd@0.04"] < 0.03
+    # the paper's DBSCAN count finds only a few clusters even on a perfect density at 384x160 (README, RootFinder)
+    assert 1 <= values["density/num_roots"] < 0.1 * values["density_count/num_roots"]
 
 
 def test_random_mask_points_lie_in_mask_pixels_and_repeat_with_the_seed():
@@ -398,6 +401,48 @@ def test_density_strategies_record_the_integral_count_beside_their_own():
         view = EvalView({"fibers": torch.rand(7, 20, 3), "model": "m", "view": 0}, orientation, cam, head)
         row = roots_stage.evaluate_view(strategy, view, SimpleNamespace(radii=[0.04]))
         assert (row["num_roots"], row["integral_count"], row["num_gt_roots"]) == (count, 5, 7)
+
+
+def test_the_loss_targets_the_scaled_density_and_predictions_undo_the_scale(monkeypatch):
+    """Training regresses ``density_scale × density`` (pixel MSE); ``predict_density`` divides the output
+    back (clamped at 0), so a network that outputs exactly the scaled target predicts the true count."""
+    module = RootFinderModule(base_channels=4, depth=2, density_scale=10.0)
+    monkeypatch.setattr(module, "log", lambda *args, **kwargs: None)
+    density = torch.rand(2, 1, 16, 24, generator=torch.Generator().manual_seed(0)) * 0.05
+    output = torch.randn(2, 1, 16, 24, generator=torch.Generator().manual_seed(1))
+    module.net.forward = lambda x: output.clone()
+    loss, pred = module._step({"orientation": torch.zeros(2, 3, 16, 24), "density": density}, "train")
+    assert torch.allclose(loss, ((output - 10.0 * density) ** 2).mean())
+    assert torch.equal(module.predict_density(torch.zeros(2, 3, 16, 24)), (output / 10.0).clamp_min(0.0))
+    module.net.forward = lambda x: 10.0 * density
+    predicted = module.predict_density(torch.zeros(2, 3, 16, 24))
+    assert torch.allclose(predicted.sum((1, 2, 3)), density.sum((1, 2, 3)))
+
+
+def test_the_roots_stage_scores_against_the_fibers_first_points():
+    """A strategy that returns exactly the ground-truth roots (each fiber's first point) scores 0 at every
+    radius; the same strategy returning the tips does not."""
+    from types import SimpleNamespace
+
+    from ems_lightning.evaluation import roots as roots_stage
+    from ems_lightning.evaluation.views import EvalView
+    from ems_lightning.geometry.camera import Camera
+    from ems_lightning.geometry.head import procedural_head
+    from ems_lightning.strategies.roots import RootResult
+
+    fibers = torch.rand(40, 20, 3, generator=torch.Generator().manual_seed(0), dtype=torch.float64) * 0.1
+    orientation = torch.zeros(3, 40, 64)
+    cam = Camera.from_look_at([0, 0.35, 4.95], [0, 0.35, 0.95], 120.0, 64, 40)
+    view = EvalView({"fibers": fibers, "model": "m", "view": 0}, orientation, cam, procedural_head())
+    cfg = SimpleNamespace(radii=[0.04, 0.02, 0.01])
+
+    def returning(points):
+        return lambda _view: RootResult(points.numpy(), np.zeros((len(points), 2)))
+
+    exact = roots_stage.evaluate_view(returning(fibers[:, 0]), view, cfg)
+    assert all(exact[k] == 0 for k in roots_stage.metric_keys(cfg)) and exact["num_roots"] == 40
+    tips = roots_stage.evaluate_view(returning(fibers[:, -1]), view, cfg)
+    assert tips["dcd@0.04"] > 0.01
 
 
 def test_random_roots_of_a_view_do_not_depend_on_the_views_before_it():

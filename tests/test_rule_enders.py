@@ -97,6 +97,9 @@ def test_mean_length_fit_and_unfitted_error():
     ender = MeanLengthEnder()
     ender.fit(FakeViews({"c": _straight_gt([5, 5, 6]).numpy()}))  # mean 5.33 steps
     assert ender.level == 5
+    ender = MeanLengthEnder()
+    ender.fit(FakeViews({"d": _straight_gt([5, 6, 6]).numpy()}))  # mean 5.67 steps: rounded, not floored
+    assert ender.level == 6
     given = MeanLengthEnder(level=2)
     given.fit(FakeViews({"b": b}))  # a given level wins
     assert given.level == 2

@@ -187,6 +187,26 @@ def test_stored_orientation_map_equals_rendering(tiny_dataset):
     assert np.array_equal(stored[0] > 0.5, view.mask > 127)
 
 
+def test_adaptive_kernels_follow_the_formula_where_no_clamp_applies():
+    """σ_i = β · mean distance to the k nearest roots (the crowd-counting geometry-adaptive kernel), each
+    kernel a Gaussian truncated at 3σ and normalised to one root. Roots 6-9 px apart give σ between the
+    clamps; a loop over every pixel of the image is the reference."""
+    roots = np.array([[20.3, 20.0], [27.0, 21.1], [19.6, 28.4], [30.2, 29.0]])
+    beta, k = 0.3, 2
+    dist = np.linalg.norm(roots[:, None] - roots[None], axis=-1)
+    sigma = beta * np.sort(dist, 1)[:, 1:k + 1].mean(1)
+    assert (sigma > 1.0).all() and (sigma < 4.0).all()  # the formula, not a clamp, sets every width
+    height, width = 48, 56
+    v, u = np.mgrid[0:height, 0:width]
+    expected = np.zeros((height, width))
+    for (ru, rv), s in zip(roots, sigma, strict=True):
+        d2 = (u - ru) ** 2 + (v - rv) ** 2
+        kernel = np.exp(-d2 / (2 * s**2)) * (d2 <= (3 * s) ** 2)
+        expected += kernel / kernel.sum()
+    got = density_map(roots, height, width, k=k, beta=beta, sigma_min=1.0, sigma_max=4.0)
+    np.testing.assert_allclose(got, expected, atol=1e-6)
+
+
 def test_density_integral_counts_roots_in_the_image(tiny_dataset):
     index = read_dataset_index(tiny_dataset)
     view = read_view(tiny_dataset / "models" / index["splits"]["train"][0] / "views" / "1")

@@ -135,6 +135,23 @@ def test_theta_rule_hand_computed():
         assert torch.allclose(p[2], S * _dir(0.0) + S * _dir(10.0), atol=1e-12)
 
 
+def test_a_turn_of_exactly_theta_is_not_smoothed():
+    """The paper smooths when the turn *exceeds* θ: a turn whose cosine is exactly cos θ keeps its direction,
+    one a hair beyond is averaged."""
+    import math
+
+    from ems_lightning.synthesis import _smooth
+
+    cos_theta = math.cos(math.radians(30.0))  # as grow computes it
+    prev = torch.tensor([[1.0, 0.0, 0.0]], dtype=torch.float64)
+    at = torch.tensor([[cos_theta, math.sqrt(1 - cos_theta**2), 0.0]], dtype=torch.float64)
+    assert float((at * prev).sum()) == cos_theta
+    assert torch.equal(_smooth(at, prev, cos_theta), at)
+    beyond = torch.tensor([[cos_theta - 1e-9, math.sqrt(1 - (cos_theta - 1e-9) ** 2), 0.0]], dtype=torch.float64)
+    smoothed = _smooth(beyond, prev, cos_theta)
+    assert torch.allclose(smoothed, (beyond + prev) / (beyond + prev).norm(), atol=1e-15)
+
+
 def test_opposite_direction_keeps_previous():
     root = torch.zeros(1, 3, dtype=torch.float64)
     p = grow(root, Kink(180.0), MaxStepsEnder(3)).points[0]

@@ -108,3 +108,33 @@ def test_bad_options_raise(kwargs):
 def test_wrong_input_channels():
     with pytest.raises(ValueError, match=r"\(B, 4, H, W\)"):
         UNet(base_channels=2, depth=1)(torch.zeros(1, 3, 8, 8))
+
+
+def test_skip_connections_carry_the_input_past_a_dead_encoder():
+    """With every down block's weights zeroed the bottleneck is constant; the output still follows the
+    input only through the skips (a U-Net that dropped them would give one output for every input)."""
+    torch.manual_seed(0)
+    net = UNet(in_channels=3, out_channels=1, base_channels=4, depth=2, norm="none").eval()
+    with torch.no_grad():
+        for p in net.downs.parameters():
+            p.zero_()
+        a, b = torch.randn(2, 1, 3, 16, 24).unbind(0)
+        assert not torch.allclose(net(a), net(b), atol=1e-4)
+        assert torch.allclose(net(a), net(a))
+
+
+@pytest.mark.parametrize("padding_mode", ["reflect", "replicate"])
+def test_an_odd_size_is_padded_at_the_bottom_right_so_pixels_stay_aligned(padding_mode):
+    """Output pixel (i, j) belongs to input pixel (i, j): the net on a 21x27 input equals the net on that
+    input padded at the bottom and right to 24x28 (the multiple of 2**depth), cropped back. Padding at the
+    top/left and cropping [:h, :w] would shift every output by the padding."""
+    import torch.nn.functional as F
+
+    torch.manual_seed(0)
+    net = UNet(in_channels=3, out_channels=2, base_channels=4, depth=2, norm="none", padding_mode=padding_mode).eval()
+    x = torch.randn(1, 3, 21, 27)
+    padded = F.pad(x, (0, 1, 0, 3), mode=padding_mode)
+    with torch.no_grad():
+        assert torch.allclose(net(x), net(padded)[..., :21, :27], atol=1e-6)
+        shifted = F.pad(x, (1, 0, 3, 0), mode=padding_mode)
+        assert not torch.allclose(net(x), net(shifted)[..., 3:, 1:], atol=1e-3)
