@@ -288,8 +288,7 @@ def compose_config(spec: TaskSpec, overrides: list[str]):
     """
     fixed, swept = _split_sweeps(overrides)
     base = [*fixed, *(first for values in swept.values() for first in values[:1])]
-    _, config_sweep = _compose_one(spec, base, validate=False)
-    folders = config_sweep.pop(_SWEEP_FOLDERS, "")
+    _, config_sweep, folders = _compose_one(spec, base, validate=False)
     # keys the sweep's folders are made of (`tables_name`, `paths.log_dir`) give each value its own folder
     extra = [key for key in swept if key not in config_sweep and "${" + key not in folders]
     if config_sweep and extra:
@@ -311,14 +310,10 @@ def compose_config(spec: TaskSpec, overrides: list[str]):
     return task_cfg
 
 
-_SWEEP_FOLDERS = "\0sweep folders"
-"""Key under which :func:`_compose_one` passes the unresolved ``hydra.sweep.dir`` and ``subdir`` along with
-a config's own sweep (not a config key: it holds a NUL)."""
-
-
 def _compose_one(spec: TaskSpec, overrides: list[str], validate: bool = True):
-    """The task config of one run (checked by the task's validator unless ``validate=False``) and the
-    config's own sweep (``hydra.sweeper.params``, key → comma-separated values)."""
+    """The task config of one run (checked by the task's validator unless ``validate=False``), the config's
+    own sweep (``hydra.sweeper.params``, key → comma-separated values) and, when it has one, the unresolved
+    ``hydra.sweep.dir`` and ``subdir`` its runs go to (e.g. ``${paths.log_dir}/tables/${tables_name}/roots``)."""
     from hydra import compose, initialize_config_dir
     from hydra.core.global_hydra import GlobalHydra
     from hydra.core.hydra_config import HydraConfig
@@ -342,9 +337,10 @@ def _compose_one(spec: TaskSpec, overrides: list[str], validate: bool = True):
                 raise ValueError(f"missing value for {', '.join(missing)} (give {missing[0]}=...)")
             params = OmegaConf.select(cfg, "hydra.sweeper.params", default=None)
             sweep_params = {str(k): str(v) for k, v in (params or {}).items()}
-            if sweep_params:  # the unresolved folder names, e.g. ${paths.log_dir}/tables/${tables_name}/roots
+            folders = ""
+            if sweep_params:
                 raw = OmegaConf.to_container(cfg.hydra.sweep, resolve=False)
-                sweep_params[_SWEEP_FOLDERS] = f"{raw.get('dir', '')} {raw.get('subdir', '')}"
+                folders = f"{raw.get('dir', '')} {raw.get('subdir', '')}"
             if validate:
                 check_top_level_switches(task_cfg)
                 check_run_folder(cfg)
@@ -361,7 +357,7 @@ def _compose_one(spec: TaskSpec, overrides: list[str], validate: bool = True):
             _resolve(spec.validator)(task_cfg)
         except EMSUserError as err:
             fail(str(err))
-    return task_cfg, sweep_params
+    return task_cfg, sweep_params, folders
 
 
 def _run_with_hydra(spec: TaskSpec, args: list[str], original_argv: list[str]) -> None:

@@ -36,6 +36,7 @@ import numpy as np
 from ..errors import DataError
 from ..geometry.camera import Camera
 from ..geometry.fibers import NUM_FIBER_POINTS
+from ..utils.hashing import combined_sha256
 
 FORMAT_NAME = "ems-ebstore"
 FORMAT_VERSION = 1
@@ -76,10 +77,7 @@ class ContentWriter:
         self._digests[rel] = hashlib.sha256(data).hexdigest()
 
     def content_hash(self) -> str:
-        h = hashlib.sha256()
-        for rel in sorted(self._digests):
-            h.update(rel.encode() + b"\0" + self._digests[rel].encode() + b"\n")
-        return h.hexdigest()
+        return combined_sha256(self._digests)
 
 
 # ----------------------------------------------------------------- reading

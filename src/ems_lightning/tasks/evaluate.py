@@ -52,7 +52,7 @@ from ..errors import ConfigError
 from ..plugins import load_config_plugins
 from ..utils.atomic import atomic_path, write_json_atomic
 from ..utils.checks import check_paths_and_devices, config_float, config_int, config_seed
-from ..utils.hashing import sha256_file
+from ..utils.hashing import combined_sha256, sha256_file
 
 STAGES = ("roots", "orientation", "length", "full")
 STAGE_KEYS = {"roots": ("roots",), "orientation": ("orienter",), "length": ("orienter", "ender"),
@@ -158,12 +158,12 @@ DATASET_PARTS = ("dataset.json", "heads", "models")
 
 
 def dataset_identity(dataset_dir: Path) -> str:
-    """SHA-256 of the dataset in ``dataset_dir`` as it is now: the relative path and bytes of every file
-    under :data:`DATASET_PARTS` (following symbolic links) and of every head a ``meta.json`` names outside
-    ``heads/``. The ``content_hash`` that ``dataset.json`` stores is not trusted: it is written at
-    generation and never checked, so a file edited in place (real data fixed by hand) would keep it. A
-    byte-identical copy, or the deterministic generator's output made again, keeps the identity. About
-    0.3 s for the default dataset (83 MB)."""
+    """SHA-256 of the dataset in ``dataset_dir`` as it is now (:func:`combined_sha256`, the formula of its
+    ``content_hash``): the relative path and bytes of every file under :data:`DATASET_PARTS` (following
+    symbolic links) and of every head a ``meta.json`` names outside ``heads/``. The ``content_hash`` that
+    ``dataset.json`` stores is not trusted: it is written at generation and never checked, so a file
+    edited in place (real data fixed by hand) would keep it. A byte-identical copy, or the deterministic
+    generator's output made again, keeps the identity. About 0.3 s for the default dataset (83 MB)."""
     files: dict[str, Path] = {}
     for part in DATASET_PARTS:
         top = dataset_dir / part
@@ -185,14 +185,7 @@ def dataset_identity(dataset_dir: Path) -> str:
                 if path.is_file() and path.resolve() not in inside:  # a head kept outside the dataset
                     inside.add(path.resolve())
                     files[str(path.resolve())] = path
-    digest = hashlib.sha256()
-    for key in sorted(files):
-        digest.update(key.encode() + b"\0")
-        with open(files[key], "rb") as handle:
-            for chunk in iter(lambda: handle.read(1 << 20), b""):
-                digest.update(chunk)
-        digest.update(b"\0")
-    return digest.hexdigest()
+    return combined_sha256({key: sha256_file(path) for key, path in files.items()})
 
 
 def config_sha256(cfg, dataset: str | None = None) -> str:
@@ -215,9 +208,8 @@ def config_sha256(cfg, dataset: str | None = None) -> str:
         data.pop("ckpt", None)
         for key, stage in data["pipeline"].items():
             _drop_unread_checkpoint(key, stage)
-    if data.get("threads") is None:  # torch's default, as before the key existed: earlier runs keep their identity
+    if data.get("threads") is None:  # torch's default: the same run as a config without the key
         data.pop("threads", None)
-    # the key keeps its first name, so runs that name only checkpoints keep their identity
     identity = {"config": data, "checkpoint_sha256": input_files(data), "dataset": dataset,
                 "metrics_format": METRICS_FORMAT}
     return hashlib.sha256(json.dumps(identity, sort_keys=True, default=str).encode()).hexdigest()
