@@ -251,11 +251,21 @@ def test_a_truncated_jpeg_is_refused_not_filled_in_grey(tmp_path, monkeypatch):
     assert load_image(whole).shape == (120, 160, 3)
     with pytest.raises(DataError, match=re.escape(f"{cut}: a truncated or damaged JPEG (image file is truncated")):
         load_image(cut)
-    # Pillow's "decompression bomb" limit (179 MP: a 200 MP phone photo) is not ours; it is put back after
-    from PIL import Image
+    # Pillow's "decompression bomb" limit (179 MP: a 200 MP phone photo) is not ours, and the check does not
+    # lift it process-wide either (another thread using Pillow meanwhile would lose its limit)
+    from PIL import Image, JpegImagePlugin
 
     monkeypatch.setattr(Image, "MAX_IMAGE_PIXELS", 100)
-    assert load_image(whole).shape == (120, 160, 3) and Image.MAX_IMAGE_PIXELS == 100
+    limits_seen = []
+    decode = JpegImagePlugin.JpegImageFile.load
+
+    def spying_load(self):
+        limits_seen.append(Image.MAX_IMAGE_PIXELS)
+        return decode(self)
+
+    monkeypatch.setattr(JpegImagePlugin.JpegImageFile, "load", spying_load)
+    assert load_image(whole).shape == (120, 160, 3)
+    assert limits_seen == [100] and Image.MAX_IMAGE_PIXELS == 100
 
 
 def test_load_image_rejects_bad_files(tmp_path):

@@ -90,8 +90,10 @@ def _check_whole_jpeg(path: Path) -> None:
     """Refuse a truncated or damaged JPEG. libjpeg (under ``cv2.imread``) only prints "Premature end of
     JPEG file" and fills the missing rows with grey, which would be reconstructed as if it were the photo;
     Pillow's decode raises instead. It decodes at 1/8 scale (JPEG's DCT scaling: 0.05 s for 48 MP), which
-    still reads the whole stream, and without Pillow's "decompression bomb" size limit (a 200 MP photo is
-    a photo here; OpenCV decodes it next).
+    still reads the whole stream. The file is opened with Pillow's JPEG plugin class itself rather than
+    ``Image.open``, which skips Pillow's "decompression bomb" size limit (a 200 MP photo is a photo here;
+    OpenCV decodes it next) without touching the process-wide ``Image.MAX_IMAGE_PIXELS``, so it is safe
+    while other threads use Pillow.
 
     Raises:
         DataError: ``"<path>: a truncated or damaged JPEG (image file is truncated ...)"``.
@@ -99,18 +101,14 @@ def _check_whole_jpeg(path: Path) -> None:
     with open(path, "rb") as handle:
         if handle.read(3) != b"\xff\xd8\xff":  # not a JPEG
             return
-    from PIL import Image
+    from PIL import JpegImagePlugin
 
-    limit = Image.MAX_IMAGE_PIXELS
     try:
-        Image.MAX_IMAGE_PIXELS = None  # no size limit and no DecompressionBombWarning (restored below)
-        with Image.open(path) as image:
+        with JpegImagePlugin.JpegImageFile(path) as image:
             image.draft(image.mode, (max(1, image.width // 8), max(1, image.height // 8)))
             image.load()  # reads the whole stream all the same, so a missing end is still found
     except Exception as err:  # OSError (truncated), SyntaxError / ValueError (damaged markers) and others
         raise DataError(f"{path}: a truncated or damaged JPEG ({err})") from None
-    finally:
-        Image.MAX_IMAGE_PIXELS = limit
 
 
 def load_image(path: str | Path, min_side: int = MIN_IMAGE_SIDE) -> np.ndarray:
