@@ -18,6 +18,7 @@ import numpy as np
 import pytest
 import trimesh
 
+from ems_lightning.errors import DataError
 from ems_lightning.geometry.camera import Camera, project
 from ems_lightning.geometry.head import Head, procedural_head
 from ems_lightning.strategies.lifting import RootLifter, pixels_per_unit, zbuffer_keep
@@ -213,3 +214,28 @@ def test_deterministic(head, lifter):
         np.testing.assert_array_equal(da, db)
     other = RootLifter(head, num_samples=50_000, seed=1)
     assert not np.array_equal(other.lift(roots, cams[0])[0], lifter.lift(roots, cams[0])[0])
+
+
+def test_an_open_head_lifts_like_the_closed_one(head, lifter):
+    """Nothing needs the head closed (visibility is a z-buffer of the samples): the front half of the head,
+    an open face scan like FaceScape's, draws the same samples and lifts every root to the same point."""
+    front = head.mesh.copy()
+    front.update_faces(head.mesh.triangles_center[:, 2] > 0.0)
+    assert not front.is_watertight
+    open_head = Head(front, head.brow_mask, name="front half")
+    camera = dataset_camera(5.0, 10.0)
+    _, uv, _ = visible_test_roots(head, camera, count=500)
+    closed_points, closed_dist = lifter.lift(uv, camera)
+    open_points, open_dist = RootLifter(open_head, num_samples=50_000, seed=0).lift(uv, camera)
+    np.testing.assert_allclose(open_points, closed_points, atol=1e-12)
+    np.testing.assert_allclose(open_dist, closed_dist, atol=1e-9)
+
+
+def test_a_head_wound_inward_is_refused(head):
+    """Inverted winding flips every normal into the head: no brow sample would face a camera and each lift
+    would come back NaN. The head is refused, naming it and the fix, before any of that."""
+    inverted = head.mesh.copy()
+    inverted.invert()
+    expected = r"^inverted\.ply: the brow region's normals point into the head .*mesh\.invert\(\)"
+    with pytest.raises(DataError, match=expected):
+        Head(inverted, head.brow_mask, name="inverted.ply")

@@ -1,10 +1,14 @@
 """The head surface and its brow-bone region.
 
-:class:`Head` wraps any closed triangle mesh (OBJ/PLY through trimesh) plus a
+:class:`Head` wraps a triangle mesh (OBJ/PLY through trimesh) plus a
 per-vertex boolean mask of the brow-bone region (both brows and the glabella
-between them). It draws dense, seeded surface samples with normals from that
-region and answers nearest-surface queries through a KD-tree over those samples,
-refined by the local tangent plane (exact to O(spacing²·curvature), ~1e-5 here).
+between them). The mesh need not be closed: nothing here casts rays or tests
+inside/outside (root lifting's visibility is a z-buffer of its own samples), so an
+open face scan such as a FaceScape head works. Its faces must be wound so that the
+normals point out of the head, which :class:`Head` checks on the brow region.
+It draws dense, seeded surface samples with normals from that region and
+answers nearest-surface queries through a KD-tree over those samples, refined
+by the local tangent plane (exact to O(spacing²·curvature), ~1e-5 here).
 
 :func:`procedural_head` builds the embedded default: a smooth closed head in the
 paper's normalisation (face width x ∈ [-1, 1], +y up, +z out of the face) with a
@@ -126,13 +130,33 @@ def _boolean_mask(values, label: str) -> np.ndarray:
     return raw.astype(bool)
 
 
+def _check_outward(mesh: trimesh.Trimesh, brow_mask: np.ndarray, name: str) -> None:
+    """Refuse a head whose brow region faces -z, i.e. whose faces are wound inward (see :class:`Head`)."""
+    faces = np.nonzero(brow_mask[mesh.faces].all(1))[0]
+    if len(faces) == 0:
+        return  # sample_brow_region names this case
+    area = mesh.area_faces[faces]
+    mean_z = float((mesh.face_normals[faces, 2] * area).sum() / max(area.sum(), 1e-300))
+    if mean_z < 0:
+        raise DataError(
+            f"{name}: the brow region's normals point into the head (mean normal z = {mean_z:.2f}, the face looks "
+            "toward +z): its faces are wound inward; reverse their winding (trimesh: mesh.invert())"
+        )
+
+
 class Head:
-    """A closed head mesh with a brow-bone vertex mask.
+    """A head mesh with a brow-bone vertex mask.
 
     Args:
-        mesh: a watertight ``trimesh.Trimesh`` in the paper's normalisation.
+        mesh: a ``trimesh.Trimesh`` in the paper's normalisation (+z out of the face), closed or open,
+            wound so that its normals point outward.
         brow_mask: (V,) bool, True on brow-bone region vertices.
         name: a label for error messages (usually the file path).
+
+    Raises:
+        DataError: non-finite vertices; a mask of the wrong length, kind or empty; a brow region whose
+            area-weighted mean face normal points to -z (faces wound inward: every brow sample would face
+            away from the cameras, and root lifting would find no visible skin).
     """
 
     def __init__(self, mesh: trimesh.Trimesh, brow_mask: np.ndarray, name: str = "head") -> None:
@@ -145,6 +169,7 @@ class Head:
             )
         if not brow_mask.any():
             raise DataError(f"{name}: the brow-region vertex mask is empty")
+        _check_outward(mesh, brow_mask, name)
         self.mesh = mesh
         self.brow_mask = brow_mask
         self.name = name
