@@ -20,6 +20,6 @@ params:
   mlp_channels: [277, 1024, 512, 256, 128, 1]
   fiber_chunk: 1024
   lr: 1.0e-4
-  lr_milestones: [50]
+  lr_milestones: [50]   # "in the 50th epoch": epochs 0-49 at 1e-4, the rest at 1e-5 (0-based epochs)
   lr_milestone_fractions: null
   lr_gamma: 0.1

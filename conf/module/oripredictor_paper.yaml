@@ -14,6 +14,6 @@ params:
   out_channels: 256
   mlp_channels: [277, 1024, 512, 256, 128, 3]
   lr: 1.0e-4
-  lr_milestones: [60]
+  lr_milestones: [60]   # "decayed by 0.1 in the 60th epoch": epochs 0-59 at 1e-4, the rest at 1e-5 (0-based epochs)
   lr_milestone_fractions: null
   lr_gamma: 0.1

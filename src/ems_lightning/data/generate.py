@@ -76,6 +76,10 @@ def _head_shape(rng: np.random.Generator) -> HeadShape:
 
 
 def _view_cameras(rng: np.random.Generator, cfg: SynthConfig, center: np.ndarray) -> list[Camera]:
+    """``cfg.views_per_model`` cameras on the sphere of radius ``cfg.camera_radius`` around ``center``, each
+    at a uniform azimuth and polar angle within the configured ranges and looking at ``center``. The paper
+    aims each camera ray at "the center point of the 3D eyebrow model"; the caller passes the centroid of
+    the fibers' roots, the centre of the brow region they grow from."""
     cams = []
     for _ in range(cfg.views_per_model):
         az = math.radians(rng.uniform(-cfg.azimuth_range_deg, cfg.azimuth_range_deg))

@@ -17,7 +17,11 @@ from ..geometry.fibers import STEP_LENGTH
 PAPER_LEVEL_COUNTS = np.array(
     [881, 4921, 39884, 143449, 68229, 50680, 37236, 22976, 11159, 5035, 2341, 2656], dtype=np.float64
 )
-"""Fibers per length level 1…11, ≥12 over EBStore's 400 models (389,447 in all)."""
+"""Fibers per length level 1…11, ≥12 over EBStore's 400 models (389,447 in all).
+
+The shares come from these counts. The percentages the paper prints beside them disagree in the
+second decimal in a few levels (e.g. 0.72 % where 2,656 / 389,447 is 0.68 % for level ≥12); the counts
+are the more precise of the two and reproduce the paper's 973.6 fibers per model."""
 
 PAPER_LEVEL_SHARES = PAPER_LEVEL_COUNTS / PAPER_LEVEL_COUNTS.sum()
 PAPER_MEAN_LENGTH = 0.0714

@@ -15,7 +15,12 @@ import torch
 from ..errors import ConfigError
 
 STEP_LENGTH = 0.014
-"""s̄, the paper's fixed growing step and the width of one length level (face width = 2)."""
+"""s̄, the paper's fixed growing step and the width of one length level (face width = 2).
+
+The paper derives it ("we take the longest fiber as a reference, calculate the growing step
+s̄ = 0.014") from EBStore, which is not public. We take its value as given: the length levels, the
+MLE and the generator's length distribution (``data.lengths``) are all in units of it, so the
+paper's tables stay comparable. The procedural data's own longest fiber is not used to re-derive it."""
 
 NUM_FIBER_POINTS = 20
 """Points per ground-truth fiber (EBStore convention)."""

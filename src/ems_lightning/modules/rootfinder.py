@@ -8,7 +8,11 @@ inside a brow at 384×160; a lone σ = 1.5 px kernel peaks at 0.07), so the targ
 ``density_scale`` (default 10, bringing it to O(1)) for training and :meth:`predict_density`
 divides it back: predictions are count-preserving densities again. Measured on the default data:
 with ×100 the network needed several epochs just to reach the output scale (the predicted count
-was 43 % of the truth after 6 epochs); with ×10 it is within 10 % after 3.
+was 43 % of the truth after 6 epochs); with ×10 it is within 10 % after 3. The loss is
+``F.mse_loss``, the mean over every pixel of every map, where the paper writes
+``1/N Σ_i ‖P(O_i) − P*_i‖²`` (a sum over each map's pixels, averaged over maps): the two differ by
+the constant ``H·W / density_scale²``, which moves neither the minimum nor, Adam being invariant to a
+constant loss scale, the updates (apart from its ε and a non-zero ``weight_decay``).
 
 Optimiser: Adam(lr, weight_decay); the learning rate decays exponentially to
 ``lr · lr_decay`` over ``max_epochs`` (the paper: lr 1e-5 "decayed by the factor of 0.01" over
