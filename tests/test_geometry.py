@@ -216,3 +216,25 @@ def test_fiber_lengths_ignore_whatever_the_padding_holds():
     """A 3-point fiber of segments 0.3 and 0.4 padded with NaN (or far-away points) has length 0.7."""
     pts = torch.tensor([[[0.0, 0, 0], [0.3, 0, 0], [0.3, 0.4, 0], [float("nan")] * 3, [9.0, 9, 9]]])
     assert float(fiber_lengths(pts, torch.tensor([3]))[0]) == pytest.approx(0.7)
+
+
+def test_closest_is_exact_near_the_skin(head):
+    """Near the skin ``closest`` must give the exact signed distance: against a brute-force minimum over every
+    face of the head. The faces of the nearest samples alone (``sample_faces=8``, kept for the dataset
+    generator's bytes) miss the closest face where it is the neighbour of theirs, by up to ~2e-3 here."""
+    samples = head.brow_samples(50_000, seed=0)
+    points, normals = head.sample_brow_region(400, seed=9)
+    rng = np.random.default_rng(2)
+    query = points + normals * rng.uniform(-3e-3, 3e-3, (400, 1)) + rng.normal(0.0, 2e-3, points.shape)
+    foot, _, height = samples.closest(query)
+    triangles = head.mesh.triangles
+    for i in range(len(query)):
+        on_faces = trimesh.triangles.closest_point(triangles, np.repeat(query[i : i + 1], len(triangles), 0))
+        distances = np.linalg.norm(on_faces - query[i], axis=1)
+        best = distances.argmin()
+        inside = (query[i] - on_faces[best]) @ head.mesh.face_normals[best] < 0
+        assert abs(height[i]) == pytest.approx(distances[best], abs=1e-12)
+        assert (height[i] < 0) == inside
+        assert np.linalg.norm(foot[i] - query[i]) == pytest.approx(distances[best], abs=1e-12)
+    _, _, approximate = samples.closest(query, sample_faces=8)
+    assert (np.abs(approximate) - np.abs(height)).max() > 1e-4  # what the ring fixes

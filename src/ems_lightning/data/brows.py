@@ -44,6 +44,10 @@ CLEARANCE_RAMP = 0.02
 CLEARANCE_FLOOR = 0.4
 """The ramp starts at this fraction of ``min_clearance``: well above the error of the sampled
 nearest-surface heights (~1e-4 on the default head), so no point ever ends up inside the mesh."""
+GENERATOR_V3_FACES = 8
+"""The candidate faces of the generator's skin heights: those of the 8 nearest samples, the query of
+:data:`~ems_lightning.data.synth_config.GENERATOR_VERSION` 3 (``SurfaceSamples.closest(sample_faces=8)``;
+the exact vertex-ring query would move a few fibers, and a cached dataset's bytes with them)."""
 
 
 @dataclass
@@ -234,7 +238,7 @@ def _grow_curves(
     for j in range(NUM_FIBER_POINTS - 1):  # 19 vectorised steps over all fibers
         prev = points[:, j]
         cand = prev + step * direction[:, j]
-        _, nrm, height = samples.closest(cand, exact_below=EXACT_BAND * clearance)
+        _, nrm, height = samples.closest(cand, exact_below=EXACT_BAND * clearance, sample_faces=GENERATOR_V3_FACES)
         # the required height ramps up over the first CLEARANCE_RAMP of arc length, so a
         # fiber leaves its root at its own elevation instead of being kicked upward
         need = clearance * np.clip((j + 1) * step[:, 0] / CLEARANCE_RAMP, CLEARANCE_FLOOR, 1.0)
@@ -249,7 +253,8 @@ def keep_above_skin(fibers: np.ndarray, samples: SurfaceSamples, clearance: floa
     """Lift every non-root point that is lower than ``clearance`` above the skin to that height."""
     n, t, _ = fibers.shape
     out = fibers.copy()
-    out[:, 1:] = lift_above_skin(fibers[:, 1:].reshape(-1, 3), samples, clearance)[0].reshape(n, t - 1, 3)
+    lifted = lift_above_skin(fibers[:, 1:].reshape(-1, 3), samples, clearance, sample_faces=GENERATOR_V3_FACES)[0]
+    out[:, 1:] = lifted.reshape(n, t - 1, 3)
     return out
 
 

@@ -70,18 +70,41 @@ class SurfaceSamples:
     def __post_init__(self) -> None:
         self.tree = cKDTree(self.points)
 
+    @cached_property
+    def _vertex_ring(self) -> np.ndarray:
+        """``(F, R)`` for each mesh face, the faces that share a vertex with it (itself included), padded by
+        repeating the face itself (a repeated candidate changes no minimum)."""
+        faces = np.arange(len(self.mesh.faces))
+        around = self.mesh.vertex_faces[self.mesh.faces].reshape(len(faces), -1)  # (F, 3·deg), -1 = padding
+        around = np.where(around < 0, faces[:, None], around)
+        around.sort(axis=1)
+        repeated = np.zeros_like(around, dtype=bool)
+        repeated[:, 1:] = around[:, 1:] == around[:, :-1]
+        around = np.where(repeated, faces[:, None], around)
+        width = int((~repeated).sum(1).max())
+        order = np.argsort(repeated, axis=1, kind="stable")  # the distinct faces first
+        return np.take_along_axis(around, order, axis=1)[:, :width]
+
     def closest(
-        self, query: np.ndarray, k: int = 3, exact_below: float = 0.01, candidates: int = 8
+        self, query: np.ndarray, k: int = 3, exact_below: float = 0.01, sample_faces: int | None = None
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Nearest surface point of each query point.
 
         First the tangent planes of the ``k`` nearest samples (error ~ spacing²·curvature);
         then, for queries closer than ``exact_below`` to the skin and when the mesh is known,
-        the exact closest point over the faces of the ``candidates`` nearest samples (vectorised
-        point-triangle distance; the sign comes from the closest face's normal).
+        the exact closest point (vectorised point-triangle distance; the sign comes from the
+        closest face's normal) over the candidate faces: the face of the nearest sample and
+        every face sharing a vertex with it. Against a brute-force minimum over all faces of the
+        procedural head this is exact (20,000 queries within ~0.005 of the brow skin: largest
+        height error 0; ``trimesh.proximity.closest_point`` itself errs by up to 2e-5 there).
 
         Args:
             query: (N, 3) points.
+            sample_faces: instead of that vertex ring, the faces of this many nearest samples
+                (the candidates before the ring; ~28 samples lie on each face of the procedural
+                head, so they often all lie on one face and the closest face, its neighbour, is
+                missed: height errors up to 5.5e-3 measured). Only the dataset generator passes it
+                (8), so that a config keeps generating the bytes of :data:`GENERATOR_VERSION` 3.
 
         Returns:
             ``(foot (N, 3), normal (N, 3), height (N,))`` where ``height`` is the signed
@@ -90,7 +113,7 @@ class SurfaceSamples:
         query = np.asarray(query, dtype=np.float64)
         if query.size == 0:  # no points: empty answers (the reshape below cannot infer a width from 0 rows)
             return np.zeros((0, 3)), np.zeros((0, 3)), np.zeros(0)
-        dist, idx = self.tree.query(query, k=max(k, candidates))
+        dist, idx = self.tree.query(query, k=max(k, sample_faces or 1))
         dist, idx = dist.reshape(len(query), -1), idx.reshape(len(query), -1)
         weights = 1.0 / np.maximum(dist[:, :k], 1e-9)
         weights /= weights.sum(1, keepdims=True)
@@ -102,7 +125,10 @@ class SurfaceSamples:
             return foot, normal, height
         near = np.nonzero(np.abs(height) < exact_below)[0]
         if len(near):
-            cand = self.faces[idx[near, :candidates]]  # (n, c) candidate faces
+            if sample_faces is None:
+                cand = self._vertex_ring[self.faces[idx[near, 0]]]  # (n, R) faces around the nearest sample's
+            else:
+                cand = self.faces[idx[near, :sample_faces]]  # (n, c) the nearest samples' own faces
             tri = self.mesh.triangles[cand.reshape(-1)]
             pts = np.repeat(query[near], cand.shape[1], axis=0)
             on_tri = trimesh.triangles.closest_point(tri, pts).reshape(len(near), -1, 3)

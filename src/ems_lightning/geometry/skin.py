@@ -13,7 +13,9 @@ EXACT_BAND = 4.0
 points are far above any threshold even with the sampled tangent-plane error (~1e-4)."""
 
 
-def lift_above_skin(points: np.ndarray, samples: SurfaceSamples, clearance: float) -> tuple[np.ndarray, np.ndarray]:
+def lift_above_skin(
+    points: np.ndarray, samples: SurfaceSamples, clearance: float, sample_faces: int | None = None
+) -> tuple[np.ndarray, np.ndarray]:
     """Points lower than ``clearance`` above the skin, moved up to that height along the skin's normal.
 
     Args:
@@ -21,13 +23,16 @@ def lift_above_skin(points: np.ndarray, samples: SurfaceSamples, clearance: floa
         samples: the head's dense surface samples (:meth:`Head.brow_samples`); heights are signed
             distances along their outward normals, exact near the skin.
         clearance: the minimum height (world units).
+        sample_faces: passed to :meth:`SurfaceSamples.closest` (only the dataset generator sets it).
 
     Returns:
         ``(lifted (N, 3) float64, low (N,) bool)``: a new array (``points`` is not modified) and which
         points were moved.
     """
     lifted = np.array(points, dtype=np.float64)
-    _, normal, height = samples.closest(lifted, exact_below=EXACT_BAND * max(clearance, 1e-4))
+    _, normal, height = samples.closest(
+        lifted, exact_below=EXACT_BAND * max(clearance, 1e-4), sample_faces=sample_faces
+    )
     low = height < clearance
     lifted[low] += (clearance - height[low])[:, None] * normal[low]
     return lifted, low
