@@ -238,3 +238,13 @@ def test_closest_is_exact_near_the_skin(head):
         assert np.linalg.norm(foot[i] - query[i]) == pytest.approx(distances[best], abs=1e-12)
     _, _, approximate = samples.closest(query, sample_faces=8)
     assert (np.abs(approximate) - np.abs(height)).max() > 1e-4  # what the ring fixes
+
+
+def test_barycentric_xy_by_hand():
+    from ems_lightning.geometry.head import barycentric_xy
+
+    tri = np.array([[[0.0, 0.0, 5.0], [1.0, 0.0, 6.0], [0.0, 1.0, 7.0]]])  # z is ignored
+    weights = barycentric_xy(tri, np.array([[0.25, 0.25], [1.0, 1.0], [1.0, 0.0]]))
+    np.testing.assert_allclose(weights, [[0.5, 0.25, 0.25], [-1.0, 1.0, 1.0], [0.0, 1.0, 0.0]])
+    flat = np.array([[[0.0, 0.0], [1.0, 1.0], [2.0, 2.0]]])  # collinear: zero area; a point off its line
+    assert barycentric_xy(flat, np.array([0.5, 0.0])).min() < -1e6

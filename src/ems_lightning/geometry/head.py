@@ -310,13 +310,7 @@ class Head:
         cand = cand.reshape(len(xy), k)
         tri_idx = self.mesh.faces[faces[cand]]  # (N, k, 3)
         tri = self.mesh.vertices[tri_idx]  # (N, k, 3, 3)
-        a, b, c = tri[..., 0, :2], tri[..., 1, :2], tri[..., 2, :2]
-        v0, v1, v2 = b - a, c - a, xy[:, None] - a
-        den = v0[..., 0] * v1[..., 1] - v1[..., 0] * v0[..., 1]
-        den = np.where(np.abs(den) < 1e-15, 1e-15, den)
-        l1 = (v2[..., 0] * v1[..., 1] - v1[..., 0] * v2[..., 1]) / den
-        l2 = (v0[..., 0] * v2[..., 1] - v2[..., 0] * v0[..., 1]) / den
-        bary = np.stack([1 - l1 - l2, l1, l2], -1)  # (N, k, 3)
+        bary = barycentric_xy(tri, xy[:, None])  # (N, k, 3)
         inside = bary.min(-1)
         best = inside.argmax(1)
         rows = np.arange(len(xy))
@@ -329,6 +323,27 @@ class Head:
         normals = (self.mesh.vertex_normals[tri_idx[rows, best]] * w[..., None]).sum(1)
         normals /= np.linalg.norm(normals, axis=1, keepdims=True)
         return points, normals
+
+
+def barycentric_xy(triangles: np.ndarray, xy: np.ndarray) -> np.ndarray:
+    """Barycentric coordinates of points in the (x, y) projection of triangles (a vertical ray cast).
+
+    Args:
+        triangles: ``(..., 3, D)`` vertices (D >= 2; only x and y are read).
+        xy: ``(..., 2)`` points, broadcast against ``triangles[..., 0, :2]``.
+
+    Returns:
+        ``(..., 3)`` weights of the three vertices, summing to 1; all >= 0 iff the point lies in the
+        projected triangle. A degenerate (zero-area) projection gives huge weights off its line (the
+        callers pass front-facing faces only, whose projections have an area).
+    """
+    a, b, c = triangles[..., 0, :2], triangles[..., 1, :2], triangles[..., 2, :2]
+    v0, v1, v2 = b - a, c - a, xy - a
+    den = v0[..., 0] * v1[..., 1] - v1[..., 0] * v0[..., 1]
+    den = np.where(np.abs(den) < 1e-15, 1e-15, den)
+    l1 = (v2[..., 0] * v1[..., 1] - v1[..., 0] * v2[..., 1]) / den
+    l2 = (v0[..., 0] * v2[..., 1] - v2[..., 0] * v0[..., 1]) / den
+    return np.stack([1.0 - l1 - l2, l1, l2], -1)
 
 
 def _smoothstep(x: np.ndarray) -> np.ndarray:

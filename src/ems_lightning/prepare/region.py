@@ -46,7 +46,7 @@ import numpy as np
 from ..data.synth_config import SynthConfig
 from ..errors import ConfigError, DataError
 from ..geometry.camera import Camera, project
-from ..geometry.head import EYE_INNER_X, EYE_WIDTH, EYE_Y, Head, procedural_head
+from ..geometry.head import EYE_INNER_X, EYE_WIDTH, EYE_Y, Head, barycentric_xy, procedural_head
 from ..registry import BROW_REGIONS
 from .detect import FaceDetection
 from .image import as_float_image, to_gray
@@ -75,13 +75,7 @@ def surface_points_from_front(head: Head, xy: np.ndarray) -> np.ndarray:
     mesh = head.mesh
     front = np.flatnonzero(mesh.face_normals[:, 2] > 0.0)
     tri = mesh.vertices[mesh.faces[front]]  # (F, 3, 3)
-    a, b, c = tri[None, :, 0, :2], tri[None, :, 1, :2], tri[None, :, 2, :2]
-    v0, v1, v2 = b - a, c - a, xy[:, None] - a  # (N, F, 2)
-    den = v0[..., 0] * v1[..., 1] - v1[..., 0] * v0[..., 1]
-    den = np.where(np.abs(den) < 1e-15, 1e-15, den)
-    l1 = (v2[..., 0] * v1[..., 1] - v1[..., 0] * v2[..., 1]) / den
-    l2 = (v0[..., 0] * v2[..., 1] - v2[..., 0] * v0[..., 1]) / den
-    bary = np.stack([1.0 - l1 - l2, l1, l2], -1)  # (N, F, 3)
+    bary = barycentric_xy(tri[None], xy[:, None])  # (N, F, 3)
     inside = bary.min(-1) >= -1e-9
     z = (bary * tri[None, :, :, 2]).sum(-1)
     z = np.where(inside, z, -np.inf)
