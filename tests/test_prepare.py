@@ -319,3 +319,29 @@ def test_prepare_config_composes_as_a_hydra_group():
     prep = Preparation.from_config(cfg.prepare)
     assert prep.config["orientation"] == {"name": "gabor", "params": {"refine_passes": 3}}
     assert (prep.region.crop_width, prep.region.crop_height) == (384, 160)
+
+
+def test_similarity_from_points_against_scikit_image():
+    """Two eye pairs are mapped exactly; for more points the least-squares similarity equals scikit-image's."""
+    from skimage.transform import SimilarityTransform
+
+    from ems_lightning.prepare.region import invert_affine, similarity_from_points
+
+    angle, scale, shift = 0.3, 1.7, np.array([12.0, -4.0])
+    rotation = scale * np.array([[math.cos(angle), -math.sin(angle)], [math.sin(angle), math.cos(angle)]])
+    eyes = np.array([[100.0, 80.0], [160.0, 84.0]])
+    fit = similarity_from_points(eyes, eyes @ rotation.T + shift)
+    np.testing.assert_allclose(fit, np.hstack([rotation, shift[:, None]]), atol=1e-12)
+    np.testing.assert_allclose(apply_affine(invert_affine(fit), apply_affine(fit, eyes)), eyes, atol=1e-9)
+    rng = np.random.default_rng(0)
+    src = rng.uniform(0, 200, (7, 2))
+    dst = src @ rotation.T + shift + rng.normal(0, 2.0, src.shape)
+    if hasattr(SimilarityTransform, "from_estimate"):  # scikit-image >= 0.26
+        reference = SimilarityTransform.from_estimate(src, dst).params
+    else:
+        reference = SimilarityTransform()
+        reference.estimate(src, dst)
+        reference = reference.params
+    np.testing.assert_allclose(similarity_from_points(src, dst), reference[:2], atol=1e-9)
+    with pytest.raises(ValueError, match="source points coincide"):
+        similarity_from_points(np.zeros((2, 2)), eyes)

@@ -152,7 +152,11 @@ def canonical_frontal_camera(
 def similarity_from_points(src: np.ndarray, dst: np.ndarray) -> np.ndarray:
     """The 2D similarity ``(2, 3)`` (scale, rotation, translation) mapping ``src[k]`` to ``dst[k]``.
 
-    Exact for two point pairs; the least-squares (Umeyama, no reflection) fit for more.
+    Exact for two point pairs; the least-squares (Umeyama, no reflection) fit for more. Four lines of
+    complex arithmetic (scale·rotation is one complex number) rather than a library estimator:
+    OpenCV's ``estimateAffinePartial2D`` is a robust (RANSAC / LMedS) estimator, and scikit-image's
+    ``SimilarityTransform`` changed its estimation API within the versions we support (``estimate``,
+    deprecated in 0.26 for ``from_estimate``). A test checks it against scikit-image's fit.
 
     Args:
         src, dst: ``(K, 2)`` points, K >= 2, not all coincident.
