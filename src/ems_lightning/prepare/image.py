@@ -23,9 +23,6 @@ MIN_IMAGE_SIDE = 64
 pixels wide and the Haar cascades (24x24 px face windows, 20x20 px eye windows inside the
 face) cannot find the eyes."""
 
-_GREY_WEIGHTS = np.array([0.299, 0.587, 0.114], dtype=np.float32)  # ITU-R BT.601 (cv2.COLOR_RGB2GRAY)
-
-
 def _to_unit_float(image: np.ndarray, source: str) -> np.ndarray:
     """Integer or float pixels → float32 in [0, 1] (uint8 /255, uint16 /65535, floats clipped)."""
     if image.dtype == np.uint8:
@@ -78,7 +75,7 @@ def to_gray(image: np.ndarray) -> np.ndarray:
     image = as_float_image(image)
     if image.ndim == 2:
         return image
-    return np.ascontiguousarray(image @ _GREY_WEIGHTS, dtype=np.float32)
+    return cv2.cvtColor(image, cv2.COLOR_RGB2GRAY)
 
 
 def to_gray_u8(image: np.ndarray) -> np.ndarray:
