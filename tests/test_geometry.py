@@ -218,14 +218,15 @@ def test_fiber_lengths_ignore_whatever_the_padding_holds():
     assert float(fiber_lengths(pts, torch.tensor([3]))[0]) == pytest.approx(0.7)
 
 
-def test_closest_is_exact_near_the_skin(head):
-    """Near the skin ``closest`` must give the exact signed distance: against a brute-force minimum over every
-    face of the head. The faces of the nearest samples alone (``sample_faces=8``, kept for the dataset
-    generator's bytes) miss the closest face where it is the neighbour of theirs, by up to ~2e-3 here."""
-    samples = head.brow_samples(50_000, seed=0)
-    points, normals = head.sample_brow_region(400, seed=9)
+def near_skin_queries(head, count: int, seed: int = 9) -> np.ndarray:
+    """Points within ~0.005 of the brow skin, on both sides."""
+    points, normals = head.sample_brow_region(count, seed=seed)
     rng = np.random.default_rng(2)
-    query = points + normals * rng.uniform(-3e-3, 3e-3, (400, 1)) + rng.normal(0.0, 2e-3, points.shape)
+    return points + normals * rng.uniform(-3e-3, 3e-3, (count, 1)) + rng.normal(0.0, 2e-3, points.shape)
+
+
+def assert_exact_heights(head, samples, query) -> np.ndarray:
+    """``samples.closest`` against a brute-force minimum over every face of ``head``; returns its heights."""
     foot, _, height = samples.closest(query)
     triangles = head.mesh.triangles
     for i in range(len(query)):
@@ -236,8 +237,59 @@ def test_closest_is_exact_near_the_skin(head):
         assert abs(height[i]) == pytest.approx(distances[best], abs=1e-12)
         assert (height[i] < 0) == inside
         assert np.linalg.norm(foot[i] - query[i]) == pytest.approx(distances[best], abs=1e-12)
+    return height
+
+
+def test_closest_is_exact_near_the_skin(head):
+    """Near the skin ``closest`` must give the exact signed distance: against a brute-force minimum over every
+    face of the head. The faces of the nearest samples alone (``sample_faces=8``, kept for the dataset
+    generator's bytes) miss the closest face where it is the neighbour of theirs, by up to ~2e-3 here."""
+    samples = head.brow_samples(50_000, seed=0)
+    query = near_skin_queries(head, 400)
+    height = assert_exact_heights(head, samples, query)
     _, _, approximate = samples.closest(query, sample_faces=8)
     assert (np.abs(approximate) - np.abs(height)).max() > 1e-4  # what the ring fixes
+    with pytest.raises(ValueError, match="sample_faces must be >= 1"):
+        samples.closest(query, sample_faces=0)
+
+
+def test_closest_stays_exact_with_fewer_samples_than_faces(head):
+    """With 1000 samples on the 1794 brow faces (0.56 per face) the nearest sample's face is often not next to
+    the closest one; the rings of the 8 nearest samples' faces still find it. Fewer than one sample per two
+    faces is warned about."""
+    sparse = head.brow_samples(1_000, seed=0)
+    assert sparse._rings[2] == 8 and head.brow_samples(50_000, seed=0)._rings[2] == 1
+    assert_exact_heights(head, sparse, near_skin_queries(head, 100))
+    with pytest.warns(UserWarning, match=r"^400 surface samples on 1794 faces \(0\.22 per face\)"):
+        head.brow_samples(400, seed=0).closest(near_skin_queries(head, 5))
+
+
+def test_a_fan_far_from_the_brows_does_not_widen_the_rings(head):
+    """A scan's neck closed by one vertex of valence 64 (a fan) pads trimesh's vertex_faces to 64 columns; the
+    vertex rings are built for the sampled faces only, so their width stays that of the brow region."""
+    mesh = head.mesh.copy()
+    mesh.update_faces(mesh.triangles_center[:, 1] > -1.0)  # drop the bottom cap
+    edges, counts = np.unique(mesh.edges_sorted, axis=0, return_counts=True)
+    border = edges[counts == 1]
+    centre = len(mesh.vertices)
+    vertices = np.vstack([mesh.vertices, mesh.vertices[np.unique(border)].mean(0)])
+    fan = [[a, b, centre] if np.cross(vertices[b] - vertices[a], vertices[centre] - vertices[a])[1] < 0
+           else [b, a, centre] for a, b in border]
+    capped = trimesh.Trimesh(vertices, np.vstack([mesh.faces, fan]), process=False)
+    fanned = Head(capped, np.append(head.brow_mask, False), name="fan-capped")
+    assert (capped.vertex_faces >= 0).sum(1).max() >= 64
+    samples = fanned.brow_samples(50_000, seed=0)
+    assert samples._rings[1].shape[1] == head.brow_samples(50_000, seed=0)._rings[1].shape[1] == 13
+    assert_exact_heights(fanned, samples, near_skin_queries(fanned, 50))
+
+
+def test_a_brow_region_without_area_is_refused(head):
+    flat = head.mesh.copy()
+    vertices = flat.vertices.copy()
+    vertices[head.brow_mask] = vertices[head.brow_mask].mean(0)  # every brow face collapses to a point
+    flat.vertices = vertices
+    with pytest.raises(DataError, match="^collapsed: the brow region's faces have no area"):
+        Head(flat, head.brow_mask, name="collapsed")
 
 
 def test_barycentric_xy_by_hand():

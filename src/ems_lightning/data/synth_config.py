@@ -22,7 +22,7 @@ GENERATOR_VERSION = 3
 
 For a version 4: the fiber growth (``data.brows``) keeps fibers above the skin with the closest-point
 query of version 3 (``SurfaceSamples.closest(..., sample_faces=8)``), which overestimates a few heights
-near face edges (3 of 2,499 fibers of a 3-identity set moved, by at most 7.6e-4, when the exact query
+near face edges (3 of 2,499 fibers of a 3-identity set moved, by at most 7.7e-4, when the exact query
 replaced it). It is kept so that cached datasets, the bundled weights and the committed results stay
 those of this version; the next change that bumps the version should drop ``sample_faces`` there."""
 

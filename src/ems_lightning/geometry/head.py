@@ -2,13 +2,14 @@
 
 :class:`Head` wraps a triangle mesh (OBJ/PLY through trimesh) plus a
 per-vertex boolean mask of the brow-bone region (both brows and the glabella
-between them). The mesh need not be closed: nothing here casts rays or tests
-inside/outside (root lifting's visibility is a z-buffer of its own samples), so an
-open face scan such as a FaceScape head works. Its faces must be wound so that the
+between them). The mesh need not be closed: nothing here needs one (no
+inside/outside test; root lifting's visibility is a z-buffer of its own samples), so
+an open face scan such as a FaceScape head works. Its faces must be wound so that the
 normals point out of the head, which :class:`Head` checks on the brow region.
 It draws dense, seeded surface samples with normals from that region and
-answers nearest-surface queries through a KD-tree over those samples, refined
-by the local tangent plane (exact to O(spacing²·curvature), ~1e-5 here).
+answers nearest-surface queries through a KD-tree over those samples: from their
+tangent planes (height error on the default head with 50k samples: median 2e-5,
+99th percentile 3.4e-4, largest 1.1e-3), and exactly near the skin.
 
 :func:`procedural_head` builds the embedded default: a smooth closed head in the
 paper's normalisation (face width x ∈ [-1, 1], +y up, +z out of the face) with a
@@ -17,6 +18,7 @@ brow ridge above eye sockets, varied per identity by a few shape parameters.
 
 from __future__ import annotations
 
+import warnings
 from dataclasses import dataclass, field
 from functools import cached_property
 from pathlib import Path
@@ -58,32 +60,54 @@ class SurfaceSamples:
     """Dense surface samples: ``points (M, 3)``, unit outward ``normals (M, 3)``.
 
     With ``mesh`` and ``faces`` (the face each sample lies on) :meth:`closest` is exact near the
-    skin; without them it uses the samples' tangent planes only.
+    skin, given at least about one sample per two faces of the sampled region (``region_faces``,
+    the number of faces the samples were drawn from; default: the faces that hold a sample);
+    without them it uses the samples' tangent planes only.
     """
 
     points: np.ndarray
     normals: np.ndarray
     faces: np.ndarray | None = None
     mesh: trimesh.Trimesh | None = field(default=None, repr=False)
+    region_faces: int | None = None
     tree: cKDTree = field(init=False, repr=False)
 
     def __post_init__(self) -> None:
         self.tree = cKDTree(self.points)
 
+    DENSE_SAMPLES_PER_FACE = 4.0
+    """At this many samples per region face or more, the exact step of :meth:`closest` searches the faces
+    around the nearest sample's face only; below it, around each of the ``SPARSE_RINGS`` nearest ones
+    (exact against a brute force over all faces down to 0.56 samples per face, measured; at 0.16 per
+    face, 5k samples on a 4x finer head, off by up to 1e-2, hence ``SPARSE_WARNING``)."""
+    SPARSE_RINGS = 8
+    SPARSE_WARNING = 0.5
+    """Below this many samples per region face :meth:`closest` warns that its exact step may miss."""
+
     @cached_property
-    def _vertex_ring(self) -> np.ndarray:
-        """``(F, R)`` for each mesh face, the faces that share a vertex with it (itself included), padded by
-        repeating the face itself (a repeated candidate changes no minimum)."""
-        faces = np.arange(len(self.mesh.faces))
-        around = self.mesh.vertex_faces[self.mesh.faces].reshape(len(faces), -1)  # (F, 3·deg), -1 = padding
-        around = np.where(around < 0, faces[:, None], around)
+    def _rings(self) -> tuple[np.ndarray, np.ndarray, int]:
+        """The vertex rings of the sampled faces: ``(row (F,), ring (S, R), rings per query)``. ``ring[row[f]]``
+        lists the faces sharing a vertex with face ``f`` (itself included), padded by repeating ``f`` (a
+        repeated candidate changes no minimum). Only the S faces that hold samples get a row, so a
+        high-valence vertex elsewhere (a fan closing a scan's neck) does not widen every ring."""
+        sampled = np.unique(self.faces)
+        row = np.full(len(self.mesh.faces), -1, dtype=np.int64)
+        row[sampled] = np.arange(len(sampled))
+        around = self.mesh.vertex_faces[self.mesh.faces[sampled]].reshape(len(sampled), -1)  # -1 = padding
+        around = np.where(around < 0, sampled[:, None], around)
         around.sort(axis=1)
         repeated = np.zeros_like(around, dtype=bool)
         repeated[:, 1:] = around[:, 1:] == around[:, :-1]
-        around = np.where(repeated, faces[:, None], around)
+        around = np.where(repeated, sampled[:, None], around)
         width = int((~repeated).sum(1).max())
         order = np.argsort(repeated, axis=1, kind="stable")  # the distinct faces first
-        return np.take_along_axis(around, order, axis=1)[:, :width]
+        region = int(self.region_faces) if self.region_faces is not None else len(sampled)
+        per_face = len(self.points) / max(region, 1)
+        if per_face < self.SPARSE_WARNING:
+            warnings.warn(f"{len(self.points)} surface samples on {region} faces ({per_face:.2f} per face): "
+                          "heights near the skin may miss the closest face; draw more samples", stacklevel=4)
+        rings = 1 if per_face >= self.DENSE_SAMPLES_PER_FACE else self.SPARSE_RINGS
+        return row, np.take_along_axis(around, order, axis=1)[:, :width], rings
 
     def closest(
         self, query: np.ndarray, k: int = 3, exact_below: float = 0.01, sample_faces: int | None = None
@@ -94,9 +118,11 @@ class SurfaceSamples:
         then, for queries closer than ``exact_below`` to the skin and when the mesh is known,
         the exact closest point (vectorised point-triangle distance; the sign comes from the
         closest face's normal) over the candidate faces: the face of the nearest sample and
-        every face sharing a vertex with it. Against a brute-force minimum over all faces of the
-        procedural head this is exact (20,000 queries within ~0.005 of the brow skin: largest
-        height error 0; ``trimesh.proximity.closest_point`` itself errs by up to 2e-5 there).
+        every face sharing a vertex with it (with fewer than ``DENSE_SAMPLES_PER_FACE`` samples
+        per face, the same around each of the 8 nearest samples). Against a brute-force minimum
+        over all faces this is exact: 400 queries within ~0.005 of the brow skin of the procedural
+        head (28 samples per face; ``trimesh.proximity.closest_point`` errs by up to 2e-5 there),
+        and 150 each on that head with 0.56 samples per face and on a 4x finer one with 1.3 and 0.65.
 
         Args:
             query: (N, 3) points.
@@ -113,7 +139,11 @@ class SurfaceSamples:
         query = np.asarray(query, dtype=np.float64)
         if query.size == 0:  # no points: empty answers (the reshape below cannot infer a width from 0 rows)
             return np.zeros((0, 3)), np.zeros((0, 3)), np.zeros(0)
-        dist, idx = self.tree.query(query, k=max(k, sample_faces or 1))
+        if sample_faces is not None and int(sample_faces) < 1:
+            raise ValueError(f"sample_faces must be >= 1 or None, got {sample_faces!r}")
+        exact = self.mesh is not None and self.faces is not None
+        rings = self._rings[2] if exact and sample_faces is None else 1
+        dist, idx = self.tree.query(query, k=max(k, rings, sample_faces or 1))
         dist, idx = dist.reshape(len(query), -1), idx.reshape(len(query), -1)
         weights = 1.0 / np.maximum(dist[:, :k], 1e-9)
         weights /= weights.sum(1, keepdims=True)
@@ -121,12 +151,13 @@ class SurfaceSamples:
         normal /= np.linalg.norm(normal, axis=1, keepdims=True)
         height = (((query[:, None] - self.points[idx[:, :k]]) * normal[:, None]).sum(-1) * weights).sum(1)
         foot = query - height[:, None] * normal
-        if self.mesh is None or self.faces is None:
+        if not exact:
             return foot, normal, height
         near = np.nonzero(np.abs(height) < exact_below)[0]
         if len(near):
-            if sample_faces is None:
-                cand = self._vertex_ring[self.faces[idx[near, 0]]]  # (n, R) faces around the nearest sample's
+            if sample_faces is None:  # (n, rings·R) the faces around the nearest samples' faces
+                row, ring, _ = self._rings
+                cand = ring[row[self.faces[idx[near, :rings]]]].reshape(len(near), -1)
             else:
                 cand = self.faces[idx[near, :sample_faces]]  # (n, c) the nearest samples' own faces
             tri = self.mesh.triangles[cand.reshape(-1)]
@@ -162,6 +193,8 @@ def _check_outward(mesh: trimesh.Trimesh, brow_mask: np.ndarray, name: str) -> N
     if len(faces) == 0:
         return  # sample_brow_region names this case
     area = mesh.area_faces[faces]
+    if not area.sum() > 0.0:
+        raise DataError(f"{name}: the brow region's faces have no area (degenerate triangles)")
     mean_z = float((mesh.face_normals[faces, 2] * area).sum() / max(area.sum(), 1e-300))
     if mean_z < 0:
         raise DataError(
@@ -277,7 +310,7 @@ class Head:
         key = (count, seed)
         if key not in self._samples:
             points, normals, faces = self.sample_brow_region(count, seed, return_faces=True)
-            self._samples[key] = SurfaceSamples(points, normals, faces, self.mesh)
+            self._samples[key] = SurfaceSamples(points, normals, faces, self.mesh, region_faces=len(self.brow_faces))
         return self._samples[key]
 
     @cached_property

@@ -9,8 +9,10 @@ import torch
 from .head import Head, SurfaceSamples
 
 EXACT_BAND = 4.0
-"""Heights are computed exactly (closest face) only below this multiple of the clearance: higher
-points are far above any threshold even with the sampled tangent-plane error (~1e-4)."""
+"""Heights are computed exactly (closest face) only where the tangent-plane estimate is below this
+multiple of the clearance. That estimate errs by up to 1.1e-3 on the default head (99th percentile
+3.4e-4, :class:`~ems_lightning.geometry.head.SurfaceSamples`), so at the 0.0008 clearance (band 3.2e-3)
+every point truly under the clearance gets its exact height; below a clearance of ~3.7e-4 a few may not."""
 
 
 def lift_above_skin(
@@ -21,7 +23,8 @@ def lift_above_skin(
     Args:
         points: ``(N, 3)`` world points (face width 2).
         samples: the head's dense surface samples (:meth:`Head.brow_samples`); heights are signed
-            distances along their outward normals, exact near the skin.
+            distances along their outward normals, exact near the skin unless ``sample_faces`` is set
+            (:meth:`SurfaceSamples.closest`).
         clearance: the minimum height (world units).
         sample_faces: passed to :meth:`SurfaceSamples.closest` (only the dataset generator sets it).
 

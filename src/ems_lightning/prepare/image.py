@@ -23,6 +23,7 @@ MIN_IMAGE_SIDE = 64
 pixels wide and the Haar cascades (24x24 px face windows, 20x20 px eye windows inside the
 face) cannot find the eyes."""
 
+
 def _to_unit_float(image: np.ndarray, source: str) -> np.ndarray:
     """Integer or float pixels → float32 in [0, 1] (uint8 /255, uint16 /65535, floats clipped)."""
     if image.dtype == np.uint8:
