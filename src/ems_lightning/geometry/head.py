@@ -195,7 +195,7 @@ def _check_outward(mesh: trimesh.Trimesh, brow_mask: np.ndarray, name: str) -> N
     area = mesh.area_faces[faces]
     if not area.sum() > 0.0:
         raise DataError(f"{name}: the brow region's faces have no area (degenerate triangles)")
-    mean_z = float((mesh.face_normals[faces, 2] * area).sum() / max(area.sum(), 1e-300))
+    mean_z = float((mesh.face_normals[faces, 2] * area).sum() / area.sum())
     if mean_z < 0:
         raise DataError(
             f"{name}: the brow region's normals point into the head (mean normal z = {mean_z:.2f}, the face looks "
