@@ -156,3 +156,17 @@ def test_export_weights_writes_all_or_nothing(tmp_path, monkeypatch):
     assert (to / "latest").is_symlink() and str((to / "latest").readlink()) == "archive/old.ckpt"
     assert json.loads((to / "manifest.json").read_text())["commit"] == "def"
     assert (to / "rootfinder.ckpt").read_bytes() != before["rootfinder.ckpt"]
+
+
+def test_fiber_heights_are_the_exact_heights_of_the_points_after_the_root():
+    from ems_lightning.geometry import procedural_head
+
+    fiber_heights = _tool("measure_skin_heights").fiber_heights
+    head = procedural_head()
+    samples = head.brow_samples(50_000, seed=0)
+    roots, normals = samples.points[:2], samples.normals[:2]
+    offsets = np.array([0.0, 0.001, -0.0005, 0.004])  # the root, above, inside, higher
+    fibers = roots[:, None] + offsets[None, :, None] * normals[:, None]
+    heights = fiber_heights(fibers, head)
+    assert heights.shape == (2, 3)
+    np.testing.assert_allclose(heights, np.tile(offsets[1:], (2, 1)), atol=2e-5)  # the skin curves a little

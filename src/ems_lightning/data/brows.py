@@ -45,9 +45,9 @@ CLEARANCE_FLOOR = 0.4
 """The ramp starts at this fraction of ``min_clearance``, and the grown fibers are lifted to it at the
 end (``keep_above_skin``), so no point ends up inside the mesh. The floor is not exact: that last lift
 takes tangent-plane heights above ``EXACT_BAND`` x the floor at their word (they err by up to ~1e-3),
-and resampling to 20 points cuts chords. Exact heights of the default dataset's ``_orig`` models: 414
-of 62,142 fibers have a non-root point more than 1e-6 under the floor (3.2e-4), the lowest 1.0e-4 above
-the skin; none is inside."""
+and resampling to 20 points cuts chords. Exact heights of the default dataset's ``_orig`` models
+(``tools/measure_skin_heights.py``): 414 of 62,142 fibers have a non-root point more than 1e-6 under the
+floor (3.2e-4), the lowest 1.0e-4 above the skin; none is inside."""
 GENERATOR_V3_FACES = 8
 """The candidate faces of the generator's skin heights: those of the 8 nearest samples, the query of
 :data:`~ems_lightning.data.synth_config.GENERATOR_VERSION` 3 (``SurfaceSamples.closest(sample_faces=8)``;
