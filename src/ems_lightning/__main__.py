@@ -19,7 +19,7 @@ import shutil
 import sys
 from pathlib import Path
 
-from .errors import EMSUserError
+from .errors import EMSUserError, did_you_mean
 from .tasks import TASKS, TaskSpec
 
 # Hydra command-line flags that take a value, and flags that disable pre-validation.
@@ -223,16 +223,13 @@ def _one_line_hydra_error(err: Exception) -> str:
     from hydra.errors import MissingConfigException
 
     if isinstance(err, MissingConfigException) and err.options is not None:
-        import difflib
-
         missing = (err.missing_cfg_file or "").strip("'")
         if missing in _LAUNCHER_EXTRAS:  # launcher=<name> selects a Hydra plugin that is not installed
             name, extra = _LAUNCHER_EXTRAS[missing]
             plugin = missing.rsplit("/", 1)[-1]
             return f"launcher={name} needs Hydra's {plugin} launcher plugin: pip install 'ems_lightning[{extra}]'"
         group = missing.rsplit("/", 1)[0] if "/" in missing else missing
-        close = difflib.get_close_matches(missing.rsplit("/", 1)[-1], [str(o) for o in err.options], n=1)
-        hint = f"; did you mean '{close[0]}'?" if close else ""
+        hint = did_you_mean(missing.rsplit("/", 1)[-1], err.options)
         return f"config option '{missing}' does not exist; available options in '{group}': {err.options}{hint}"
     text = str(err).split("\nConfig search path")[0]
     unknown = re.match(r"Could not override '([^']+)'\.\s+To append to your config use \+", text)
@@ -413,11 +410,7 @@ def main(argv: list[str] | None = None) -> int:
     name, rest = args[0], args[1:]
     spec = TASKS.get(name)
     if spec is None:
-        import difflib
-
-        close = difflib.get_close_matches(name, list(TASKS), n=1)
-        hint = f"; did you mean '{close[0]}'?" if close else ""
-        fail(f"unknown task '{name}'; tasks: {', '.join(TASKS)}{hint}")
+        fail(f"unknown task '{name}'; tasks: {', '.join(TASKS)}{did_you_mean(name, TASKS)}")
     if spec.target is None:
         fail(f"task '{name}' is not available yet: {spec.pending}")
     if name != "train":

@@ -22,6 +22,15 @@ class DataError(EMSUserError):
     """A missing or corrupt data file. The message names the file."""
 
 
+def did_you_mean(name: object, options) -> str:
+    """``"; did you mean 'x'?"``, the end of an error message naming the option closest to ``name``, or ``""``
+    when none is close (:func:`difflib.get_close_matches`)."""
+    import difflib
+
+    close = difflib.get_close_matches(str(name), [str(option) for option in options], n=1)
+    return f"; did you mean '{close[0]}'?" if close else ""
+
+
 class RegistryError(EMSUserError, KeyError):
     """An unknown or duplicate registry name."""
 

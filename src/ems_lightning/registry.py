@@ -38,12 +38,11 @@ from __future__ import annotations
 
 import contextlib
 import contextvars
-import difflib
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from typing import Any
 
-from .errors import RegistryError
+from .errors import RegistryError, did_you_mean
 
 _ORIGIN: contextvars.ContextVar[str] = contextvars.ContextVar("ems_registry_origin", default="builtin")
 
@@ -121,9 +120,7 @@ class Registry:
 
     def _unknown_message(self, name: str) -> str:
         known = sorted(self._entries)
-        close = difflib.get_close_matches(str(name), known, n=1)
-        hint = f"; did you mean '{close[0]}'?" if close else ""
-        return f"unknown {self.name} '{name}'; known: {known or '(none registered)'}{hint}"
+        return f"unknown {self.name} '{name}'; known: {known or '(none registered)'}{did_you_mean(name, known)}"
 
     def names(self) -> list[str]:
         return sorted(self._entries)

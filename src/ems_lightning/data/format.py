@@ -27,6 +27,7 @@ from __future__ import annotations
 import hashlib
 import io
 import json
+from collections import Counter
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -115,12 +116,12 @@ def read_dataset_index(root: Path) -> dict:
     if version != FORMAT_VERSION:
         raise DataError(f"{root / 'dataset.json'}: format_version {version!r}; this version of ems_lightning reads "
                         f"format_version {FORMAT_VERSION}")
+    test = set(splits.get("test") or ())
     for split, models in splits.items():
-        twice = next((m for i, m in enumerate(models) if m in models[:i]), None)
+        twice = next((m for m, n in Counter(models).items() if n > 1), None)
         if twice is not None:  # its views would count twice
             raise DataError(f"{root / 'dataset.json'}: model {twice!r} is listed twice in split {split!r}")
-    test = set(splits.get("test") or ())
-    for split, models in splits.items():  # validating on training models is allowed (the paper does)
+        # validating on training models is allowed (the paper does); the test split must stand apart
         shared = sorted(test.intersection(models)) if split != "test" else []
         if shared:  # the test metrics would be measured on models that split also holds
             raise DataError(f"{root / 'dataset.json'}: model {shared[0]!r} is listed in both 'test' and {split!r}")

@@ -65,6 +65,15 @@ class SurfaceSamples:
     without them it uses the samples' tangent planes only.
     """
 
+    DENSE_SAMPLES_PER_FACE = 4.0
+    """At this many samples per region face or more, the exact step of :meth:`closest` searches the faces
+    around the nearest sample's face only; below it, around each of the ``SPARSE_RINGS`` nearest ones
+    (exact against a brute force over all faces down to 0.56 samples per face, measured; at 0.16 per
+    face, 5k samples on a 4x finer head, off by up to 1e-2, hence ``SPARSE_WARNING``)."""
+    SPARSE_RINGS = 8
+    SPARSE_WARNING = 0.5
+    """Below this many samples per region face :meth:`closest` warns that its exact step may miss."""
+
     points: np.ndarray
     normals: np.ndarray
     faces: np.ndarray | None = None
@@ -74,15 +83,6 @@ class SurfaceSamples:
 
     def __post_init__(self) -> None:
         self.tree = cKDTree(self.points)
-
-    DENSE_SAMPLES_PER_FACE = 4.0
-    """At this many samples per region face or more, the exact step of :meth:`closest` searches the faces
-    around the nearest sample's face only; below it, around each of the ``SPARSE_RINGS`` nearest ones
-    (exact against a brute force over all faces down to 0.56 samples per face, measured; at 0.16 per
-    face, 5k samples on a 4x finer head, off by up to 1e-2, hence ``SPARSE_WARNING``)."""
-    SPARSE_RINGS = 8
-    SPARSE_WARNING = 0.5
-    """Below this many samples per region face :meth:`closest` warns that its exact step may miss."""
 
     @cached_property
     def _rings(self) -> tuple[np.ndarray, np.ndarray, int]:

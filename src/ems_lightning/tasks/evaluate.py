@@ -48,7 +48,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..errors import ConfigError
+from ..errors import ConfigError, did_you_mean
 from ..plugins import load_config_plugins
 from ..utils.atomic import atomic_path, write_json_atomic
 from ..utils.checks import check_paths_and_devices, config_float, config_int, config_seed
@@ -80,11 +80,7 @@ def _check_lengths_ender(cfg) -> None:
 
 def validate_evaluate(cfg) -> None:
     if cfg.stage not in STAGES:
-        import difflib
-
-        close = difflib.get_close_matches(str(cfg.stage), STAGES, n=1)
-        hint = f"; did you mean {close[0]!r}?" if close else ""
-        raise ConfigError(f"stage must be one of {list(STAGES)}, got {cfg.stage!r}{hint}")
+        raise ConfigError(f"stage must be one of {list(STAGES)}, got {cfg.stage!r}{did_you_mean(cfg.stage, STAGES)}")
     _check_paths_and_devices(cfg)
     if cfg.get("max_views") is not None:
         config_int(cfg.max_views, "max_views (or null)", minimum=1)
