@@ -86,6 +86,9 @@ def test_help_lists_every_task(isolated_env):
          "data.gabor.name: unknown orientation_filters 'gabr'; known: ['gabor']; did you mean 'gabor'?"),
         (["train", "module=rootfinder", "trainer.log_every_n_steps=abc"],
          "trainer.log_every_n_steps must be an integer >= 0, got 'abc'"),
+        (["evaluate", "pipeline/roots=random", "max_views=1,2"],  # Hydra's own is 5 lines of advice, exit 1
+         "max_views=1,2: a comma-separated value is a sweep; add -m to run one job per value, or give a list "
+         "max_views=[1,2] or a string max_views='1,2'"),
     ],
 )
 def test_user_errors_are_one_line_exit_2(args, needle, cli_check, tmp_path):
@@ -130,6 +133,14 @@ def test_a_stage_seed_out_of_range_is_one_line_exit_2(args, needle, isolated_env
     lines = [ln for ln in res.stderr.splitlines() if ln.strip()]
     assert res.returncode == 2 and lines == [f"ems_lightning: error: {needle}"], res.stderr[-2000:]
     assert not list(tmp_path.glob("outputs/evaluate/runs/*"))
+
+
+def test_hydra_flags_may_stand_between_the_overrides(isolated_env, tmp_path):
+    """Hydra's argparse wants the overrides after its flags (``a=1 --cfg job b=2`` would be "unrecognized
+    arguments"): the CLI hands them over flags first, so both overrides take effect."""
+    res = run_cli(["synth", "seed=3", "--cfg", "job", "data.num_identities=40"], env=isolated_env, cwd=tmp_path)
+    assert res.returncode == 0, res.stderr[-2000:]
+    assert "seed: 3" in res.stdout and "num_identities: 40" in res.stdout
 
 
 def test_the_in_process_checks_match_the_command_line(isolated_env, tmp_path, cli_check):

@@ -80,24 +80,31 @@ def _resolve(ref: str):
     return getattr(importlib.import_module(module), attr)
 
 
-def _split_flags(args: list[str]) -> tuple[list[str], bool]:
-    """Return (plain overrides, whether an info flag is present); two of Hydra's modes are a user error."""
-    overrides, info, skip, modes = [], False, False, []
+def _split_flags(args: list[str]) -> tuple[list[str], list[str], bool, bool]:
+    """Split the arguments after the task into (plain overrides, Hydra's flags with their values, whether an
+    info flag is present, whether ``-m``/``--multirun`` is); two of Hydra's modes are a user error.
+
+    Hydra's argparse takes the overrides as one trailing list, so ``a=1 -m b=2`` would be "unrecognized
+    arguments"; the caller hands Hydra the flags first and the overrides after them.
+    """
+    overrides, flags, info, takes_value, modes = [], [], False, False, []
     for arg in args:
-        if skip:
-            skip = False
+        if takes_value:
+            flags.append(arg)
+            takes_value = False
             continue
         if arg in _MODE_FLAGS and _MODE_FLAGS[arg] not in modes:
             modes.append(_MODE_FLAGS[arg])
         if arg in _INFO_FLAGS:
             info = True
         if arg.startswith("-"):
-            skip = arg in _FLAGS_WITH_VALUE
+            flags.append(arg)
+            takes_value = arg in _FLAGS_WITH_VALUE
             continue
         overrides.append(arg)
     if len(modes) > 1:
         fail(f"{' and '.join(modes)} cannot be combined: Hydra runs one of --run, --multirun, --cfg, --info")
-    return overrides, info
+    return overrides, flags, info, "--multirun" in modes
 
 
 def _split_sweeps(overrides: list[str]) -> tuple[list[str], dict[str, list[str]]]:
@@ -127,7 +134,7 @@ def _split_sweeps(overrides: list[str]) -> tuple[list[str], dict[str, list[str]]
 _CLOSED_NODES = ("", "data")
 
 # Top-level switches of the tasks: a string such as ``overwrite=no`` would otherwise count as true.
-_BOOLEAN_KEYS = ("overwrite", "preview", "resume", "test_after_fit", "deterministic")
+_BOOLEAN_KEYS = ("overwrite", "preview", "resume", "test_after_fit", "deterministic", "head_mesh")
 
 
 def _closed_parent(key: str) -> bool:
@@ -270,7 +277,7 @@ def _experiment_of_another_task(spec: TaskSpec, overrides: list[str], err: Excep
             f"which {spec.name} has no config group for (see the usage line in conf/experiment/{names[-1]}.yaml)")
 
 
-def compose_config(spec: TaskSpec, overrides: list[str]):
+def compose_config(spec: TaskSpec, overrides: list[str], multirun: bool = True):
     """Compose (and validate) the task's config the way Hydra will, without running anything.
 
     A sweep is checked run by run: every value of every swept key, the other swept keys at their first
@@ -280,10 +287,18 @@ def compose_config(spec: TaskSpec, overrides: list[str]):
     row runs. A config that sweeps itself puts each run in a fixed folder, so sweeping any other key with
     it is refused.
 
+    Without ``multirun`` (no ``-m`` on the command line) a sweep on the command line is refused: Hydra would
+    stop with its several-line "Ambiguous value" advice.
+
     Raises:
         SystemExit(2): with a one-line message on any composition or validation error.
     """
     fixed, swept = _split_sweeps(overrides)
+    if swept and not multirun:
+        raw = next(o for o in overrides if o not in fixed)
+        key, _, value = raw.partition("=")
+        fail(f"{raw}: a comma-separated value is a sweep; add -m to run one job per value, or give a list "
+             f"{key}=[{value}] or a string {key}='{value}'")
     base = [*fixed, *(first for values in swept.values() for first in values[:1])]
     _, config_sweep, folders = _compose_one(spec, base, validate=False)
     # keys the sweep's folders are made of (`tables_name`, `paths.log_dir`) give each value its own folder
@@ -420,11 +435,11 @@ def main(argv: list[str] | None = None) -> int:
         import signal
 
         signal.signal(signal.SIGTERM, _raise_terminated)
-    overrides, info = _split_flags(rest)
+    overrides, flags, info, multirun = _split_flags(rest)
     if not info:
-        compose_config(spec, overrides)
+        compose_config(spec, overrides, multirun)
     os.environ.setdefault("HYDRA_FULL_ERROR", "0")
-    _run_with_hydra(spec, rest, original_argv)
+    _run_with_hydra(spec, [*flags, *overrides], original_argv)
     return 0
 
 
