@@ -1,6 +1,6 @@
 # Reconstruct a 3D eyebrow from a portrait (or every image of a folder). Example:
 #   python -m ems_lightning reconstruct input=photo.jpg out=DIR
-# Writes DIR/eyebrow.{hair,ply,obj,npz,usd}, DIR/preview.png, DIR/info.json and DIR/prepared/
+# Writes DIR/eyebrow.{hair,ply,obj,npz,usd}, DIR/head.obj, DIR/preview.png, DIR/info.json and DIR/prepared/
 # (crop, mask, orientation map, region). A folder input writes DIR/<image stem>/ per image
 # (DIR/<stem>_<ext>/ for images that share a stem, e.g. a.jpg and a.png).
 defaults:
@@ -20,6 +20,7 @@ formats: auto         # auto (every available) | a list of hair, ply, obj, npz, 
 seed: 0
 device: null            # where the networks run (null = CPU; e.g. cuda)
 fiber_thickness: 0.0015   # world units (face width 2) in .hair/.usd
+head_mesh: true         # also write head.obj: the template head the fibers are rooted on, same frame
 # Default: the bundled weights (weights/manifest.json, SHA-256 checked); give a path to use your own.
 ckpt:
   rootfinder: ${ems_weights:rootfinder}

@@ -507,6 +507,7 @@ def test_evaluating_an_empty_split_is_one_line_not_nan_metrics(tiny_dataset, iso
     ("seed=-1", "seed must be an integer in [0, 4294967295], got -1"),
     ("fiber_thickness=-1", "fiber_thickness must be a finite number > 0, got -1"),
     ("synthesis.max_steps=1.5", "synthesis.max_steps must be an integer >= 0, got 1.5"),
+    ("head_mesh=no", "head_mesh must be true or false, got 'no'"),
 ])
 def test_reconstruct_refuses_bad_numbers_before_any_work(override, needle, isolated_env, tmp_path):
     import cv2

@@ -113,7 +113,23 @@ def test_astronaut_exports_reload(astronaut_run):
     for name in ("crop", "mask", "orientation", "region"):
         assert cv2.imread(str(out / "prepared" / f"{name}.png")) is not None
     info = json.loads((out / "info.json").read_text())
-    assert info["seconds"]["total"] > 0 and "eyebrow.hair" in info["files"]
+    assert info["seconds"]["total"] > 0 and "eyebrow.hair" in info["files"] and "head.obj" in info["files"]
+
+
+def test_astronaut_head_mesh_is_the_surface_the_roots_sit_on(astronaut_run):
+    """``head.obj`` is the template head in the fibers' frame: the same mesh, and every root on its skin."""
+    from ems_lightning.geometry.head import Head
+    from ems_lightning.prepare.region import template_head
+
+    _, out = astronaut_run
+    head = trimesh.load(out / "head.obj", process=False)
+    template = template_head()
+    assert np.array_equal(head.faces, template.mesh.faces)
+    assert np.allclose(head.vertices, template.mesh.vertices, atol=1e-7)
+    points, _, _ = read_npz(out / "eyebrow.npz")
+    loaded = Head(head, template.brow_mask, name="head.obj")
+    heights = loaded.brow_samples().closest(points[:, 0].astype(np.float64))[2]
+    assert np.abs(heights).max() < 1e-5
 
 
 def _bad(tmp_path, isolated_env, photo, needle):
