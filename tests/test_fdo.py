@@ -9,7 +9,7 @@ import pytest
 import torch
 
 from ems_lightning.geometry.fibers import PaddedFibers
-from ems_lightning.metrics import directed_fdo, fdo, orientation_l2
+from ems_lightning.metrics import directed_fdo, fdo, orientation_l2, reversed_fraction
 
 
 # --------------------------------------------------------------------------- brute-force references (plain loops)
@@ -148,3 +148,16 @@ def test_orientation_l2_validation():
         orientation_l2(np.zeros((2, 3)), np.zeros((3, 3)))
     with pytest.raises(ValueError, match="pred contains non-finite"):
         orientation_l2([[np.nan, 0, 0]], [[1, 0, 0]])
+
+
+def test_reversed_fraction_counts_backward_directions_only():
+    gt = [[1, 0, 0], [1, 0, 0], [0, 1, 0], [0, 0, 1]]
+    pred = [[-1, 0, 0], [0.1, 1, 0], [0, 1, 0], [1, 0, 0]]  # reversed, forward, same, perpendicular
+    assert reversed_fraction(pred, gt) == 0.25
+    rng = np.random.default_rng(3)
+    d = rng.normal(size=(500, 3))
+    e = rng.normal(size=(500, 3))
+    brute = sum(1 for i in range(500) if sum(d[i, c] * e[i, c] for c in range(3)) < 0) / 500
+    assert reversed_fraction(d, e) == brute and reversed_fraction(d, -d) == 1.0
+    with pytest.raises(ValueError, match="aligned"):
+        reversed_fraction(np.zeros((2, 3)), np.zeros((3, 3)))

@@ -170,3 +170,23 @@ def test_fiber_heights_are_the_exact_heights_of_the_points_after_the_root():
     heights = fiber_heights(fibers, head)
     assert heights.shape == (2, 3)
     np.testing.assert_allclose(heights, np.tile(offsets[1:], (2, 1)), atol=2e-5)  # the skin curves a little
+
+
+def test_growth_directions_count_the_fibers_growing_away_from_the_midline():
+    tool = _tool("measure_growth_directions")
+    # (n, T=3, 3) padded fibers: two lateral and one medial on the x>0 brow, one lateral on x<0, one
+    # glabella fiber (|x| < 0.15) that is left out; the last has 2 valid points and zero padding
+    points = np.zeros((5, 3, 3))
+    for i, (x, dx) in enumerate([(0.4, 0.01), (0.45, 0.02), (0.6, -0.01), (-0.5, -0.01), (0.05, 0.01)]):
+        points[i] = [[x, 0.3, 0.9], [x + dx, 0.3, 0.9], [x + 2 * dx, 0.31, 0.9]]
+    points[1, 2] = 0.0
+    counts = np.array([3, 2, 3, 3, 3])
+    roots, chord = tool.chords(points, counts)
+    np.testing.assert_allclose(np.linalg.norm(chord, axis=1), 1.0)
+    rows = tool.band_rows(roots, chord, [0.15, 0.55, 0.8])
+    by_key = {(r["side"], r["band"]): r for r in rows}
+    assert set(by_key) == {("x<0", (0.15, 0.55)), ("x>0", (0.15, 0.55)), ("x>0", (0.55, 0.8))}
+    assert by_key[("x>0", (0.15, 0.55))]["fibers"] == 2 and by_key[("x>0", (0.15, 0.55))]["lateral"] == 1.0
+    assert by_key[("x>0", (0.55, 0.8))]["lateral"] == 0.0 and by_key[("x<0", (0.15, 0.55))]["lateral"] == 1.0
+    # fiber 0's chord is (0.02, 0.01, 0) / its norm; fiber 1's (the padding ignored) is pure +x
+    assert by_key[("x>0", (0.15, 0.55))]["mean_lateral"] == pytest.approx((2 / np.sqrt(5) + 1) / 2)

@@ -6,6 +6,8 @@ Per view, with ``D`` the bound orienter (:mod:`ems_lightning.strategies.orienter
   every segment of every fiber, ``d*`` that segment's unit direction (the points and directions
   ``val/ori_l2`` uses during training)
   (:func:`ems_lightning.metrics.orientation_l2`; the paper reports 0.0951 for OriPredictor);
+* ``ori_reversed`` (not in the paper): the share of those points where ``D(p) · d*(p) < 0``, i.e. the
+  field grows the fiber backwards along its line (:func:`ems_lightning.metrics.reversed_fraction`);
 * ``fdo``: fibers grown from the ground-truth roots with ``D`` by the paper's algorithm
   (:func:`ems_lightning.synthesis.grow`, step s̄, θ-smoothing), each ended at its ground-truth
   length level (the ``lengths`` ender), against the ground-truth fibers. Both sets are resampled to
@@ -22,7 +24,7 @@ import time
 import torch
 
 from ..geometry.fibers import fiber_lengths, length_levels, resample_arclength
-from ..metrics import fdo, orientation_l2
+from ..metrics import fdo, orientation_l2, reversed_fraction
 from ..modules.oripredictor import fiber_segment_midpoints
 from ..pipeline import build_stage
 from ..registry import ENDERS
@@ -30,7 +32,7 @@ from ..strategies.orienters import OrientationView
 from ..synthesis import grow, synthesis_settings
 from .views import EvalView, fit_on_training_split
 
-KEYS = ["ori_l2", "fdo", "fdo_sum"]
+KEYS = ["ori_l2", "ori_reversed", "fdo", "fdo_sum"]
 
 
 def metric_keys(cfg) -> list[str]:
@@ -65,7 +67,7 @@ def evaluate_view(orienter, view: EvalView, cfg) -> dict:
     field = orienter.bind(OrientationView(view.orientation, view.camera, view.head, gt_fibers=fibers))
     points, dirs, valid = fiber_segment_midpoints(fibers[None], torch.ones(1, len(fibers), dtype=torch.bool))
     pred = field(points[valid].float()).double()
-    row = {"ori_l2": orientation_l2(pred, dirs[valid])}
+    row = {"ori_l2": orientation_l2(pred, dirs[valid]), "ori_reversed": reversed_fraction(pred, dirs[valid])}
     kwargs = synthesis_kwargs(cfg)
     steps = length_levels(fiber_lengths(fibers), step=kwargs["step_length"])
     grown = grow(fibers[:, 0], field, ENDERS.get("lengths")(steps=steps), context={}, **kwargs)

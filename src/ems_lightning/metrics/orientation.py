@@ -4,6 +4,9 @@
 growing direction at point ``k`` (both unit vectors in the paper; the inputs are used as given, not
 re-normalised). Identical unit vectors give 0, opposite ones 2. The paper reports 0.0951 for its OriPredictor.
 
+:func:`reversed_fraction` is not in the paper: the share of points whose predicted direction points
+backwards (``d_k · d*_k < 0``), i.e. the field would grow the fiber the wrong way along its line.
+
 Inputs may be numpy arrays, torch tensors (any device/dtype; detached) or nested sequences; the mean is computed
 in float64 numpy.
 """
@@ -15,7 +18,7 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["orientation_l2"]
+__all__ = ["orientation_l2", "reversed_fraction"]
 
 
 def _as_directions(x: Any, name: str) -> np.ndarray:
@@ -49,8 +52,23 @@ def orientation_l2(pred: Any, gt: Any) -> float:
         ValueError: ``pred`` or ``gt`` empty, not ``(N, 3)``, non-finite, or of different lengths (names the
             argument).
     """
+    p, g = _aligned(pred, gt)
+    return float(np.linalg.norm(p - g, axis=1).mean())
+
+
+def reversed_fraction(pred: Any, gt: Any) -> float:
+    """Share of points ``k`` with ``pred_k · gt_k < 0``: the predicted growing direction points backwards.
+
+    Perpendicular directions (dot product exactly 0) do not count as reversed. Args, raises: as
+    :func:`orientation_l2`.
+    """
+    p, g = _aligned(pred, gt)
+    return float(np.mean((p * g).sum(1) < 0))
+
+
+def _aligned(pred: Any, gt: Any) -> tuple[np.ndarray, np.ndarray]:
     p = _as_directions(pred, "pred")
     g = _as_directions(gt, "gt")
     if len(p) != len(g):
         raise ValueError(f"pred has {len(p)} directions but gt has {len(g)}; they must be aligned point by point")
-    return float(np.linalg.norm(p - g, axis=1).mean())
+    return p, g

@@ -4,8 +4,8 @@ Stages (``stage=``), each in :mod:`ems_lightning.evaluation`:
 
 * ``roots``: the root strategy ``pipeline/roots`` against the ground-truth roots; NDE and DCD at each
   radius (keys ``dcd@0.04``, ``nde@0.04``, …), the count source and the mean number of roots.
-* ``orientation``: the orienter ``pipeline/orienter``; ``ori_l2`` on the ground-truth fiber points and
-  ``fdo`` of fibers grown from the ground-truth roots, ended at the ground-truth lengths.
+* ``orientation``: the orienter ``pipeline/orienter``; ``ori_l2`` and ``ori_reversed`` on the ground-truth
+  fiber points and ``fdo`` of fibers grown from the ground-truth roots, ended at the ground-truth lengths.
 * ``length``: the ender ``pipeline/ender`` growing the ground-truth roots with ``pipeline/orienter``;
   ``mle`` (×10⁻², as the paper prints it), ``iou`` and ``fdo``.
 * ``full``: the whole pipeline from the view alone; ``iou``, ``fdo``, ``dcd@φ``/``nde@φ`` of its roots,
