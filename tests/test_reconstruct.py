@@ -175,12 +175,13 @@ def test_grey_and_16bit_photos_are_handled(tmp_path, isolated_env):
     _write(folder / "deep.png", skimage.data.astronaut().astype(np.uint16) * 257)
     (folder / "readme.txt").write_text("not an image suffix: ignored")
     out = tmp_path / "out"
-    res = run_cli(["reconstruct", f"input={folder}", f"out={out}", "formats=[npz]"], env=_env(isolated_env),
-                  cwd=tmp_path)
+    res = run_cli(["reconstruct", f"input={folder}", f"out={out}", "formats=[npz]", "head_mesh=false"],
+                  env=_env(isolated_env), cwd=tmp_path)
     assert res.returncode == 0, res.stderr[-2000:]
     for name in ("grey", "deep"):
         info = json.loads((out / name / "info.json").read_text())
-        assert info["num_fibers"] >= 100 and info["files"] == ["eyebrow.npz"]
+        assert info["num_fibers"] >= 100 and info["files"] == ["eyebrow.npz"]  # one format, no head.obj
+        assert not (out / name / "head.obj").exists()
     summary = json.loads((out / "summary.json").read_text())
     assert len(summary["done"]) == 2 and summary["failed"] == []
 
