@@ -282,6 +282,36 @@ def test_load_image_rejects_bad_files(tmp_path):
         assert str(path) in str(err.value) and "\n" not in str(err.value)
 
 
+def _png_chunk(kind: bytes, data: bytes) -> bytes:
+    import struct
+    import zlib
+
+    return struct.pack(">I", len(data)) + kind + data + struct.pack(">I", zlib.crc32(kind + data))
+
+
+def test_damaged_and_oversized_images_are_one_line_with_nothing_from_the_decoders(tmp_path, capfd):
+    """A header beyond OpenCV's pixel limit (cv2.imread raises), a PNG cut short (libpng prints "Read
+    Error") and a BMP cut short (OpenCV logs [ERROR] lines): each one DataError, nothing on stderr."""
+    import struct
+    import zlib
+
+    giant = tmp_path / "giant.png"  # 370 bytes that claim 100000 x 100000 px
+    header = struct.pack(">IIBBBBB", 100_000, 100_000, 8, 2, 0, 0, 0)
+    giant.write_bytes(b"\x89PNG\r\n\x1a\n" + _png_chunk(b"IHDR", header)
+                      + _png_chunk(b"IDAT", zlib.compress(b"\0" * 64)) + _png_chunk(b"IEND", b""))
+    photo = np.random.default_rng(1).integers(0, 255, (80, 100, 3), dtype=np.uint8)
+    cut_png, cut_bmp = tmp_path / "cut.png", tmp_path / "cut.bmp"
+    cut_png.write_bytes(cv2.imencode(".png", photo)[1].tobytes()[:2000])
+    cut_bmp.write_bytes(cv2.imencode(".bmp", photo)[1].tobytes()[:3000])
+    capfd.readouterr()
+    for path, message in ((giant, "image too large to decode (its header claims more pixels than OpenCV's limit"),
+                          (cut_png, "a truncated PNG (no IEND chunk)"), (cut_bmp, "not an image (cannot decode)")):
+        with pytest.raises(DataError, match=re.escape(f"{path}: {message}")):
+            load_image(path)
+    assert capfd.readouterr().err == ""
+    assert cv2.utils.logging.getLogLevel() != cv2.utils.logging.LOG_LEVEL_SILENT  # restored after each read
+
+
 def test_config_errors():
     with pytest.raises(ConfigError, match="unknown stage"):
         Preparation.from_config({"detectr": {"name": "haar"}})

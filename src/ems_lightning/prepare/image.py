@@ -109,6 +109,41 @@ def _check_whole_jpeg(path: Path) -> None:
         raise DataError(f"{path}: a truncated or damaged JPEG ({err})") from None
 
 
+PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
+PNG_IEND = b"IEND\xaeB`\x82"
+"""The IEND chunk's type and CRC: the last 8 bytes of every complete PNG."""
+
+
+def _check_whole_png(path: Path) -> None:
+    """Refuse a PNG that was cut short (no IEND chunk) before libpng sees it: libpng would print its own
+    "libpng error: Read Error" line on stderr beside this one.
+
+    Raises:
+        DataError: ``"<path>: a truncated PNG (no IEND chunk)"``.
+    """
+    with open(path, "rb") as handle:
+        if handle.read(len(PNG_SIGNATURE)) != PNG_SIGNATURE:
+            return
+        if PNG_IEND not in handle.read():  # a complete PNG may carry bytes after IEND, so not just the end
+            raise DataError(f"{path}: a truncated PNG (no IEND chunk)")
+
+
+def _imread(path: Path, flags: int) -> np.ndarray | None:
+    """``cv2.imread`` with OpenCV's own log lines silenced (its decoders print ``[ERROR:0@...]`` lines
+    for damaged TIFF/BMP/JP2 files; the caller reports one line) and its exceptions as a DataError."""
+    level = cv2.utils.logging.getLogLevel()
+    cv2.utils.logging.setLogLevel(cv2.utils.logging.LOG_LEVEL_SILENT)
+    try:
+        return cv2.imread(str(path), flags)
+    except cv2.error as err:  # e.g. a header claiming 100000x100000 px: OpenCV's size check
+        if "CV_IO_MAX_IMAGE_PIXELS" in str(err):
+            raise DataError(f"{path}: image too large to decode (its header claims more pixels than OpenCV's "
+                            "limit, CV_IO_MAX_IMAGE_PIXELS = 2**30)") from None
+        raise DataError(f"{path}: not an image (cannot decode: {' '.join(str(err).split())})") from None
+    finally:
+        cv2.utils.logging.setLogLevel(level)
+
+
 def load_image(path: str | Path, min_side: int = MIN_IMAGE_SIDE) -> np.ndarray:
     """Read a portrait from disk.
 
@@ -128,6 +163,8 @@ def load_image(path: str | Path, min_side: int = MIN_IMAGE_SIDE) -> np.ndarray:
     Raises:
         DataError: ``"<path>: file not found"``, ``"<path>: empty file (0 bytes), not an image"``,
             ``"<path>: not an image (cannot decode)"``, ``"<path>: a truncated or damaged JPEG (...)"``,
+            ``"<path>: a truncated PNG (no IEND chunk)"``,
+            ``"<path>: image too large to decode (...)"`` (a header beyond OpenCV's pixel limit),
             ``"<path>: empty image"`` or
             ``"<path>: image too small (WxH px, need at least NxN)"``.
     """
@@ -137,14 +174,15 @@ def load_image(path: str | Path, min_side: int = MIN_IMAGE_SIDE) -> np.ndarray:
     if path.stat().st_size == 0:
         raise DataError(f"{path}: empty file (0 bytes), not an image")
     _check_whole_jpeg(path)
-    raw = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+    _check_whole_png(path)
+    raw = _imread(path, cv2.IMREAD_UNCHANGED)
     if raw is None:
         raise DataError(f"{path}: not an image (cannot decode)")
     if raw.size == 0:
         raise DataError(f"{path}: empty image")
     has_alpha = raw.ndim == 3 and raw.shape[2] == 4
     if not has_alpha:
-        oriented = cv2.imread(str(path), cv2.IMREAD_ANYDEPTH | cv2.IMREAD_ANYCOLOR)
+        oriented = _imread(path, cv2.IMREAD_ANYDEPTH | cv2.IMREAD_ANYCOLOR)
         if oriented is not None and oriented.size:
             raw = oriented
     h, w = raw.shape[:2]
