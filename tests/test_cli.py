@@ -86,6 +86,8 @@ def test_help_lists_every_task(isolated_env):
          "data.gabor.name: unknown orientation_filters 'gabr'; known: ['gabor']; did you mean 'gabor'?"),
         (["train", "module=rootfinder", "trainer.log_every_n_steps=abc"],
          "trainer.log_every_n_steps must be an integer >= 0, got 'abc'"),
+        (["synth", f"out={'y' * 300}"], "y: File name too long"),  # os.stat raises ENAMETOOLONG in the checks
+        (["evaluate", "pipeline/roots=random", f"data.root={'y' * 300}"], "y: File name too long"),
         (["evaluate", "pipeline/roots=random", "max_views=1,2"],  # Hydra's own is 5 lines of advice, exit 1
          "max_views=1,2: a comma-separated value is a sweep; add -m to run one job per value, or give a list "
          "max_views=[1,2] or a string max_views='1,2'"),

@@ -369,6 +369,8 @@ def _compose_one(spec: TaskSpec, overrides: list[str], validate: bool = True):
             _resolve(spec.validator)(task_cfg)
         except EMSUserError as err:
             fail(str(err))
+        except OSError as err:  # a path the checks could not even look at, e.g. a name over 255 bytes
+            fail(os_error_message(err))
     return task_cfg, sweep_params, folders
 
 
