@@ -2,6 +2,7 @@
 
 import csv
 import json
+import re
 import shutil
 
 import pytest
@@ -290,6 +291,19 @@ def test_resume_continues_from_the_checkpoint_epoch(isolated_env, tmp_path, tiny
         f"ems_lightning: error: ckpt_path: {weights} holds weights only (no pytorch-lightning_version, "
         "optimizer_states, loops), so training cannot resume from it"]
     assert len(list((tmp_path / "outputs/train/runs").iterdir())) == 2
+    # resume state of the wrong shape would crash inside Lightning once fit starts: refused by the check
+    from ems_lightning.errors import ConfigError
+    from ems_lightning.modules.checkpoints import check_resume_checkpoint, load_module_checkpoint
+
+    module = load_module_checkpoint(last, "rootfinder")
+    check_resume_checkpoint(last, module, "rootfinder")  # the real one passes
+    for key, value, reason in (("optimizer_states", "garbage", "its optimizer_states are not a list of optimiser"),
+                               ("loops", {"fit_loop": "x"}, "its loops are not a mapping of loop states"),
+                               ("lr_schedulers", [1], "its lr_schedulers are not a list of scheduler state")):
+        forged = tmp_path / f"forged_{key}.ckpt"
+        torch.save({**state, key: value}, forged)
+        with pytest.raises(ConfigError, match=re.escape(f"ckpt_path: {forged}: {reason}")):
+            check_resume_checkpoint(forged, module, "rootfinder")
 
 
 @pytest.mark.parametrize(

@@ -65,8 +65,17 @@ def test_checkpoint_whose_weights_or_hparams_do_not_fit_is_a_data_error(trained_
     ckpt = torch.load(path, weights_only=True)
     wider = {**ckpt, "hyper_parameters": {**ckpt["hyper_parameters"], "base_channels": 8}}
     torch.save(wider, tmp_path / "wider.ckpt")
-    with pytest.raises(DataError, match=r"wider\.ckpt: its weights do not fit the rootfinder module \(size mismatch"):
+    with pytest.raises(DataError, match=re.escape("wider.ckpt: its hyper-parameters build a rootfinder module that "
+                                                  "does not fit its weights (net.inc.0.weight: shape (4, 3, 3, 3) "
+                                                  "stored, shape (8, 3, 3, 3) built)")):
         load_module_checkpoint(tmp_path / "wider.ckpt", "rootfinder")
+    # hyper-parameters whose network would need terabytes (or get the process killed) are compared with the
+    # weights on the meta device, before anything is allocated
+    for name, change, reason in (("huge", {"base_channels": 10**6}, "net.inc.0.weight: shape (4, 3, 3, 3) stored"),
+                                 ("deep", {"depth": 50}, "do not build a rootfinder module (Storage size")):
+        torch.save({**ckpt, "hyper_parameters": {**ckpt["hyper_parameters"], **change}}, tmp_path / f"{name}.ckpt")
+        with pytest.raises(DataError, match=re.escape(reason)):
+            load_module_checkpoint(tmp_path / f"{name}.ckpt", "rootfinder")
     alien = {**ckpt, "hyper_parameters": {**ckpt["hyper_parameters"], "no_such_param": 1}}
     torch.save(alien, tmp_path / "alien.ckpt")
     with pytest.raises(DataError, match=r"alien\.ckpt: its hyper-parameters do not build a rootfinder module"):
@@ -99,7 +108,7 @@ def test_a_checkpoint_damaged_on_disk_or_with_nan_weights_or_odd_containers_is_r
                                          for k, v in ckpt["state_dict"].items()}},
                 "its weights hold NaN or infinite values (first: "),
         "hparams": ({**ckpt, "hyper_parameters": [1, 2]}, "its hyper_parameters are a list, not a mapping"),
-        "state": ({**ckpt, "state_dict": [1, 2]}, "its weights do not fit the rootfinder module (Expected state_dict"),
+        "state": ({**ckpt, "state_dict": [1, 2]}, "its state_dict is a list, not a mapping of tensors"),
     }
     for name, (content, reason) in cases.items():
         torch.save(content, tmp_path / f"{name}.ckpt")

@@ -170,11 +170,55 @@ def check_resume_checkpoint(path, module, module_type: str) -> None:
     if missing:
         raise ConfigError(f"{key}: {path} holds weights only (no {', '.join(missing)}), so training cannot resume "
                           "from it")
+    states, loops = ckpt["optimizer_states"], ckpt["loops"]
+    if not isinstance(states, list) or not all(isinstance(s, dict) and {"state", "param_groups"} <= s.keys()
+                                               for s in states):
+        raise ConfigError(f"{key}: {path}: its optimizer_states are not a list of optimiser state dicts")
+    if not isinstance(loops, dict) or not all(isinstance(v, dict) for v in loops.values()):
+        raise ConfigError(f"{key}: {path}: its loops are not a mapping of loop states")
+    schedulers = ckpt.get("lr_schedulers", [])
+    if not isinstance(schedulers, list) or not all(isinstance(s, dict) for s in schedulers):
+        raise ConfigError(f"{key}: {path}: its lr_schedulers are not a list of scheduler state dicts")
     try:
         module.load_state_dict(ckpt["state_dict"])
     except (KeyError, RuntimeError, TypeError, AttributeError) as err:
         detail = _load_failure_detail(err)
         raise ConfigError(f"{key}: {path}: its weights do not fit module.params ({detail})") from None
+
+
+def _check_weights_fit_hyper_parameters(path, kind: str, hparams: dict, state_dict) -> None:
+    """Build the module of ``hparams`` on PyTorch's ``meta`` device (shapes only, no memory) and compare its
+    tensor names and shapes with the stored weights, before the real build allocates anything: the
+    hyper-parameters of a damaged or hand-edited file (``base_channels=10**6``, ``depth=50``) would
+    otherwise ask for terabytes, or get the process killed by the kernel.
+
+    Raises:
+        DataError: the hyper-parameters do not build the module, or build one whose tensors differ from
+            the weights (the first differing name).
+    """
+    if not isinstance(state_dict, dict):
+        raise DataError(f"{path}: its state_dict is a {type(state_dict).__name__}, not a mapping of tensors")
+    try:
+        with torch.device("meta"):
+            skeleton = MODULES.get(kind)(**hparams)
+    except (TypeError, ValueError, RuntimeError) as err:  # ConfigError is a ValueError; RuntimeError: sizes
+        # that overflow even on meta ("Storage size calculation overflowed")
+        raise DataError(f"{path}: its hyper-parameters do not build a {kind} module "
+                        f"({' '.join(str(err).split())})") from None
+    expected = {name: tuple(t.shape) for name, t in skeleton.state_dict().items()}
+    stored = {name: f"shape {tuple(t.shape)}" if isinstance(t, torch.Tensor) else "not a tensor"
+              for name, t in state_dict.items()}
+    expected = {name: f"shape {shape}" for name, shape in expected.items()}
+    extra = sorted(set(stored) - set(expected))
+    lacking = sorted(set(expected) - set(stored))
+    if extra or lacking:
+        which = f"{len(lacking)} tensors missing (first: {lacking[0]})" if lacking else \
+            f"{len(extra)} unexpected tensors (first: {extra[0]})"
+        raise DataError(f"{path}: its hyper-parameters build a {kind} module that does not fit its weights ({which})")
+    shaped = next((n for n in expected if stored[n] != expected[n]), None)
+    if shaped is not None:
+        raise DataError(f"{path}: its hyper-parameters build a {kind} module that does not fit its weights "
+                        f"({shaped}: {stored[shaped]} stored, {expected[shaped]} built)")
 
 
 def load_module_checkpoint(path: str | Path, expected: str | tuple[str, ...]):
@@ -199,6 +243,7 @@ def load_module_checkpoint(path: str | Path, expected: str | tuple[str, ...]):
     if kind not in accepted:
         wanted = accepted[0] if len(accepted) == 1 else f"one of {', '.join(accepted)}"
         raise DataError(f"{path}: has module type {kind or 'unknown'}, expected {wanted}")
+    _check_weights_fit_hyper_parameters(path, kind, hparams, ckpt["state_dict"])
     try:
         module = MODULES.get(kind)(**hparams)
     except (TypeError, ValueError) as err:  # an EMSUserError (ConfigError) is a ValueError too
