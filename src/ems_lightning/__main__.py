@@ -438,6 +438,12 @@ def main(argv: list[str] | None = None) -> int:
 
         signal.signal(signal.SIGTERM, _raise_terminated)
     overrides, flags, info, multirun = _split_flags(rest)
+    from .config_paths import config_dir
+
+    try:
+        config_dir()  # EMS_LIGHTNING_CONFIG_DIR pointing at no configs
+    except EMSUserError as err:
+        fail(str(err))
     if not info:
         compose_config(spec, overrides, multirun)
     os.environ.setdefault("HYDRA_FULL_ERROR", "0")

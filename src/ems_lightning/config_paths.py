@@ -17,8 +17,13 @@ _PACKAGE_DIR = Path(__file__).resolve().parent
 def config_dir() -> Path:
     """Absolute path of the directory holding ``train.yaml`` and the config groups."""
     env = os.environ.get("EMS_LIGHTNING_CONFIG_DIR")
-    candidates = [Path(env)] if env else []
-    candidates += [_PACKAGE_DIR / "conf", _PACKAGE_DIR.parent.parent / "conf"]
+    if env:  # asked for another tree: a wrong one is an error, not a silent fall back to the bundled configs
+        if not (Path(env) / "train.yaml").is_file():
+            from .errors import ConfigError
+
+            raise ConfigError(f"EMS_LIGHTNING_CONFIG_DIR={env}: no train.yaml there (a copy of ems_lightning's conf/)")
+        return Path(env).resolve()
+    candidates = [_PACKAGE_DIR / "conf", _PACKAGE_DIR.parent.parent / "conf"]
     for cand in candidates:
         if (cand / "train.yaml").is_file():
             return cand.resolve()

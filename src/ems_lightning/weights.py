@@ -52,9 +52,16 @@ def load_manifest(folder: str | Path | None = None) -> dict:
     if not path.is_file():
         raise DataError(f"{path}: no default weights here (give ckpt.rootfinder/oripredictor/fiberender)")
     try:
-        return json.loads(path.read_text())
+        manifest = json.loads(path.read_text())
     except ValueError as err:
         raise DataError(f"{path}: unreadable manifest ({err})") from None
+    files = manifest.get("files") if isinstance(manifest, dict) else None
+    if not isinstance(files, dict):
+        raise DataError(f"{path}: not a weights manifest (a JSON object with a 'files' mapping)")
+    for name, entry in files.items():
+        if not (isinstance(entry, dict) and all(isinstance(entry.get(key), str) for key in ("file", "sha256"))):
+            raise DataError(f"{path}: the entry of '{name}' needs the strings 'file' and 'sha256'")
+    return manifest
 
 
 def default_weight(name: str, verify: bool = True) -> str:
