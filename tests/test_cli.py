@@ -87,6 +87,12 @@ def test_help_lists_every_task(isolated_env):
          "data.gabor.name: unknown orientation_filters 'gabr'; known: ['gabor']; did you mean 'gabor'?"),
         (["train", "module=rootfinder", "trainer.log_every_n_steps=abc"],
          "trainer.log_every_n_steps must be an integer >= 0, got 'abc'"),
+        # a section replaced by a scalar: was a TypeError traceback in the code that reads it
+        (["evaluate", "stage=orientation", "pipeline/orienter=image_lift", "synthesis=5"],
+         "synthesis must be a mapping of settings (synthesis.<name>=...), got 5"),
+        (["evaluate", "pipeline/roots=random", "data.splits=5"], "data.splits must be a mapping of settings"),
+        (["evaluate", "pipeline/roots=random", "pipeline.roots.params=5"], "pipeline.roots.params must be a mapping"),
+        (["evaluate", "stage=orientation", "pipeline.orienter=5"], "pipeline.orienter must be a mapping of settings"),
         (["synth", f"out={'y' * 300}"], "y: File name too long"),  # os.stat raises ENAMETOOLONG in the checks
         (["evaluate", "pipeline/roots=random", f"data.root={'y' * 300}"], "y: File name too long"),
         (["evaluate", "pipeline/roots=random", "max_views=1,2"],  # Hydra's own is 5 lines of advice, exit 1

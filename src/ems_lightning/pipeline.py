@@ -31,6 +31,7 @@ from .registry import ENDERS, ORIENTERS, ROOTS
 from .strategies.orienters import OrientationView
 from .strategies.roots import RootView, find_roots
 from .synthesis import grow, skin_clearance_setting, synthesis_settings
+from .utils.checks import config_mapping
 
 
 @dataclass
@@ -57,10 +58,16 @@ STAGE_REGISTRIES = {"roots": ROOTS, "orienter": ORIENTERS, "ender": ENDERS}
 """The pipeline's stages (``pipeline/<key>`` config groups) and the registries they are built from."""
 
 
-def _stage(spec) -> tuple[str, dict]:
-    if OmegaConf.is_config(spec):
-        spec = OmegaConf.to_container(spec, resolve=True)
-    return str(spec["name"]), dict(spec.get("params") or {})
+def _stage(spec, key: str = "stage") -> tuple[str, dict]:
+    """``(name, params)`` of a stage's ``{"name", "params"}`` spec (``pipeline.<key>``).
+
+    Raises:
+        ConfigError: the spec or its params are not mappings (``pipeline.orienter=5``), or it has no name.
+    """
+    spec = config_mapping(spec, f"pipeline.{key}")
+    if spec.get("name") is None:
+        raise ConfigError(f"pipeline.{key} has no name (choose one with pipeline/{key}=<name>)")
+    return str(spec["name"]), config_mapping(spec.get("params"), f"pipeline.{key}.params")
 
 
 def build_stage(key: str, spec):
@@ -72,7 +79,7 @@ def build_stage(key: str, spec):
             for int() with base 10: 'abc')"``.
             The strategies' own :class:`~ems_lightning.errors.EMSUserError` messages pass unchanged.
     """
-    name, params = _stage(spec)
+    name, params = _stage(spec, key)
     strategy = STAGE_REGISTRIES[key].get(name)
     try:
         return strategy(**params)
@@ -89,7 +96,7 @@ def check_stage_checkpoints(pipeline_cfg, keys=tuple(STAGE_REGISTRIES)) -> None:
         DataError: see :func:`~ems_lightning.modules.checkpoints.check_stage_checkpoint`.
     """
     for key in keys:
-        name, params = _stage(pipeline_cfg[key])
+        name, params = _stage(pipeline_cfg[key], key)
         label = f"pipeline/{key}={name}"
         if params.get("module_type"):  # e.g. pipeline/ender=rnn_nope: the rnn ender of a fiberender_nope
             label += f" (module_type {params['module_type']})"
@@ -112,7 +119,7 @@ class EyebrowPipeline:
     ) -> None:
         self.skin_clearance = skin_clearance_setting({"skin_clearance": skin_clearance})  # before any stage is built
         specs = {"roots": roots, "orienter": orienter, "ender": ender}
-        self.names = {key: _stage(spec)[0] for key, spec in specs.items()}
+        self.names = {key: _stage(spec, key)[0] for key, spec in specs.items()}
         self.roots, self.orienter, self.ender = (build_stage(key, spec) for key, spec in specs.items())
         self.synthesis = {"step_length": float(step_length), "theta_deg": float(theta_deg), "max_steps": int(max_steps)}
 

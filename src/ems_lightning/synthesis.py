@@ -62,7 +62,7 @@ import torch
 
 from .errors import ConfigError
 from .geometry.fibers import STEP_LENGTH, PaddedFibers
-from .utils.checks import config_float, config_int
+from .utils.checks import config_float, config_int, config_mapping
 
 __all__ = ["grow", "grow_reference", "skin_clearance_setting", "synthesis_settings"]
 
@@ -81,7 +81,7 @@ def synthesis_settings(node: Any, key: str = "synthesis") -> dict:
     Raises:
         ConfigError: naming the key, e.g. ``"synthesis.theta_deg must be in [0, 180], got 'abc'"``.
     """
-    node = dict(node or {})
+    node = config_mapping(node, key)
     names = ("step_length", "theta_deg", "max_steps")
     unknown = sorted(set(node) - {*names, "skin_clearance"})
     if unknown:

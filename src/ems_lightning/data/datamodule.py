@@ -20,7 +20,7 @@ from torch.utils.data import DataLoader
 
 from ..errors import ConfigError, DataError, EMSUserError, RegistryError
 from ..registry import DATASETS, ORIENTATION_FILTERS
-from ..utils.checks import config_float, config_int
+from ..utils.checks import config_float, config_int, config_mapping
 from .dataset import DensityParams, EyebrowViews, collate_views
 from .format import read_dataset_index
 from .synth_config import SynthConfig
@@ -120,10 +120,10 @@ class EyebrowDataModule(pl.LightningDataModule):
             orientation_source=cfg.get("orientation_source", "rendered"),
             batch_size=cfg.get("batch_size", 4),
             num_workers=cfg.get("num_workers", 0),
-            splits=cfg.get("splits"),
-            density=cfg.get("density"),
-            augment=cfg.get("augment"),
-            gabor=cfg.get("gabor"),
+            splits=config_mapping(cfg.get("splits"), "data.splits"),
+            density=config_mapping(cfg.get("density"), "data.density"),
+            augment=config_mapping(cfg.get("augment"), "data.augment"),
+            gabor=config_mapping(cfg.get("gabor"), "data.gabor"),
             generation_workers=cfg.get("generation_workers", 1),
         )
 

@@ -36,6 +36,7 @@ from ..geometry.camera import Camera
 from ..geometry.head import Head
 from ..registry import BROW_MASKERS, BROW_REGIONS, FACE_DETECTORS, Registry
 from ..utils.atomic import atomic_path, write_json_atomic
+from ..utils.checks import config_mapping
 from .detect import FaceDetection
 from .image import as_float_image
 from .orientation import OrientationMapper, orientation_to_bgr
@@ -198,9 +199,10 @@ class Preparation:
             node = cfg.get(stage) or {}
             if not isinstance(node, dict) or set(node) - {"name", "params"}:
                 raise ConfigError(f"prepare.{stage} must be {{name, params}}, got {node!r}")
+            params = config_mapping(node.get("params"), f"prepare.{stage}.params")
             resolved[stage] = {
                 "name": node.get("name") or _DEFAULTS[stage]["name"],
-                "params": dict(node.get("params") or (_DEFAULTS[stage]["params"] if not node.get("name") else {})),
+                "params": params or (dict(_DEFAULTS[stage]["params"]) if not node.get("name") else {}),
             }
         detector = _build(FACE_DETECTORS, "detector", resolved["detector"])
         region = _build(BROW_REGIONS, "region", resolved["region"])

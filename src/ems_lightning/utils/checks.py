@@ -28,6 +28,26 @@ def positive_finite(value: Any, name: str) -> float:
     return v
 
 
+def config_mapping(value: Any, key: str) -> dict:
+    """A config node of settings (an OmegaConf mapping, a dict, or None for none) as a plain dict.
+
+    Raises:
+        ConfigError: ``"<key> must be a mapping of settings (<key>.<name>=...), got 5"`` for a scalar or a
+            list, e.g. the override ``synthesis=5``.
+    """
+    from collections.abc import Mapping
+
+    from omegaconf import OmegaConf
+
+    if value is None:
+        return {}
+    if OmegaConf.is_config(value):
+        value = OmegaConf.to_container(value, resolve=True)
+    if not isinstance(value, Mapping):
+        raise ConfigError(f"{key} must be a mapping of settings ({key}.<name>=...), got {_shown(value)!r}")
+    return dict(value)
+
+
 def config_int(value: Any, key: str, minimum: int | None = None) -> int:
     """A config value as an ``int`` (any integer type, not bool), at least ``minimum`` when given.
 
