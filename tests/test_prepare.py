@@ -321,6 +321,12 @@ def test_config_errors():
         Preparation.from_config({"mask": {"name": "darkness", "params": {"threshold": "median"}}})
     with pytest.raises(ConfigError, match="prepare.detector.params"):
         Preparation.from_config({"detector": {"name": "haar", "params": {"no_such_key": 1}}})
+    for params, message in (({"crop_width": 100_000}, "crop size must be at most 4096x4096 px"),
+                            ({"min_interocular_px": float("nan")}, "min_interocular_px must be a finite number"),
+                            ({"synth": {"image_widht": 400}}, "synth.image_widht: not a dataset setting; did you"),
+                            ({"synth": 5}, "prepare.region.params.synth must be a mapping of settings")):
+        with pytest.raises(ConfigError, match=re.escape(message)):
+            Preparation.from_config({"region": {"name": "eye_similarity", "params": params}})
 
 
 def test_load_image_applies_exif_orientation(tmp_path):

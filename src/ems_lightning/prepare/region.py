@@ -37,17 +37,18 @@ float64 acting on ``(u, v, 1)``.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
 from functools import lru_cache
 
 import cv2
 import numpy as np
 
 from ..data.synth_config import SynthConfig
-from ..errors import ConfigError, DataError
+from ..errors import ConfigError, DataError, did_you_mean
 from ..geometry.camera import Camera, project
 from ..geometry.head import EYE_INNER_X, EYE_WIDTH, EYE_Y, Head, barycentric_xy, procedural_head
 from ..registry import BROW_REGIONS
+from ..utils.checks import config_float, config_int, config_mapping, config_seed
 from .detect import FaceDetection
 from .image import as_float_image, to_gray
 
@@ -220,6 +221,11 @@ class BrowRegion:
     photo_px_per_crop_px: float
 
 
+MAX_CROP_SIDE = 4096
+"""Largest accepted crop side in pixels (the paper's input is 1500x600): the fiber mask's morphology grows
+with the crop, and at 100000 px it would run for hours."""
+
+
 @BROW_REGIONS.register("eye_similarity")
 class EyeSimilarityRegion:
     """The eye-similarity region rule (see the module docstring).
@@ -243,15 +249,22 @@ class EyeSimilarityRegion:
         antialias: bool = True,
         min_interocular_px: float = 8.0,
     ) -> None:
-        if int(crop_width) < 16 or int(crop_height) < 16:
-            raise ConfigError(f"prepare.region.params: crop size must be >= 16x16, got {crop_width}x{crop_height}")
-        if int(center_styles) < 1:
-            raise ConfigError(f"prepare.region.params.center_styles must be >= 1, got {center_styles}")
-        self.crop_width, self.crop_height = int(crop_width), int(crop_height)
-        self.synth = SynthConfig.from_cfg(synth or {}, prefix="prepare.region.params.synth")
-        self.center_styles, self.center_seed = int(center_styles), int(center_seed)
+        key = "prepare.region.params"
+        self.crop_width = config_int(crop_width, f"{key}.crop_width", minimum=16)
+        self.crop_height = config_int(crop_height, f"{key}.crop_height", minimum=16)
+        if max(self.crop_width, self.crop_height) > MAX_CROP_SIDE:  # the mask's morphology would run for hours
+            raise ConfigError(f"{key}: crop size must be at most {MAX_CROP_SIDE}x{MAX_CROP_SIDE} px (the paper's "
+                              f"input is 1500x600), got {self.crop_width}x{self.crop_height}")
+        synth = config_mapping(synth, f"{key}.synth")
+        known = [f.name for f in fields(SynthConfig)]
+        unknown = sorted(set(synth) - set(known))
+        if unknown:
+            raise ConfigError(f"{key}.synth.{unknown[0]}: not a dataset setting{did_you_mean(unknown[0], known)}")
+        self.synth = SynthConfig.from_cfg(synth, prefix=f"{key}.synth")
+        self.center_styles = config_int(center_styles, f"{key}.center_styles", minimum=1)
+        self.center_seed = config_seed(center_seed, f"{key}.center_seed")
         self.antialias = bool(antialias)
-        self.min_interocular_px = float(min_interocular_px)
+        self.min_interocular_px = config_float(min_interocular_px, f"{key}.min_interocular_px", minimum=0.0)
 
     @property
     def canonical(self) -> tuple[Camera, np.ndarray, np.ndarray]:
