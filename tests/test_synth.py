@@ -337,3 +337,16 @@ def test_preview_draws_each_root_as_cv2s_radius_one_disc():
     drawn = draw_roots(base, roots2d)
     np.testing.assert_array_equal(drawn, reference)
     assert not np.shares_memory(drawn, base) and (drawn != base).any()
+
+
+def test_a_cache_folder_without_dataset_json_is_left_and_named(tmp_path):
+    """train/evaluate never replace a cache folder that holds files but no finished dataset: they say how."""
+    from ems_lightning.data.generate import synth_dataset, synth_dataset_path
+
+    cfg = SynthConfig(num_identities=3, val_identities=1, test_identities=1, views_per_model=1)
+    folder = synth_dataset_path(cfg, tmp_path)
+    folder.mkdir(parents=True)
+    (folder / "notes.txt").write_text("mine")
+    with pytest.raises(DataError, match="a cache folder without dataset.json, not a finished dataset; remove it"):
+        synth_dataset(cfg, tmp_path)
+    assert (folder / "notes.txt").read_text() == "mine"

@@ -242,7 +242,8 @@ def synth_dataset(
     progress) -> folder in the on-disk format``; with ``generate=False`` it only names the folder.
 
     Raises:
-        DataError: if the cached folder was made with a different config (hash mismatch).
+        DataError: if the cached folder was made with a different config (hash mismatch), or holds files
+            but no ``dataset.json`` (it is left for the user to remove).
     """
     path = synth_dataset_path(cfg, cache_dir)
     if not generate:
@@ -252,5 +253,8 @@ def synth_dataset(
         if index.get("config_hash") != cfg.config_hash():
             raise DataError(f"{path / 'dataset.json'}: made with a different config (hash mismatch)")
         return path
+    if path.is_dir() and any(path.iterdir()):  # not ours to replace: say how, not "overwrite=true" (synth's key)
+        raise DataError(f"{path}: a cache folder without dataset.json, not a finished dataset; remove it and the "
+                        "dataset is generated again (or run synth overwrite=true with the same data settings)")
     generate_dataset(cfg, path, workers=workers, progress=progress)
     return path
