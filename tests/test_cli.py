@@ -144,6 +144,14 @@ def test_a_stage_seed_out_of_range_is_one_line_exit_2(args, needle, isolated_env
     assert not list(tmp_path.glob("outputs/evaluate/runs/*"))
 
 
+def test_an_out_that_is_a_dangling_link_is_refused_before_any_work(cli_check, tmp_path):
+    """The output is renamed into place at the end, which a link to nowhere made fail after all the work."""
+    (tmp_path / "dangling").symlink_to(tmp_path / "nowhere")
+    code, stderr = cli_check(["synth", "out=dangling"], cwd=tmp_path)
+    assert code == 2 and stderr.strip() == (f"ems_lightning: error: out=dangling is a symbolic link to "
+                                            f"{tmp_path / 'nowhere'}, which does not exist")
+
+
 def test_hydra_flags_may_stand_between_the_overrides(isolated_env, tmp_path):
     """Hydra's argparse wants the overrides after its flags (``a=1 --cfg job b=2`` would be "unrecognized
     arguments"): the CLI hands them over flags first, so both overrides take effect."""

@@ -134,7 +134,8 @@ def check_output_folder(path: Any, key: str) -> Path:
     Raises:
         ConfigError: ``"<key> must be a path, got ['a']"`` (:func:`config_path`), ``"<key>=<path> is a file,
             not a folder"``, ``"<key>=<path> is the working folder ..."`` (the folder is replaced when the
-            task ends, so it may not hold the working folder), ``"<key>=<path>: <ancestor> is a file, not a
+            task ends, so it may not hold the working folder), ``"<key>=<path> is a symbolic link to <target>,
+            which does not exist"``, ``"<key>=<path>: <ancestor> is a file, not a
             folder"`` or ``"<key>=<path>: <ancestor> is not writable (...)"``.
     """
     path = Path(config_path(path, key))
@@ -142,6 +143,8 @@ def check_output_folder(path: Any, key: str) -> Path:
     if resolved == cwd or resolved in cwd.parents:
         raise ConfigError(f"{key}={path} is the working folder or holds it, and the task replaces that folder "
                           f"when it ends: give a folder inside it, e.g. {key}={Path(path, 'out')}")
+    if path.is_symlink() and not path.exists():  # the output is moved into place by a rename over the link
+        raise ConfigError(f"{key}={path} is a symbolic link to {os.readlink(path)}, which does not exist")
     if path.exists() and not path.is_dir():
         raise ConfigError(f"{key}={path} is a file, not a folder")
     problem = folder_problem(path.absolute().parent if path.is_dir() else path)
