@@ -205,10 +205,9 @@ def _check_weights_fit_hyper_parameters(path, kind: str, hparams: dict, state_di
         # that overflow even on meta ("Storage size calculation overflowed")
         raise DataError(f"{path}: its hyper-parameters do not build a {kind} module "
                         f"({' '.join(str(err).split())})") from None
-    expected = {name: tuple(t.shape) for name, t in skeleton.state_dict().items()}
+    expected = {name: f"shape {tuple(t.shape)}" for name, t in skeleton.state_dict().items()}
     stored = {name: f"shape {tuple(t.shape)}" if isinstance(t, torch.Tensor) else "not a tensor"
               for name, t in state_dict.items()}
-    expected = {name: f"shape {shape}" for name, shape in expected.items()}
     extra = sorted(set(stored) - set(expected))
     lacking = sorted(set(expected) - set(stored))
     if extra or lacking:
