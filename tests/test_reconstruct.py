@@ -240,7 +240,7 @@ def test_existing_output_and_unknown_format_stop_before_any_work(tmp_path, isola
 
 @pytest.mark.parametrize(("override", "needle"), [
     ("pipeline/ender=mesh_cut", "reconstruct: pipeline/ender=mesh_cut needs the ground truth of a dataset view"),
-    ("prepare.region.params.crop_width=abc", "prepare.region.params (eye_similarity): invalid literal for int()"),
+    ("prepare.region.params.crop_width=abc", "prepare.region.params.crop_width must be an integer >= 16, got 'abc'"),
 ])
 def test_stages_that_need_ground_truth_or_bad_prepare_values_are_one_line_errors(override, needle, tmp_path,
                                                                                  isolated_env):
