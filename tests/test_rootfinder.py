@@ -109,6 +109,10 @@ def test_a_checkpoint_damaged_on_disk_or_with_nan_weights_or_odd_containers_is_r
                 "its weights hold NaN or infinite values (first: "),
         "hparams": ({**ckpt, "hyper_parameters": [1, 2]}, "its hyper_parameters are a list, not a mapping"),
         "state": ({**ckpt, "state_dict": [1, 2]}, "its state_dict is a list, not a mapping of tensors"),
+        # load_state_dict would silently keep the real part
+        "complex": ({**ckpt, "state_dict": {k: v.to(torch.complex64) if k == "net.inc.0.weight" else v
+                                             for k, v in ckpt["state_dict"].items()}},
+                    "net.inc.0.weight holds torch.complex64 values where the rootfinder module has torch.float32"),
     }
     for name, (content, reason) in cases.items():
         torch.save(content, tmp_path / f"{name}.ckpt")

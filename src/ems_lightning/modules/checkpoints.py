@@ -218,6 +218,13 @@ def _check_weights_fit_hyper_parameters(path, kind: str, hparams: dict, state_di
     if shaped is not None:
         raise DataError(f"{path}: its hyper-parameters build a {kind} module that does not fit its weights "
                         f"({shaped}: {stored[shaped]} stored, {expected[shaped]} built)")
+    built = skeleton.state_dict()
+    # load_state_dict would copy a complex or integer tensor into a float parameter without a word
+    kind_of = next((n for n, t in state_dict.items() if t.is_complex()
+                    or t.is_floating_point() != built[n].is_floating_point()), None)
+    if kind_of is not None:
+        raise DataError(f"{path}: {kind_of} holds {state_dict[kind_of].dtype} values where the {kind} module has "
+                        f"{built[kind_of].dtype}")
 
 
 def load_module_checkpoint(path: str | Path, expected: str | tuple[str, ...]):
