@@ -35,9 +35,13 @@ _TRAINING_ONLY = {"init_from": None, "pseudo_oripredictor": None}
 _PACKAGE_DIR = Path(__file__).resolve().parent
 
 
+WEIGHTS_DIR_VARIABLE = "EMS_LIGHTNING_WEIGHTS_DIR"
+"""The environment variable that points the default weights at another folder."""
+
+
 def weights_dir() -> Path:
     """The folder of the default weights (may not exist in a checkout without them)."""
-    env = os.environ.get("EMS_LIGHTNING_WEIGHTS_DIR")
+    env = os.environ.get(WEIGHTS_DIR_VARIABLE)
     if env:
         return Path(env)
     for cand in (_PACKAGE_DIR / "weights", _PACKAGE_DIR.parent.parent / "weights"):
@@ -50,6 +54,10 @@ def load_manifest(folder: str | Path | None = None) -> dict:
     folder = Path(folder) if folder is not None else weights_dir()
     path = folder / "manifest.json"
     if not path.is_file():
+        env = os.environ.get(WEIGHTS_DIR_VARIABLE)
+        if env and folder == Path(env):  # asked for another folder: name the variable that asked
+            raise DataError(f"{WEIGHTS_DIR_VARIABLE}={env}: no manifest.json there (a folder of weights "
+                            "written by tools/export_weights.py)")
         raise DataError(f"{path}: no default weights here (give ckpt.rootfinder/oripredictor/fiberender)")
     try:
         manifest = json.loads(path.read_text())

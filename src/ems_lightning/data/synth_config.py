@@ -15,7 +15,7 @@ import math
 from dataclasses import dataclass, fields
 from typing import Any
 
-from ..errors import ConfigError
+from ..errors import ConfigError, did_you_mean
 
 GENERATOR_VERSION = 3
 """Bumped whenever the generator's output for a given config changes.
@@ -55,8 +55,20 @@ class SynthConfig:
 
     # ------------------------------------------------------------------ build
     @classmethod
-    def from_cfg(cls, cfg: Any, prefix: str = "data") -> SynthConfig:
-        """Read the generator keys of a config node (``DictConfig`` or dict), ignoring the others."""
+    def from_cfg(cls, cfg: Any, prefix: str = "data", strict: bool = False) -> SynthConfig:
+        """Read the generator keys of a config node (``DictConfig`` or dict). The others are ignored (the
+        ``data`` node also holds the loader's settings), or with ``strict`` refused: a node of generator
+        keys only, where any other key is a typo.
+
+        Raises:
+            ConfigError: a value of the wrong type or range, or with ``strict`` an unknown key
+                (``"<prefix>.<key>: not a dataset setting; did you mean ...?"``).
+        """
+        if strict and cfg is not None:
+            known = [f.name for f in fields(cls)]
+            unknown = sorted(str(k) for k in cfg if k not in known)
+            if unknown:
+                raise ConfigError(f"{prefix}.{unknown[0]}: not a dataset setting{did_you_mean(unknown[0], known)}")
         values = {}
         for f in fields(cls):
             if cfg is not None and f.name in cfg:

@@ -260,13 +260,16 @@ class Head:
             brow_mask = _boolean_mask(brow_mask, f"{mask_path}: the brow-region vertex mask")
         return cls(mesh, brow_mask, name=str(path))
 
-    def save(self, path: str | Path) -> None:
-        """Write ``path`` (PLY/OBJ) and the mask beside it as ``<stem>.brow.npy``, each atomically."""
+    def save(self, path: str | Path, brow_mask: bool = True) -> None:
+        """Write ``path`` (PLY/OBJ) and, with ``brow_mask``, the mask beside it as ``<stem>.brow.npy`` (what
+        :meth:`load` reads back), each atomically."""
         from ..utils.atomic import atomic_path
 
         path = Path(path)
         with atomic_path(path) as tmp:
             self.mesh.export(tmp, file_type=path.suffix.lstrip(".").lower())
+        if not brow_mask:
+            return
         with atomic_path(path.with_suffix(".brow.npy")) as tmp:
             with open(tmp, "wb") as fh:
                 np.save(fh, self.brow_mask, allow_pickle=False)

@@ -205,7 +205,8 @@ def _check_weights_fit_hyper_parameters(path, kind: str, hparams: dict, state_di
         # that overflow even on meta ("Storage size calculation overflowed")
         raise DataError(f"{path}: its hyper-parameters do not build a {kind} module "
                         f"({' '.join(str(err).split())})") from None
-    expected = {name: f"shape {tuple(t.shape)}" for name, t in skeleton.state_dict().items()}
+    built = skeleton.state_dict()
+    expected = {name: f"shape {tuple(t.shape)}" for name, t in built.items()}
     stored = {name: f"shape {tuple(t.shape)}" if isinstance(t, torch.Tensor) else "not a tensor"
               for name, t in state_dict.items()}
     extra = sorted(set(stored) - set(expected))
@@ -218,7 +219,6 @@ def _check_weights_fit_hyper_parameters(path, kind: str, hparams: dict, state_di
     if shaped is not None:
         raise DataError(f"{path}: its hyper-parameters build a {kind} module that does not fit its weights "
                         f"({shaped}: {stored[shaped]} stored, {expected[shaped]} built)")
-    built = skeleton.state_dict()
     # load_state_dict would copy a complex or integer tensor into a float parameter without a word
     kind_of = next((n for n, t in state_dict.items() if t.is_complex()
                     or t.is_floating_point() != built[n].is_floating_point()), None)

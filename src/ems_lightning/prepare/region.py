@@ -37,14 +37,14 @@ float64 acting on ``(u, v, 1)``.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field, fields
+from dataclasses import dataclass, field
 from functools import lru_cache
 
 import cv2
 import numpy as np
 
 from ..data.synth_config import SynthConfig
-from ..errors import ConfigError, DataError, did_you_mean
+from ..errors import ConfigError, DataError
 from ..geometry.camera import Camera, project
 from ..geometry.head import EYE_INNER_X, EYE_WIDTH, EYE_Y, Head, barycentric_xy, procedural_head
 from ..registry import BROW_REGIONS
@@ -255,12 +255,7 @@ class EyeSimilarityRegion:
         if max(self.crop_width, self.crop_height) > MAX_CROP_SIDE:  # the mask's morphology would run for hours
             raise ConfigError(f"{key}: crop size must be at most {MAX_CROP_SIDE}x{MAX_CROP_SIDE} px (the paper's "
                               f"input is 1500x600), got {self.crop_width}x{self.crop_height}")
-        synth = config_mapping(synth, f"{key}.synth")
-        known = [f.name for f in fields(SynthConfig)]
-        unknown = sorted(set(synth) - set(known))
-        if unknown:
-            raise ConfigError(f"{key}.synth.{unknown[0]}: not a dataset setting{did_you_mean(unknown[0], known)}")
-        self.synth = SynthConfig.from_cfg(synth, prefix=f"{key}.synth")
+        self.synth = SynthConfig.from_cfg(config_mapping(synth, f"{key}.synth"), prefix=f"{key}.synth", strict=True)
         self.center_styles = config_int(center_styles, f"{key}.center_styles", minimum=1)
         self.center_seed = config_seed(center_seed, f"{key}.center_seed")
         self.antialias = bool(antialias)

@@ -144,20 +144,6 @@ def preview_sheet(eyebrow, prepared) -> np.ndarray:
     return sheet
 
 
-def write_head_obj(head, path: Path) -> Path:
-    """Write ``head``'s mesh (vertices and faces, world frame: +y up, +z out of the face, face width 2) as a
-    Wavefront OBJ, atomically: the surface the fibers are rooted on, for importing beside ``eyebrow.obj``."""
-    import trimesh
-
-    from ..utils.atomic import atomic_path
-
-    text = trimesh.exchange.obj.export_obj(head.mesh, include_normals=False, include_color=False,
-                                           include_texture=False, header=None)
-    with atomic_path(path) as tmp:
-        tmp.write_text(text)
-    return path
-
-
 def reconstruct_one(path: Path, dest: Path, prep, pipe, cfg, formats) -> dict:
     """Prepare, reconstruct and export one image into the folder ``dest`` (atomically)."""
     from ..export import export_fibers
@@ -173,8 +159,9 @@ def reconstruct_one(path: Path, dest: Path, prep, pipe, cfg, formats) -> dict:
     grown = time.perf_counter()
     with atomic_directory(dest, overwrite=bool(cfg.get("overwrite", False))) as tmp:
         files = export_fibers(eyebrow.fibers, tmp, "eyebrow", formats, thickness=float(cfg.fiber_thickness))
-        if cfg.get("head_mesh", True):
-            files["head"] = write_head_obj(prepared.head, tmp / "head.obj")
+        if cfg.get("head_mesh", True):  # the surface the fibers are rooted on, to import beside eyebrow.obj
+            prepared.head.save(tmp / "head.obj", brow_mask=False)
+            files["head"] = tmp / "head.obj"
         prepared.save(tmp / "prepared")
         ok, buf = cv2.imencode(".png", cv2.cvtColor(preview_sheet(eyebrow, prepared), cv2.COLOR_RGB2BGR))
         if not ok:

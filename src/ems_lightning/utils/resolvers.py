@@ -9,14 +9,10 @@ from omegaconf import OmegaConf
 
 def _default_weight(name: str) -> str | None:
     """The bundled weights of ``name``; None when no weights are bundled (a ``ckpt.*`` must then be given)."""
-    from ..errors import DataError
-    from ..weights import default_weight, weights_dir
+    from ..weights import WEIGHTS_DIR_VARIABLE, default_weight, weights_dir
 
-    if not (weights_dir() / "manifest.json").is_file():
-        env = os.environ.get("EMS_LIGHTNING_WEIGHTS_DIR")
-        if env:  # asked for another folder: not finding it is an error, not "no bundled weights"
-            raise DataError(f"EMS_LIGHTNING_WEIGHTS_DIR={env}: no manifest.json there (a folder of weights "
-                            "written by tools/export_weights.py)")
+    # a folder asked for by the variable must hold weights (default_weight says so); the bundled may be absent
+    if not (weights_dir() / "manifest.json").is_file() and not os.environ.get(WEIGHTS_DIR_VARIABLE):
         return None
     return default_weight(name)
 
