@@ -190,3 +190,20 @@ def test_growth_directions_count_the_fibers_growing_away_from_the_midline():
     assert by_key[("x>0", (0.55, 0.8))]["lateral"] == 0.0 and by_key[("x<0", (0.15, 0.55))]["lateral"] == 1.0
     # fiber 0's chord is (0.02, 0.01, 0) / its norm; fiber 1's (the padding ignored) is pure +x
     assert by_key[("x>0", (0.15, 0.55))]["mean_lateral"] == pytest.approx((2 / np.sqrt(5) + 1) / 2)
+
+
+def test_matched_random_roots_get_the_dbscan_count_of_each_view(tiny_dataset):
+    from ems_lightning.evaluation.views import evaluate_config_and_data, iter_views
+    from ems_lightning.pipeline import build_stage
+    from ems_lightning.weights import default_weight
+
+    score_views = _tool("compare_matched_random").score_views
+    cfg, dm = evaluate_config_and_data([f"data.root={tiny_dataset}", "pipeline/roots=density",
+                                        f"ckpt.rootfinder={default_weight('rootfinder')}"])
+    roots = build_stage("roots", cfg.pipeline.roots)
+    views = list(iter_views(dm, "val", 2))
+    rows = score_views(roots, views)
+    dbscan, drawn = rows.values()
+    assert len(dbscan) == len(drawn) >= 1
+    assert [r["roots"] for r in dbscan] == [r["roots"] for r in drawn]
+    assert all(r["dcd@0.04"] > 0 and r["nde@0.01"] >= 0 for r in dbscan + drawn)
