@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import re
 
@@ -21,8 +22,14 @@ from ems_lightning.prepare import (
     template_eye_points,
 )
 from ems_lightning.prepare.detect import HaarFaceDetector
+from ems_lightning.prepare.image import to_gray
 from ems_lightning.prepare.mask import DarknessBrowMasker
-from ems_lightning.prepare.region import EyeSimilarityRegion, apply_affine, canonical_frontal_camera
+from ems_lightning.prepare.region import (
+    EyeSimilarityRegion,
+    apply_affine,
+    canonical_frontal_camera,
+    region_window,
+)
 from ems_lightning.registry import BROW_MASKERS, BROW_REGIONS, FACE_DETECTORS, PREPARE_REGISTRIES
 
 # Mean mask IoU against the rendered masks measured on the conftest tiny dataset (seed 7): 0.76
@@ -109,6 +116,47 @@ def test_crop_samples_the_photo_where_the_affine_says(prepared):
     target = apply_affine(region.photo_to_crop, np.round(dot))
     v, u = np.unravel_index(np.argmax(cv2.GaussianBlur(crop, (0, 0), 3.0)), crop.shape)
     assert np.hypot(u - target[0], v - target[1]) < 1.5
+
+
+def test_a_large_photo_is_cropped_from_its_window_exactly_as_from_the_whole_photo(prepared):
+    """The region converts and blurs only the window the crop samples: same crop and validity as the
+    whole-photo low-pass and warp, here for a photo 8x the astronaut (shrink > 1, so it is blurred)."""
+    big = cv2.resize(to_gray(prepared.photo), (4096, 4096), interpolation=cv2.INTER_CUBIC).clip(0, 1)
+    up = lambda p: (np.asarray(p) + 0.5) * 8 - 0.5  # noqa: E731  (pixel centres on integers)
+    detection = dataclasses.replace(prepared.detection, left_eye=up(prepared.detection.left_eye),
+                                    right_eye=up(prepared.detection.right_eye), image_size=(4096, 4096))
+    region = EyeSimilarityRegion()(big, detection)
+    shrink = region.photo_px_per_crop_px
+    assert shrink > 1.5
+    blurred = cv2.GaussianBlur(big, (0, 0), 0.5 * math.sqrt(shrink**2 - 1), borderType=cv2.BORDER_REPLICATE)
+    flags = cv2.WARP_INVERSE_MAP
+    whole = cv2.warpAffine(blurred, region.crop_to_photo, (384, 160), flags=cv2.INTER_LINEAR | flags,
+                           borderMode=cv2.BORDER_REPLICATE).clip(0, 1)
+    valid = cv2.warpAffine(np.ones(big.shape, np.uint8), region.crop_to_photo, (384, 160),
+                           flags=cv2.INTER_NEAREST | flags, borderMode=cv2.BORDER_CONSTANT) > 0
+    np.testing.assert_array_equal(region.crop, whole)
+    np.testing.assert_array_equal(region.valid, valid)
+    x0, y0, x1, y1 = region_window(region.polygon, 3, big.shape)
+    assert 0 < (x1 - x0) * (y1 - y0) < 0.5 * big.size  # the window is a part of the photo
+
+
+def test_region_window_covers_the_polygon_with_its_margin_and_stays_in_the_photo():
+    polygon = np.array([[10.2, -5.0], [30.7, 4.0], [25.0, 12.5]])
+    assert region_window(polygon, 2, (100, 200)) == (8, 0, 34, 16)
+    assert region_window(polygon + 500, 2, (100, 200)) == (199, 99, 200, 100)  # outside: one clipped pixel
+
+
+def test_region_image_of_a_large_photo_is_shrunk_with_its_drawing(prepared):
+    assert prepared.region_image().shape == (512, 512, 3)  # below the limit: the photo's own size
+    small = prepared.region_image(max_side=256)
+    assert small.shape == (256, 256, 3)
+    green = (small[..., 1] > 180) & (small[..., 0] < 120) & (small[..., 2] < 120)
+    rows, cols = np.nonzero(green)
+    corners = (prepared.polygon + 0.5) / 2 - 0.5  # the polygon in the shrunk image
+    inside = (corners[:, 0] >= 0) & (corners[:, 0] < 256) & (corners[:, 1] >= 0) & (corners[:, 1] < 256)
+    assert green.sum() > 100 and inside.any()
+    for u, v in corners[inside]:
+        assert np.hypot(cols - u, rows - v).min() < 3
 
 
 def test_rotated_photo_gives_a_level_crop(astronaut, prep):

@@ -38,7 +38,7 @@ import numpy as np
 
 from ..errors import ConfigError, DataError
 from ..registry import FACE_DETECTORS
-from .image import to_gray_u8
+from .image import as_float_image, to_gray_u8
 
 
 @dataclass
@@ -194,11 +194,12 @@ class HaarFaceDetector:
     # ------------------------------------------------------------------ steps
     def _grey(self, image: np.ndarray) -> tuple[np.ndarray, float]:
         """uint8 grey for the cascades and the factor ``full-res px / detection px`` (>= 1)."""
-        grey = to_gray_u8(image)
-        h, w = grey.shape
+        image = as_float_image(image)
+        h, w = image.shape[:2]
         scale = max(1.0, max(h, w) / self.max_side)
-        if scale > 1.0:
-            grey = cv2.resize(grey, (round(w / scale), round(h / scale)), interpolation=cv2.INTER_AREA)
+        if scale > 1.0:  # shrink first (area averaging is linear, so it commutes with the grey weights)
+            image = cv2.resize(image, (round(w / scale), round(h / scale)), interpolation=cv2.INTER_AREA)
+        grey = to_gray_u8(image)
         if self.equalize:
             grey = cv2.equalizeHist(grey)
         return grey, scale

@@ -11,6 +11,7 @@ Pixel (u, v): u = column to the right, v = row *down*; pixel centres on integers
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 
 import cv2
@@ -36,10 +37,13 @@ def _to_unit_float(image: np.ndarray, source: str) -> np.ndarray:
         info = np.iinfo(image.dtype)
         return ((image.astype(np.float64) - info.min) / (info.max - info.min)).astype(np.float32)
     if np.issubdtype(image.dtype, np.floating):
-        image = image.astype(np.float32)
-        if not np.all(np.isfinite(image)):
+        image = image.astype(np.float32, copy=False)
+        lo, hi = float(image.min()), float(image.max())  # NaN propagates through min and max
+        if not (math.isfinite(lo) and math.isfinite(hi)):
             raise DataError(f"{source}: image contains NaN or infinite values")
-        return np.clip(image, 0.0, 1.0)
+        # Already in range (e.g. the output of as_float_image, which every stage calls): no copy,
+        # which matters for a 50-megapixel photo passed from stage to stage.
+        return image if 0.0 <= lo and hi <= 1.0 else np.clip(image, 0.0, 1.0)
     raise DataError(f"{source}: unsupported pixel type {image.dtype}")
 
 
@@ -52,7 +56,8 @@ def as_float_image(image: np.ndarray, source: str = "image") -> np.ndarray:
         source: name used in error messages.
 
     Returns:
-        float32 grey ``(H, W)`` or RGB ``(H, W, 3)`` in [0, 1]; RGBA is composited over white.
+        float32 grey ``(H, W)`` or RGB ``(H, W, 3)`` in [0, 1]; RGBA is composited over white. An
+        input that is already such an array is returned itself, not copied.
 
     Raises:
         DataError: on another shape, an empty image or non-finite values.

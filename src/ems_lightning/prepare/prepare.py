@@ -51,6 +51,11 @@ _DEFAULTS = {
 }
 
 
+REGION_IMAGE_MAX_SIDE = 2048
+"""Longest side of ``prepared/region.png`` in pixels: a larger photo is shown shrunk (a 64-megapixel
+photo at full size made a 37 MB PNG that took 2 s to encode)."""
+
+
 def load_prepare_config(name: str = "default") -> dict:
     """``conf/prepare/<name>.yaml`` as a plain dict (in :func:`~ems_lightning.config_paths.config_dir`)."""
     from ..config_paths import config_dir
@@ -105,19 +110,30 @@ class Prepared:
         """``(4, 2)`` the brow region's corners in photo pixels."""
         return self.region.polygon
 
-    def region_image(self) -> np.ndarray:
-        """The photo (uint8 BGR) with the region polygon (green), face box (blue) and eyes (red)."""
-        photo = np.clip(np.rint(self.photo * 255.0), 0, 255).astype(np.uint8)
+    def region_image(self, max_side: int = REGION_IMAGE_MAX_SIDE) -> np.ndarray:
+        """The photo (uint8 BGR) with the region polygon (green), face box (blue) and eyes (red),
+        shrunk (area interpolation) so that its longer side is at most ``max_side`` px."""
+        h, w = self.photo.shape[:2]
+        scale = min(1.0, max_side / max(h, w))  # output px per photo px
+        photo = self.photo
+        if scale < 1.0:
+            photo = cv2.resize(photo, (max(1, round(w * scale)), max(1, round(h * scale))),
+                               interpolation=cv2.INTER_AREA)
+        photo = np.clip(np.rint(photo * 255.0), 0, 255).astype(np.uint8)
         img = cv2.cvtColor(photo, cv2.COLOR_GRAY2BGR) if photo.ndim == 2 else cv2.cvtColor(photo, cv2.COLOR_RGB2BGR)
+
+        def px(p: np.ndarray) -> np.ndarray:  # photo px -> output px (pixel centres on integers)
+            return (np.asarray(p, dtype=np.float64) + 0.5) * scale - 0.5
+
         thick = max(1, round(max(img.shape[:2]) / 400))
         shift = 4  # sub-pixel drawing: coordinates in 1/16 px
-        poly = np.rint(self.polygon * (1 << shift)).astype(np.int32)  # pixel-centre coordinates
+        poly = np.rint(px(self.polygon) * (1 << shift)).astype(np.int32)
         cv2.polylines(img, [poly], True, (0, 255, 0), thick, cv2.LINE_AA, shift)
-        x, y, w, h = self.detection.face
-        cv2.rectangle(img, (round(x), round(y)), (round(x + w) - 1, round(y + h) - 1), (255, 128, 0), thick)
-        radius = max(2.0, 0.06 * self.detection.interocular)
+        x, y, bw, bh = (v * scale for v in self.detection.face)  # box edges scale without the centre shift
+        cv2.rectangle(img, (round(x), round(y)), (round(x + bw) - 1, round(y + bh) - 1), (255, 128, 0), thick)
+        radius = max(2.0, 0.06 * self.detection.interocular * scale)
         for eye in self.detection.eyes:
-            c = np.rint(eye * (1 << shift)).astype(np.int32)
+            c = np.rint(px(eye) * (1 << shift)).astype(np.int32)
             cv2.circle(img, (int(c[0]), int(c[1])), int(radius * (1 << shift)), (0, 0, 255), thick, cv2.LINE_AA, shift)
         return img
 

@@ -189,6 +189,18 @@ def apply_affine(m: np.ndarray, pts: np.ndarray) -> np.ndarray:
     return pts @ m[:, :2].T + m[:, 2]
 
 
+def region_window(polygon: np.ndarray, margin: int, shape: tuple[int, int]) -> tuple[int, int, int, int]:
+    """The photo window ``(x0, y0, x1, y1)`` (slice bounds: columns ``x0:x1``, rows ``y0:y1``) holding
+    every pixel within ``margin`` px of ``polygon`` (``(k, 2)`` photo pixels, u right, v down),
+    clipped to a photo of ``shape = (H, W)``. Bilinear sampling inside the polygon reads only
+    pixels of the window when ``margin >= 1``."""
+    h, w = shape
+    lo = np.floor(polygon.min(axis=0)).astype(int) - margin
+    hi = np.ceil(polygon.max(axis=0)).astype(int) + margin + 1
+    x0, y0 = int(np.clip(lo[0], 0, w - 1)), int(np.clip(lo[1], 0, h - 1))
+    return x0, y0, int(np.clip(hi[0], x0 + 1, w)), int(np.clip(hi[1], y0 + 1, h))
+
+
 def _homogeneous(m: np.ndarray) -> np.ndarray:
     return np.vstack([m, [0.0, 0.0, 1.0]])
 
@@ -297,25 +309,31 @@ class EyeSimilarityRegion:
                 f"{source}: the eyes are {detection.interocular:.1f} px apart, too small for an eyebrow crop "
                 f"(need >= {self.min_interocular_px:g} px)"
             )
-        grey = to_gray(as_float_image(image, source))
+        photo = as_float_image(image, source)
         sim, photo_to_crop, crop_to_photo = self.affines(eyes)
-        shrink = math.hypot(crop_to_photo[0, 0], crop_to_photo[1, 0])  # photo px per crop px along u
-        if self.antialias and shrink > 1.0:
-            sigma = 0.5 * math.sqrt(shrink * shrink - 1.0)
-            grey = cv2.GaussianBlur(grey, (0, 0), sigma, borderType=cv2.BORDER_REPLICATE)
-        size = (self.crop_width, self.crop_height)
-        flags = cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP
-        crop = cv2.warpAffine(grey, crop_to_photo, size, flags=flags, borderMode=cv2.BORDER_REPLICATE)
-        inside = np.ones(grey.shape, np.uint8)
-        valid = cv2.warpAffine(inside, crop_to_photo, size, flags=cv2.INTER_NEAREST | cv2.WARP_INVERSE_MAP,
-                               borderMode=cv2.BORDER_CONSTANT, borderValue=0) > 0
         cw, ch = self.synth.image_width, self.synth.image_height
         rect = np.array([[-0.5, -0.5], [cw - 0.5, -0.5], [cw - 0.5, ch - 0.5], [-0.5, ch - 0.5]])
+        polygon = apply_affine(sim, rect)
+        shrink = math.hypot(crop_to_photo[0, 0], crop_to_photo[1, 0])  # photo px per crop px along u
+        sigma = 0.5 * math.sqrt(shrink * shrink - 1.0) if self.antialias and shrink > 1.0 else 0.0
+        # Only the photo pixels the crop samples, plus the blur's reach, are converted and blurred:
+        # the same crop as from the whole photo, without a full-size blur of a 50-megapixel image.
+        x0, y0, x1, y1 = region_window(polygon, math.ceil(4.0 * sigma) + 2, photo.shape[:2])
+        grey = to_gray(photo[y0:y1, x0:x1])
+        if sigma > 0.0:
+            grey = cv2.GaussianBlur(grey, (0, 0), sigma, borderType=cv2.BORDER_REPLICATE)
+        crop_to_window = crop_to_photo - np.array([[0.0, 0.0, x0], [0.0, 0.0, y0]])
+        size = (self.crop_width, self.crop_height)
+        flags = cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP
+        crop = cv2.warpAffine(grey, crop_to_window, size, flags=flags, borderMode=cv2.BORDER_REPLICATE)
+        inside = np.ones(grey.shape, np.uint8)
+        valid = cv2.warpAffine(inside, crop_to_window, size, flags=cv2.INTER_NEAREST | cv2.WARP_INVERSE_MAP,
+                               borderMode=cv2.BORDER_CONSTANT, borderValue=0) > 0
         return BrowRegion(
             crop=np.clip(crop, 0.0, 1.0).astype(np.float32),
             photo_to_crop=photo_to_crop,
             crop_to_photo=crop_to_photo,
-            polygon=apply_affine(sim, rect),
+            polygon=polygon,
             camera=self.camera(),
             head=template_head(),
             eyes_crop=apply_affine(photo_to_crop, eyes),
@@ -331,6 +349,7 @@ __all__ = [
     "canonical_brow_center",
     "canonical_frontal_camera",
     "invert_affine",
+    "region_window",
     "similarity_from_points",
     "surface_points_from_front",
     "template_eye_points",
