@@ -142,3 +142,17 @@ def test_json_is_written_strict_with_non_finite_floats_as_null(tmp_path):
     assert "NaN" not in text and "Infinity" not in text
     assert json.loads(text, parse_constant=lambda name: pytest.fail(f"non-JSON constant {name}")) == {
         "dcd@0.04": None, "rows": [1.5, None, {"x": None}], "n": 3}
+
+
+def test_a_symlinked_folder_is_replaced_where_it_points_and_the_link_is_kept(tmp_path):
+    real = tmp_path / "store" / "results"
+    real.mkdir(parents=True)
+    (real / "old.txt").write_text("old")
+    link = tmp_path / "out"
+    link.symlink_to(real, target_is_directory=True)
+    with atomic_directory(link, overwrite=True) as staging:
+        (staging / "new.txt").write_text("new")
+    assert link.is_symlink() and link.resolve() == real.resolve()
+    assert sorted(p.name for p in real.iterdir()) == ["new.txt"]
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["out", "store"]  # no .old / .partial left
+    assert sorted(p.name for p in real.parent.iterdir()) == ["results"]

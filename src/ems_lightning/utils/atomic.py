@@ -154,10 +154,16 @@ def atomic_directory(path: str | Path, overwrite: bool = False) -> Iterator[Path
     newer ``path`` is already there. Every file and folder of the build is synced to disk before the
     move, and the parent folder after it, so a power loss leaves the old state or the complete new one.
 
+    A ``path`` that is a symbolic link to a folder stands for that folder: the build replaces the
+    folder it points to, beside it, and the link is kept (renaming the link itself would put a real
+    folder in its place and leave the old results where it pointed).
+
     Raises:
         FileExistsError: ``path`` exists and ``overwrite`` is False (checked before and after the build).
     """
     path = Path(path)
+    if path.is_symlink() and path.exists():
+        path = path.resolve()
     made = _make_parents(path)
     for stale in _orphans(path, ".partial-"):
         shutil.rmtree(stale, ignore_errors=True)
