@@ -41,3 +41,12 @@ def test_a_weights_folder_without_a_manifest_or_with_a_bad_one_names_it(monkeypa
         manifest.write_text(json.dumps(content))
         with pytest.raises(DataError, match=f"{manifest}: {reason}"):
             load_manifest(tmp_path)
+
+
+def test_a_weights_folder_without_the_photo_orienter_says_how_to_give_one(monkeypatch, tmp_path):
+    """A folder exported from one's own reproduction has the three reproduction networks only."""
+    (tmp_path / "manifest.json").write_text(json.dumps({"files": {"rootfinder": {"file": "r.ckpt", "sha256": "ab"}}}))
+    monkeypatch.setenv("EMS_LIGHTNING_WEIGHTS_DIR", str(tmp_path))
+    with pytest.raises(DataError, match=r"no default weights for 'oripredictor_photo' \(give the checkpoint as "
+                                        r"ckpt.<network>=PATH, or add it with tools/export_weights.py --add"):
+        resolvers._default_weight("oripredictor_photo")

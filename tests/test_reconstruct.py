@@ -94,6 +94,20 @@ def test_astronaut_fibers_stay_out_of_the_head(astronaut_run):
     assert heights.min() > 0.0
 
 
+def test_astronaut_brow_fibers_grow_away_from_the_midline(astronaut_run):
+    """Brow fibers grow laterally (root → tip away from x = 0). The reproduction's OriPredictor, trained on
+    rendered maps, grew 59 of the image-right brow's 129 fibers toward the nose on this photo; the bundled
+    ``oripredictor_photo`` (trained on Gabor maps) grows all 259 brow fibers laterally (README)."""
+    _, out = astronaut_run
+    points, counts, _ = read_npz(out / "eyebrow.npz")
+    roots, tips = points[:, 0], points[np.arange(len(counts)), counts - 1]
+    brow = (np.abs(roots[:, 0]) >= 0.15) & (roots[:, 1] < 0.5) & (counts > 1)  # not the glabella or a fringe
+    for side in (-1.0, 1.0):
+        on_side = brow & (np.sign(roots[:, 0]) == side)
+        lateral = side * (tips[on_side, 0] - roots[on_side, 0]) > 0
+        assert on_side.sum() >= 50 and lateral.mean() >= 0.95, (side, int(on_side.sum()), lateral.mean())
+
+
 def test_astronaut_exports_reload(astronaut_run):
     res, out = astronaut_run
     assert res.returncode == 0, res.stderr[-3000:]
@@ -273,7 +287,9 @@ def test_out_that_is_or_holds_the_input_is_refused_and_the_photos_survive(tmp_pa
 
 def test_bundled_weights_are_small_verified_and_weights_only(tmp_path, monkeypatch, capsys):
     manifest = load_manifest()
-    assert set(manifest["files"]) == set(WEIGHT_NAMES) and manifest["commit"] and manifest["command"]
+    assert set(manifest["files"]) == {*WEIGHT_NAMES, "oripredictor_photo"}
+    assert manifest["commit"] and manifest["command"]
+    assert manifest["files"]["oripredictor_photo"]["command"]  # not the reproduction's: its own training command
     total = 0
     for name, entry in manifest["files"].items():
         path = default_weight(name)

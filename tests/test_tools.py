@@ -158,6 +158,40 @@ def test_export_weights_writes_all_or_nothing(tmp_path, monkeypatch):
     assert (to / "rootfinder.ckpt").read_bytes() != before["rootfinder.ckpt"]
 
 
+def test_an_added_weight_gets_its_own_provenance_and_survives_a_new_export(tmp_path):
+    import json
+
+    import torch
+
+    from ems_lightning.weights import WEIGHT_NAMES
+
+    tool = _tool("export_weights")
+    to = tmp_path / "weights"
+    _fake_reproduction(tmp_path / "run", WEIGHT_NAMES)
+    tool.export(tmp_path / "run", to, "reproduce.sh cpu", "abc")
+    before = {n: (to / f"{n}.ckpt").read_bytes() for n in WEIGHT_NAMES}
+    extra = tmp_path / "photo.ckpt"
+    torch.save({"state_dict": {"w": torch.ones(2)}, "hyper_parameters": {}, "ems_module_type": "oripredictor",
+                "epoch": 9, "optimizer_states": [{}]}, extra)
+    entry = tool.add_weight(to, "oripredictor_photo", extra, "train experiment=gabor_orientation", "fed")
+    manifest = json.loads((to / "manifest.json").read_text())
+    assert set(manifest["files"]) == {*WEIGHT_NAMES, "oripredictor_photo"}
+    assert manifest["files"]["oripredictor_photo"] == entry
+    assert entry["command"] == "train experiment=gabor_orientation" and entry["trained_at_commit"] == "fed"
+    assert manifest["commit"] == "abc"
+    assert manifest["total_bytes"] == sum(f["bytes"] for f in manifest["files"].values())
+    assert "optimizer_states" not in torch.load(to / "oripredictor_photo.ckpt", weights_only=True)
+    assert {n: (to / f"{n}.ckpt").read_bytes() for n in WEIGHT_NAMES} == before  # the reproduction's: untouched
+    for bad in ("rootfinder", "not a name"):
+        with pytest.raises(tool.ExportRefused, match="must be a new identifier"):
+            tool.add_weight(to, bad, extra, "cmd", "fed")
+    _fake_reproduction(tmp_path / "again", WEIGHT_NAMES, scale=2.0)
+    tool.export(tmp_path / "again", to, "reproduce.sh cpu", "def")
+    again = json.loads((to / "manifest.json").read_text())
+    assert again["commit"] == "def" and again["files"]["oripredictor_photo"] == entry
+    assert (to / "oripredictor_photo.ckpt").is_file()
+
+
 def test_fiber_heights_are_the_exact_heights_of_the_points_after_the_root():
     from ems_lightning.geometry import procedural_head
 

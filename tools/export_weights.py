@@ -7,6 +7,13 @@ hyper-parameters only (:func:`ems_lightning.weights.slim_checkpoint`) and writes
 each file's SHA-256, the commit that trained it (``<run>/train/<name>/DONE``, which ``reproduce.sh`` writes)
 and the command and commit of the reproduction (read from ``<run>/header.md`` when present). Refuses to write
 more than 30 MB in all; a refused or failed export leaves ``--to`` as it was (built beside it, moved at once).
+
+    python tools/export_weights.py --add NAME=CHECKPOINT --command "python -m ems_lightning train ..." [--to weights]
+
+adds (or replaces) one further network that is not part of the reproduction, e.g. ``oripredictor_photo``
+(the OriPredictor trained on Gabor orientation maps that ``reconstruct`` uses), with its own command and
+commit (``--commit``, default HEAD) in its manifest entry; the reproduction's entries stay as they are, and a
+later export of a reproduction keeps the added ones.
 """
 
 from __future__ import annotations
@@ -54,38 +61,105 @@ def export(run: Path, to: Path, command: str, commit: str) -> dict:
         if not src.is_file():
             raise ExportRefused(f"{src}: checkpoint not found")
     ours = {"manifest.json", *(f"{name}.ckpt" for name in WEIGHT_NAMES)}
+    added = _added_entries(to)
     with atomic_directory(to, overwrite=True) as staging:
-        for other in sorted(to.iterdir()) if to.is_dir() else ():  # the rest of the folder, as it is
-            if other.name in ours:
-                continue
-            if other.is_symlink():
-                os.symlink(os.readlink(other), staging / other.name)
-            elif other.is_dir():
-                shutil.copytree(other, staging / other.name, symlinks=True)
-            else:
-                shutil.copy2(other, staging / other.name)
+        _copy_others(to, staging, ours)
         files = {}
         for name, src in sources.items():
             files[name] = slim_checkpoint(src, staging / f"{name}.ckpt")
             files[name]["source"] = str(src.relative_to(run))  # inside the reproduction folder
             done = run / "train" / name / "DONE"
             files[name]["trained_at_commit"] = (done.read_text().strip() if done.is_file() else "") or "unknown"
-        total = sum(f["bytes"] for f in files.values())
+        total = sum(f["bytes"] for f in (*files.values(), *added.values()))
         if total > LIMIT_BYTES:
             raise ExportRefused(f"{total / 2**20:.1f} MB exceeds the 30 MB limit")
         provenance = {"command": command, "commit": commit, "total_bytes": total, "reproduction_folder": str(run),
                       "note": "FiberEnder trained with pseudo-labels from the OriPredictor above (labels reset to "
                               "gt in the hyper-parameters: training-only)."}
-        write_manifest(staging, files, provenance)
+        write_manifest(staging, {**files, **added}, provenance)
     return files
+
+
+def add_weight(to: Path, name: str, checkpoint: Path, command: str, commit: str) -> dict:
+    """Slim ``checkpoint`` into ``to/<name>.ckpt`` and list it in ``to/manifest.json`` under ``name``, with
+    its own ``command`` and ``trained_at_commit``; every other file and entry of ``to`` stays as it is.
+    Built beside ``to`` and moved at once, like :func:`export`.
+
+    Raises:
+        ExportRefused: ``name`` is one of the reproduction's (:data:`WEIGHT_NAMES`) or not a plain
+            identifier, ``to`` has no manifest, the checkpoint is missing, or more than 30 MB in all.
+    """
+    from ems_lightning.utils.atomic import atomic_directory
+    from ems_lightning.weights import load_manifest
+
+    if name in WEIGHT_NAMES or not name.isidentifier():
+        raise ExportRefused(f"--add {name}=...: the name must be a new identifier, not one of "
+                            f"{', '.join(WEIGHT_NAMES)} (those come from a reproduction)")
+    if not checkpoint.is_file():
+        raise ExportRefused(f"{checkpoint}: checkpoint not found")
+    if not (to / "manifest.json").is_file():
+        raise ExportRefused(f"{to}: no manifest.json (export a reproduction first)")
+    manifest = load_manifest(to)
+    with atomic_directory(to, overwrite=True) as staging:
+        _copy_others(to, staging, {"manifest.json", f"{name}.ckpt"})
+        entry = slim_checkpoint(checkpoint, staging / f"{name}.ckpt")
+        entry.update(source=str(checkpoint), trained_at_commit=commit, command=command)
+        files = {**manifest["files"], name: entry}
+        total = sum(int(f.get("bytes", 0)) for f in files.values())
+        if total > LIMIT_BYTES:
+            raise ExportRefused(f"{total / 2**20:.1f} MB exceeds the 30 MB limit")
+        provenance = {k: v for k, v in manifest.items() if k != "files"}
+        write_manifest(staging, files, {**provenance, "total_bytes": total})
+    return entry
+
+
+def _added_entries(to: Path) -> dict:
+    """The manifest entries of ``to`` beyond the reproduction's (:func:`add_weight`), whose files still exist."""
+    from ems_lightning.weights import load_manifest
+
+    if not (to / "manifest.json").is_file():
+        return {}
+    files = load_manifest(to)["files"]
+    return {k: v for k, v in files.items() if k not in WEIGHT_NAMES and (to / v["file"]).is_file()}
+
+
+def _copy_others(to: Path, staging: Path, skip: set[str]) -> None:
+    """Copy everything in ``to`` but the names in ``skip`` into ``staging``, as it is (links stay links)."""
+    for other in sorted(to.iterdir()) if to.is_dir() else ():
+        if other.name in skip:
+            continue
+        if other.is_symlink():
+            os.symlink(os.readlink(other), staging / other.name)
+        elif other.is_dir():
+            shutil.copytree(other, staging / other.name, symlinks=True)
+        else:
+            shutil.copy2(other, staging / other.name)
 
 
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("run", type=Path, help="a reproduction folder (tools/reproduce.sh's OUT)")
+    parser.add_argument("run", type=Path, nargs="?", help="a reproduction folder (tools/reproduce.sh's OUT)")
     parser.add_argument("--to", type=Path, default=Path("weights"))
     parser.add_argument("--command", default=None, help="the training command (default: from header.md)")
+    parser.add_argument("--add", default=None, metavar="NAME=CHECKPOINT",
+                        help="add one network beside the reproduction's")
+    parser.add_argument("--commit", default=None, help="with --add: the commit that trained it (default: HEAD)")
     args = parser.parse_args()
+    if (args.run is None) == (args.add is None):
+        parser.error("give a reproduction folder or --add NAME=CHECKPOINT (one of them)")
+    if args.add is not None:
+        name, sep, checkpoint = args.add.partition("=")
+        if not sep or not args.command:
+            parser.error("--add takes NAME=CHECKPOINT and needs --command (the training command)")
+        commit = args.commit or subprocess.run(["git", "rev-parse", "--short=12", "HEAD"], capture_output=True,
+                                               text=True).stdout.strip() or "unknown"
+        try:
+            f = add_weight(args.to, name, Path(checkpoint), args.command, commit)
+        except ExportRefused as err:
+            print(f"export_weights: error: {err} ({args.to} left as it was)", file=sys.stderr)
+            return 2
+        print(f"{name}: {f['file']} {f['bytes'] / 2**20:.2f} MB sha256 {f['sha256'][:16]}… (epoch {f['epoch']})")
+        return 0
     header = args.run / "header.md"
     text = header.read_text() if header.is_file() else ""
     made_by = reproduction_provenance(text)
