@@ -24,7 +24,7 @@ head_mesh: true         # also write head.obj: the template head the fibers are 
 # Default: the bundled weights (weights/manifest.json, SHA-256 checked); give a path to use your own.
 ckpt:
   rootfinder: ${ems_weights:rootfinder}
-  oripredictor: ${ems_weights:oripredictor_photo}   # trained on Gabor maps of the synthetic photos, as photos give
+  oripredictor: ${ems_weights:oripredictor_photo}   # trained on Gabor maps, like a photo's
   fiberender: ${ems_weights:fiberender}
   fiberender_nope: null          # pipeline/ender=rnn_nope (no bundled weights)
   fiberender_norecurrent: null   # pipeline/ender=rnn_norecurrent (no bundled weights)

@@ -84,7 +84,8 @@ def test_astronaut_reconstructs_fibers_inside_the_brow_region(astronaut_run):
 
 def test_astronaut_fibers_stay_out_of_the_head(astronaut_run):
     """Without ``synthesis.skin_clearance`` (the paper's Syn) 74 % of this photo's fibers enter the template
-    head; with the default 0.0008 every grown point lies above the skin."""
+    head with the reproduction's OriPredictor and 7.9 % with ``oripredictor_photo`` (README); with the
+    default 0.0008 every grown point lies above the skin."""
     from ems_lightning.prepare.region import template_head
 
     _, out = astronaut_run
