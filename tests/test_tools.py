@@ -241,3 +241,14 @@ def test_matched_random_roots_get_the_dbscan_count_of_each_view(tiny_dataset):
     assert len(dbscan) == len(drawn) >= 1
     assert [r["roots"] for r in dbscan] == [r["roots"] for r in drawn]
     assert all(r["dcd@0.04"] > 0 and r["nde@0.01"] >= 0 for r in dbscan + drawn)
+
+
+def test_view_tool_parser_reads_the_split_the_views_and_trailing_overrides():
+    from ems_lightning.evaluation.views import view_tool_parser
+
+    parser = view_tool_parser("a measurement")
+    parser.add_argument("--eps", type=float, default=1.5)
+    args = parser.parse_args(["--split", "test", "--views", "36", "ckpt.rootfinder=R", "data.seed=3"])
+    assert (args.split, args.views, args.eps) == ("test", 36, 1.5)
+    assert args.overrides == ["ckpt.rootfinder=R", "data.seed=3"]
+    assert parser.parse_args([]).split == "val"  # the test split is for the tables

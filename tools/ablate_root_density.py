@@ -23,13 +23,12 @@ Usage:
 
 from __future__ import annotations
 
-import argparse
 import warnings
 
 import numpy as np
 
 from ems_lightning.evaluation.roots import root_metrics_markdown
-from ems_lightning.evaluation.views import evaluate_config_and_data, iter_views
+from ems_lightning.evaluation.views import evaluate_config_and_data, iter_views, view_tool_parser
 from ems_lightning.metrics import root_metrics
 from ems_lightning.pipeline import build_stage
 from ems_lightning.strategies.root_extraction import count_from_integral
@@ -45,10 +44,7 @@ def uniform_in_mask(mask: np.ndarray, total: float) -> np.ndarray:
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--views", type=int, default=12)
-    parser.add_argument("--split", default="val")
-    parser.add_argument("overrides", nargs="*", help="Hydra overrides of the evaluate config (ckpt.rootfinder=...)")
+    parser = view_tool_parser(__doc__.splitlines()[0])
     args = parser.parse_args()
     warnings.simplefilter("ignore", RuntimeWarning)
     cfg, dm = evaluate_config_and_data(["pipeline/roots=density_count", *args.overrides])

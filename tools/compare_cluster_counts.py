@@ -18,7 +18,6 @@ Usage:
 
 from __future__ import annotations
 
-import argparse
 import time
 import warnings
 
@@ -26,7 +25,7 @@ import numpy as np
 from sklearn.cluster import DBSCAN
 
 from ems_lightning.evaluation.roots import root_metrics_markdown
-from ems_lightning.evaluation.views import comma_floats, evaluate_config_and_data, iter_views
+from ems_lightning.evaluation.views import comma_floats, evaluate_config_and_data, iter_views, view_tool_parser
 from ems_lightning.metrics import root_metrics
 from ems_lightning.pipeline import build_stage
 from ems_lightning.strategies.root_extraction import kmeans_centres, responding_pixels
@@ -51,14 +50,11 @@ def per_cluster_roots(density: np.ndarray, threshold: float, eps: float, min_sam
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--views", type=int, default=12)
-    parser.add_argument("--split", default="val")
+    parser = view_tool_parser(__doc__.splitlines()[0])
     parser.add_argument("--thresholds", type=comma_floats, default=[0.005, 0.01, 0.02],
                         help="comma-separated responding-pixel thresholds")
     parser.add_argument("--eps", type=float, default=1.5)
     parser.add_argument("--min-samples", type=int, default=2)
-    parser.add_argument("overrides", nargs="*", help="Hydra overrides of the evaluate config (ckpt.rootfinder=...)")
     args = parser.parse_args()
     warnings.simplefilter("ignore", RuntimeWarning)
     cfg, dm = evaluate_config_and_data(["pipeline/roots=density_count", *args.overrides])

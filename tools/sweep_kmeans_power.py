@@ -17,14 +17,13 @@ OVERRIDE: Hydra overrides of the evaluate config (default pipeline: ``density_co
 
 from __future__ import annotations
 
-import argparse
 import warnings
 
 import numpy as np
 import torch
 
 from ems_lightning.data.dataset import EyebrowViews
-from ems_lightning.evaluation.views import comma_floats, evaluate_config_and_data, iter_views
+from ems_lightning.evaluation.views import comma_floats, evaluate_config_and_data, iter_views, view_tool_parser
 from ems_lightning.metrics import eyebrow_iou, root_metrics
 from ems_lightning.pipeline import EyebrowPipeline
 
@@ -32,12 +31,9 @@ RADII = (0.04, 0.02, 0.01)
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--views", type=int, default=12)
-    parser.add_argument("--split", default="val")
+    parser = view_tool_parser(__doc__.splitlines()[0])
     parser.add_argument("--powers", type=comma_floats, default=[0.0, 1.0, 1.5, 2.0, 2.5, 3.0],
                         help="comma-separated weight powers")
-    parser.add_argument("overrides", nargs="*", help="Hydra overrides of the evaluate config (ckpt.*=..., data=...)")
     args = parser.parse_args()
     warnings.simplefilter("ignore", RuntimeWarning)
     cfg, dm = evaluate_config_and_data(["pipeline/roots=density_count", *args.overrides])

@@ -6,6 +6,7 @@
 
 from __future__ import annotations
 
+import argparse
 from collections.abc import Iterable, Iterator
 from dataclasses import dataclass
 
@@ -91,6 +92,18 @@ def evaluate_config_and_data(overrides: Iterable[str] = ()):
     datamodule = EyebrowDataModule.from_config(cfg.data)
     datamodule.prepare_data()
     return cfg, datamodule
+
+
+def view_tool_parser(description: str, views: int = 12, split: str = "val") -> argparse.ArgumentParser:
+    """The argument parser of a measurement script under ``tools/`` that scores the first ``--views`` views
+    of ``--split`` (the validation split by default: the test split is for the tables), with the Hydra
+    overrides of the ``evaluate`` config as positional arguments (``args.overrides``). Scripts add their
+    own options to it."""
+    parser = argparse.ArgumentParser(description=description)
+    parser.add_argument("--views", type=int, default=views, help="how many views of the split to score")
+    parser.add_argument("--split", default=split, help="the split to score (train, val or test)")
+    parser.add_argument("overrides", nargs="*", help="Hydra overrides of the evaluate config (ckpt.*=..., data=...)")
+    return parser
 
 
 def comma_floats(text: str) -> list[float]:
