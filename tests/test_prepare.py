@@ -339,7 +339,8 @@ def _png_chunk(kind: bytes, data: bytes) -> bytes:
 
 def test_damaged_and_oversized_images_are_one_line_with_nothing_from_the_decoders(tmp_path, capfd):
     """A header beyond OpenCV's pixel limit (cv2.imread raises), a PNG cut short (libpng prints "Read
-    Error") and a BMP cut short (OpenCV logs [ERROR] lines): each one DataError, nothing on stderr."""
+    Error"), a PNG with a chunk that fails its CRC and a BMP cut short (OpenCV logs [ERROR] lines): each
+    one DataError, nothing on stderr."""
     import struct
     import zlib
 
@@ -351,9 +352,14 @@ def test_damaged_and_oversized_images_are_one_line_with_nothing_from_the_decoder
     cut_png, cut_bmp = tmp_path / "cut.png", tmp_path / "cut.bmp"
     cut_png.write_bytes(cv2.imencode(".png", photo)[1].tobytes()[:2000])
     cut_bmp.write_bytes(cv2.imencode(".bmp", photo)[1].tobytes()[:3000])
+    flipped = bytearray(cv2.imencode(".png", photo)[1].tobytes())  # one flipped bit in the image data: libpng
+    flipped[flipped.find(b"IDAT") + 100] ^= 0x01                    # printed "bad adaptive filter value"
+    bad_crc = tmp_path / "bad_crc.png"
+    bad_crc.write_bytes(bytes(flipped))
     capfd.readouterr()
     for path, message in ((giant, "image too large to decode (its header claims more pixels than OpenCV's limit"),
-                          (cut_png, "a truncated PNG (no IEND chunk)"), (cut_bmp, "not an image (cannot decode)")):
+                          (cut_png, "a truncated PNG (no IEND chunk)"), (cut_bmp, "not an image (cannot decode)"),
+                          (bad_crc, "a damaged PNG (broken PNG file")):
         with pytest.raises(DataError, match=re.escape(f"{path}: {message}")):
             load_image(path)
     assert capfd.readouterr().err == ""

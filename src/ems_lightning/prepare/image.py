@@ -120,17 +120,26 @@ PNG_IEND = b"IEND\xaeB`\x82"
 
 
 def _check_whole_png(path: Path) -> None:
-    """Refuse a PNG that was cut short (no IEND chunk) before libpng sees it: libpng would print its own
-    "libpng error: Read Error" line on stderr beside this one.
+    """Refuse a PNG that was cut short (no IEND chunk) or whose chunks fail their CRC before libpng sees
+    it: libpng would print its own "libpng error: Read Error" or "bad adaptive filter value" line on
+    stderr beside this one. The CRCs are checked by Pillow's ``verify`` (no decode: 0.02 s for 16 MP),
+    opened with the PNG plugin class itself, as for JPEGs (no decompression-bomb limit).
 
     Raises:
-        DataError: ``"<path>: a truncated PNG (no IEND chunk)"``.
+        DataError: ``"<path>: a truncated PNG (no IEND chunk)"`` or ``"<path>: a damaged PNG (...)"``.
     """
     with open(path, "rb") as handle:
         if handle.read(len(PNG_SIGNATURE)) != PNG_SIGNATURE:
             return
         if PNG_IEND not in handle.read():  # a complete PNG may carry bytes after IEND, so not just the end
             raise DataError(f"{path}: a truncated PNG (no IEND chunk)")
+    from PIL import PngImagePlugin
+
+    try:
+        with PngImagePlugin.PngImageFile(path) as image:
+            image.verify()
+    except Exception as err:  # SyntaxError "broken PNG file (bad header checksum ...)" and others
+        raise DataError(f"{path}: a damaged PNG ({err})") from None
 
 
 def _imread(path: Path, flags: int) -> np.ndarray | None:
@@ -168,7 +177,7 @@ def load_image(path: str | Path, min_side: int = MIN_IMAGE_SIDE) -> np.ndarray:
     Raises:
         DataError: ``"<path>: file not found"``, ``"<path>: empty file (0 bytes), not an image"``,
             ``"<path>: not an image (cannot decode)"``, ``"<path>: a truncated or damaged JPEG (...)"``,
-            ``"<path>: a truncated PNG (no IEND chunk)"``,
+            ``"<path>: a truncated PNG (no IEND chunk)"``, ``"<path>: a damaged PNG (...)"``,
             ``"<path>: image too large to decode (...)"`` (a header beyond OpenCV's pixel limit),
             ``"<path>: empty image"`` or
             ``"<path>: image too small (WxH px, need at least NxN)"``.
