@@ -185,6 +185,8 @@ def test_an_added_weight_gets_its_own_provenance_and_survives_a_new_export(tmp_p
     for bad in ("rootfinder", "not a name"):
         with pytest.raises(tool.ExportRefused, match="must be a new identifier"):
             tool.add_weight(to, bad, extra, "cmd", "fed")
+    with pytest.raises(tool.ExportRefused, match="a checkpoint of module type 'oripredictor', but --add rootfinder_x"):
+        tool.add_weight(to, "rootfinder_x", extra, "cmd", "fed")
     _fake_reproduction(tmp_path / "again", WEIGHT_NAMES, scale=2.0)
     tool.export(tmp_path / "again", to, "reproduce.sh cpu", "def")
     again = json.loads((to / "manifest.json").read_text())
@@ -252,3 +254,19 @@ def test_view_tool_parser_reads_the_split_the_views_and_trailing_overrides():
     assert (args.split, args.views, args.eps) == ("test", 36, 1.5)
     assert args.overrides == ["ckpt.rootfinder=R", "data.seed=3"]
     assert parser.parse_args([]).split == "val"  # the test split is for the tables
+
+
+def test_run_tool_turns_the_projects_errors_into_one_line_and_exit_2(capsys):
+    from ems_lightning.errors import ConfigError
+    from ems_lightning.evaluation.views import evaluate_config_and_data, run_tool
+
+    def needs_a_checkpoint():
+        raise ConfigError("pipeline.roots.params.checkpoint (ckpt.rootfinder) is required")
+
+    assert run_tool(needs_a_checkpoint, "sweep") == 2
+    assert capsys.readouterr().err == "sweep: error: pipeline.roots.params.checkpoint (ckpt.rootfinder) is required\n"
+    assert run_tool(lambda: evaluate_config_and_data(["nosuchkey=3"]), "tool") == 2  # Hydra's own error
+    assert capsys.readouterr().err.startswith("tool: error: Could not override 'nosuchkey'.")
+    assert run_tool(lambda: None, "tool") == 0
+    with pytest.raises(ZeroDivisionError):  # a bug is still a traceback
+        run_tool(lambda: 1 / 0, "tool")

@@ -23,12 +23,13 @@ Usage:
 
 from __future__ import annotations
 
+import sys
 import warnings
 
 import numpy as np
 
 from ems_lightning.evaluation.roots import root_metrics_markdown
-from ems_lightning.evaluation.views import evaluate_config_and_data, iter_views, view_tool_parser
+from ems_lightning.evaluation.views import evaluate_config_and_data, iter_views, run_tool, view_tool_parser
 from ems_lightning.metrics import root_metrics
 from ems_lightning.pipeline import build_stage
 from ems_lightning.strategies.root_extraction import count_from_integral
@@ -73,4 +74,4 @@ def main() -> None:
 
 
 if __name__ == "__main__":
-    main()
+    sys.exit(run_tool(main, "ablate_root_density"))

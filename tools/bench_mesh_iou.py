@@ -15,12 +15,14 @@ from __future__ import annotations
 
 import argparse
 import statistics
+import sys
 import time
 
 import numpy as np
 import torch
 
 from ems_lightning import builtins  # noqa: F401  registers the enders
+from ems_lightning.evaluation.views import run_tool
 from ems_lightning.geometry.brow_mesh import (
     fibers_to_particles,
     implicit_field,
@@ -117,4 +119,4 @@ def main() -> None:
 
 
 if __name__ == "__main__":
-    main()
+    sys.exit(run_tool(main, "bench_mesh_iou"))

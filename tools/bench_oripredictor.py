@@ -25,12 +25,14 @@ from __future__ import annotations
 
 import argparse
 import statistics
+import sys
 import time
 
 import torch
 from omegaconf import OmegaConf
 
 from ems_lightning.config_paths import load_config
+from ems_lightning.evaluation.views import run_tool
 from ems_lightning.geometry.camera import Camera
 from ems_lightning.geometry.head import procedural_head
 from ems_lightning.modules.oripredictor import OriPredictorModule
@@ -103,4 +105,4 @@ def main() -> None:
 
 
 if __name__ == "__main__":
-    main()
+    sys.exit(run_tool(main, "bench_oripredictor"))

@@ -21,13 +21,14 @@ from __future__ import annotations
 
 import argparse
 import statistics
+import sys
 import time
 import warnings
 
 import torch
 
 from ems_lightning.data.dataset import EyebrowViews
-from ems_lightning.evaluation.views import evaluate_config_and_data
+from ems_lightning.evaluation.views import evaluate_config_and_data, run_tool
 from ems_lightning.geometry.camera import Camera
 from ems_lightning.geometry.head import Head
 from ems_lightning.modules.checkpoints import load_module_checkpoint
@@ -87,4 +88,4 @@ def main() -> None:
 
 
 if __name__ == "__main__":
-    main()
+    sys.exit(run_tool(main, "bench_roots"))

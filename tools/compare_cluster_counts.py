@@ -18,6 +18,7 @@ Usage:
 
 from __future__ import annotations
 
+import sys
 import time
 import warnings
 
@@ -25,7 +26,13 @@ import numpy as np
 from sklearn.cluster import DBSCAN
 
 from ems_lightning.evaluation.roots import root_metrics_markdown
-from ems_lightning.evaluation.views import comma_floats, evaluate_config_and_data, iter_views, view_tool_parser
+from ems_lightning.evaluation.views import (
+    comma_floats,
+    evaluate_config_and_data,
+    iter_views,
+    run_tool,
+    view_tool_parser,
+)
 from ems_lightning.metrics import root_metrics
 from ems_lightning.pipeline import build_stage
 from ems_lightning.strategies.root_extraction import kmeans_centres, responding_pixels
@@ -82,4 +89,4 @@ def main() -> None:
 
 
 if __name__ == "__main__":
-    main()
+    sys.exit(run_tool(main, "compare_cluster_counts"))

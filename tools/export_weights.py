@@ -86,9 +86,11 @@ def add_weight(to: Path, name: str, checkpoint: Path, command: str, commit: str)
     Built beside ``to`` and moved at once, like :func:`export`.
 
     Raises:
-        ExportRefused: ``name`` is one of the reproduction's (:data:`WEIGHT_NAMES`) or not a plain
-            identifier, ``to`` has no manifest, the checkpoint is missing, or more than 30 MB in all.
+        ExportRefused: ``name`` is one of the reproduction's (:data:`WEIGHT_NAMES`), not a plain identifier
+            or does not start with the checkpoint's module type (``oripredictor_photo`` for an
+            ``oripredictor``), ``to`` has no manifest, the checkpoint is missing, or more than 30 MB in all.
     """
+    from ems_lightning.modules.checkpoints import MODULE_TYPE_KEY, read_checkpoint
     from ems_lightning.utils.atomic import atomic_directory
     from ems_lightning.weights import load_manifest
 
@@ -100,6 +102,10 @@ def add_weight(to: Path, name: str, checkpoint: Path, command: str, commit: str)
     if not (to / "manifest.json").is_file():
         raise ExportRefused(f"{to}: no manifest.json (export a reproduction first)")
     manifest = load_manifest(to)
+    module_type = read_checkpoint(checkpoint).get(MODULE_TYPE_KEY)
+    if not (isinstance(module_type, str) and name.startswith(module_type)):
+        raise ExportRefused(f"{checkpoint}: a checkpoint of module type {module_type!r}, but --add {name}=... must "
+                            "start with its module type (e.g. oripredictor_photo for an oripredictor)")
     with atomic_directory(to, overwrite=True) as staging:
         _copy_others(to, staging, {"manifest.json", f"{name}.ckpt"})
         entry = slim_checkpoint(checkpoint, staging / f"{name}.ckpt")

@@ -25,13 +25,14 @@ Usage:
 from __future__ import annotations
 
 import argparse
+import sys
 import warnings
 
 import numpy as np
 import torch
 
 from ems_lightning.config_paths import load_config
-from ems_lightning.evaluation.views import evaluate_config_and_data, iter_views
+from ems_lightning.evaluation.views import evaluate_config_and_data, iter_views, run_tool
 from ems_lightning.geometry.head import Head
 from ems_lightning.pipeline import EyebrowPipeline
 
@@ -118,4 +119,4 @@ def main() -> None:
 
 
 if __name__ == "__main__":
-    main()
+    sys.exit(run_tool(main, "measure_fiber_elevation"))

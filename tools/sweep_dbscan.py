@@ -19,13 +19,14 @@ from __future__ import annotations
 import argparse
 import itertools
 import statistics
+import sys
 import warnings
 
 import numpy as np
 import torch
 
 from ems_lightning.data.dataset import EyebrowViews
-from ems_lightning.evaluation.views import evaluate_config_and_data
+from ems_lightning.evaluation.views import evaluate_config_and_data, run_tool
 from ems_lightning.modules.checkpoints import load_module_checkpoint
 from ems_lightning.strategies.root_extraction import count_from_integral, dbscan_count, responding_pixels
 from ems_lightning.strategies.roots import mask_gate
@@ -70,4 +71,4 @@ def main() -> None:
 
 
 if __name__ == "__main__":
-    main()
+    sys.exit(run_tool(main, "sweep_dbscan"))

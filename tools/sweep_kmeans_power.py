@@ -17,13 +17,20 @@ OVERRIDE: Hydra overrides of the evaluate config (default pipeline: ``density_co
 
 from __future__ import annotations
 
+import sys
 import warnings
 
 import numpy as np
 import torch
 
 from ems_lightning.data.dataset import EyebrowViews
-from ems_lightning.evaluation.views import comma_floats, evaluate_config_and_data, iter_views, view_tool_parser
+from ems_lightning.evaluation.views import (
+    comma_floats,
+    evaluate_config_and_data,
+    iter_views,
+    run_tool,
+    view_tool_parser,
+)
 from ems_lightning.metrics import eyebrow_iou, root_metrics
 from ems_lightning.pipeline import EyebrowPipeline
 
@@ -62,4 +69,4 @@ def main() -> None:
 
 
 if __name__ == "__main__":
-    main()
+    sys.exit(run_tool(main, "sweep_kmeans_power"))

@@ -7,13 +7,14 @@
 from __future__ import annotations
 
 import argparse
-from collections.abc import Iterable, Iterator
+import sys
+from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass
 
 import torch
 
 from ..data.dataset import EyebrowViews
-from ..errors import DataError
+from ..errors import DataError, EMSUserError
 from ..geometry.camera import Camera
 from ..geometry.head import Head
 
@@ -104,6 +105,24 @@ def view_tool_parser(description: str, views: int = 12, split: str = "val") -> a
     parser.add_argument("--split", default=split, help="the split to score (train, val or test)")
     parser.add_argument("overrides", nargs="*", help="Hydra overrides of the evaluate config (ckpt.*=..., data=...)")
     return parser
+
+
+def run_tool(main: Callable[[], object], name: str) -> int:
+    """Run a measurement script's ``main`` and turn the project's own errors into one line and exit code 2
+    (``<name>: error: <message>``), as the CLI does, instead of a traceback. Hydra's config errors that
+    wrap one of them (e.g. a resolver's ``DataError``) are unwrapped the same way. Returns the exit code."""
+    from hydra.errors import HydraException
+    from omegaconf.errors import OmegaConfBaseException
+
+    try:
+        code = main()
+    except (EMSUserError, HydraException, OmegaConfBaseException) as err:
+        cause = err
+        while cause is not None and not isinstance(cause, EMSUserError):
+            cause = cause.__cause__ or cause.__context__
+        print(f"{name}: error: {' '.join(str(cause or err).split())}", file=sys.stderr)
+        return 2
+    return int(code or 0)
 
 
 def comma_floats(text: str) -> list[float]:
