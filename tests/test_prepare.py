@@ -178,6 +178,21 @@ def test_rotated_photo_gives_a_level_crop(astronaut, prep):
     assert correlation > 0.97 and correlation > np.corrcoef(tilted.ravel(), upright.ravel())[0, 1]
 
 
+def test_temple_strands_are_elongated_tilted_components_beside_both_eyes():
+    """A vertical strand lateral of both eyes is temple hair; a brow tail there (horizontal) and upright
+    hairs between the eyes (the glabella) are kept."""
+    labels = np.zeros((160, 384), np.int32)
+    labels[50:62, 10:70] = 1      # a brow tail beside the image-left eye: horizontal
+    labels[20:140, 78:85] = 2     # a strand of hair at the temple: vertical, beside the eye
+    labels[40:90, 188:195] = 3    # upright glabella hairs: vertical, but between the eyes
+    labels[100:108, 350:358] = 4  # a small round blob beside the right eye: not elongated
+    eyes = np.array([[110.0, 95.0], [275.0, 95.0]])
+    strands = DarknessBrowMasker(max_lateral_tilt_deg=45.0).temple_strands(labels, 5, eyes)
+    assert strands.tolist() == [False, False, True, False, False]
+    with pytest.raises(ConfigError, match="max_lateral_tilt_deg must be null or in"):
+        DarknessBrowMasker(max_lateral_tilt_deg=120.0)
+
+
 def test_astronaut_mask_is_two_brows_above_the_eyes(prepared):
     mask = prepared.mask
     assert mask.shape == (160, 384) and mask.dtype == bool

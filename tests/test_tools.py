@@ -226,6 +226,26 @@ def test_growth_directions_count_the_fibers_growing_away_from_the_midline():
     assert by_key[("x>0", (0.55, 0.8))]["lateral"] == 0.0 and by_key[("x<0", (0.15, 0.55))]["lateral"] == 1.0
     # fiber 0's chord is (0.02, 0.01, 0) / its norm; fiber 1's (the padding ignored) is pure +x
     assert by_key[("x>0", (0.15, 0.55))]["mean_lateral"] == pytest.approx((2 / np.sqrt(5) + 1) / 2)
+    sides = {r["side"]: r for r in tool.side_rows(rows)}  # x>0: 2 of its 3 brow fibers grow laterally
+    assert sides["x>0"]["fibers"] == 3 and sides["x>0"]["lateral"] == pytest.approx(2 / 3)
+    assert sides["x<0"]["fibers"] == 1 and sides["x<0"]["lateral"] == 1.0
+
+
+def test_photo_variants_are_the_named_perturbations_of_the_photo(tmp_path):
+    import cv2
+
+    tool = _tool("photo_variants")
+    photo = np.random.default_rng(0).integers(0, 256, (96, 128, 3), dtype=np.uint8)
+    cv2.imwrite(str(tmp_path / "p.png"), photo)
+    paths = tool.write_variants(tmp_path / "p.png", tmp_path / "v", seed=1)
+    assert [p.stem for p in paths] == list(tool.VARIANTS)
+    read = {p.stem: cv2.imread(str(p)) for p in paths}
+    np.testing.assert_array_equal(read["original"], photo)
+    np.testing.assert_array_equal(read["mirror"], photo[:, ::-1])
+    assert read["scale_0.6"].shape == (58, 77, 3) and read["scale_1.6"].shape == (154, 205, 3)
+    assert read["gamma_0.6"].mean() > photo.mean() > read["gamma_1.6"].mean()  # brighter, darker
+    assert 0 < np.abs(read["jpeg_q25"].astype(int) - photo).mean() < 60
+    assert all(read[k].shape == photo.shape for k in ("rotate_plus8", "rotate_minus8", "jpeg_q25", "noise_0.03"))
 
 
 def test_matched_random_roots_get_the_dbscan_count_of_each_view(tiny_dataset):

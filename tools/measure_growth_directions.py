@@ -9,6 +9,7 @@ chord's mean components. Frame: the project's world frame (+y up, +z out of the 
 
 Usage:
     .venv/bin/python tools/measure_growth_directions.py OUT_DIR [OUT_DIR ...] [--bands 0.15,0.35,0.55,0.8]
+        [--per-side]   (one line per folder: each brow's share over all its bands)
 """
 
 from __future__ import annotations
@@ -51,12 +52,25 @@ def band_rows(roots: np.ndarray, chord: np.ndarray, bands: list[float], medial: 
     return rows
 
 
+def side_rows(rows: list[dict]) -> list[dict]:
+    """One row per side of :func:`band_rows` rows: ``side``, ``fibers`` and ``lateral`` over all its bands."""
+    out = []
+    for side in ("x<0", "x>0"):
+        mine = [r for r in rows if r["side"] == side]
+        fibers = sum(r["fibers"] for r in mine)
+        if fibers:
+            out.append({"side": side, "fibers": fibers,
+                        "lateral": sum(r["fibers"] * r["lateral"] for r in mine) / fibers})
+    return out
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("outputs", nargs="+", type=Path, help="reconstruct output folders (with eyebrow.npz)")
     parser.add_argument("--bands", default="0.15,0.35,0.55,0.8", help="|x| band edges, comma-separated")
     parser.add_argument("--medial", type=float, default=0.15)
     parser.add_argument("--top", type=float, default=0.5)
+    parser.add_argument("--per-side", action="store_true", help="one line per output: each brow over all its bands")
     args = parser.parse_args()
     bands = [float(b) for b in args.bands.split(",")]
     if len(bands) < 2 or any(b >= c for b, c in zip(bands[:-1], bands[1:], strict=True)):
@@ -67,6 +81,10 @@ def main() -> None:
             parser.error(f"{path}: no such file (give a reconstruct output folder)")
         points, counts, _ = read_npz(path)
         rows = band_rows(*chords(points, counts), bands, args.medial, args.top)
+        if args.per_side:
+            cells = [f"{r['side']}: {r['fibers']} fibers, {r['lateral']:.1%} lateral" for r in side_rows(rows)]
+            print(f"{out}: " + "; ".join(cells))
+            continue
         print(f"== {out}")
         for r in rows:
             print(f"  {r['side']} |x| {r['band'][0]:g}-{r['band'][1]:g}: {r['fibers']:4d} fibers, "

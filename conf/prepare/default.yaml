@@ -46,6 +46,7 @@ mask:                           # brow_maskers: fiber mask of the crop (pixel si
     band_v: [0.22, 0.80]
     eye_exclusion: [0.32, 0.14] # ellipse semi-axes around each eye / eye distance (null: off)
     drop_border_components: true
+    max_lateral_tilt_deg: 45.0  # drop elongated components beside both eyes tilted more than this: temple hair (null: off)
     min_area_fraction: 0.003    # below: "no eyebrow fibers visible in the brow region of X"
 
 orientation:                    # orientation_filters: theta of the crop -> [m, cos2t*m, sin2t*m]

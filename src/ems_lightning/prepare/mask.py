@@ -78,6 +78,10 @@ class DarknessBrowMasker:
         eye_exclusion: ``[a_u, a_v]`` semi-axes of the excluded ellipse around each eye as
             fractions of the eye distance; ``null`` keeps the eyes' surroundings.
         drop_border_components: drop components touching the crop border.
+        max_lateral_tilt_deg: a component lying laterally of both eyes (its centroid outside the
+            eyes' u span) whose major axis is tilted more than this from horizontal, and which is
+            elongated (axis ratio >= 2), is a strand of hair at the temple, not a brow: dropped.
+            ``null`` keeps every component. Needs ``eyes``.
         min_area_fraction: raise when the mask covers less than this fraction of the crop.
     """
 
@@ -93,6 +97,7 @@ class DarknessBrowMasker:
         band_v: tuple[float, float] | list[float] = (0.22, 0.80),
         eye_exclusion: tuple[float, float] | list[float] | None = (0.32, 0.14),
         drop_border_components: bool = True,
+        max_lateral_tilt_deg: float | None = None,
         min_area_fraction: float = 0.003,
     ) -> None:
         def need(ok: bool, key: str, rule: str, value) -> None:
@@ -115,6 +120,9 @@ class DarknessBrowMasker:
             need(len(eye_exclusion) == 2 and min(eye_exclusion) > 0, "eye_exclusion", "null or [a_u, a_v] > 0",
                  eye_exclusion)
         need(0.0 <= min_area_fraction < 1.0, "min_area_fraction", "in [0, 1)", min_area_fraction)
+        if max_lateral_tilt_deg is not None:
+            need(0.0 <= float(max_lateral_tilt_deg) <= 90.0, "max_lateral_tilt_deg", "null or in [0, 90]",
+                 max_lateral_tilt_deg)
         self.skin_close_px = float(skin_close_px)
         self.skin_blur_px = float(skin_blur_px)
         self.threshold = threshold
@@ -125,6 +133,7 @@ class DarknessBrowMasker:
         self.band_v = tuple(float(b) for b in band_v)
         self.eye_exclusion = None if eye_exclusion is None else tuple(float(e) for e in eye_exclusion)
         self.drop_border_components = bool(drop_border_components)
+        self.max_lateral_tilt_deg = None if max_lateral_tilt_deg is None else float(max_lateral_tilt_deg)
         self.min_area_fraction = float(min_area_fraction)
 
     # ------------------------------------------------------------------ steps
@@ -152,6 +161,23 @@ class DarknessBrowMasker:
             for eu, ev in eyes:
                 band &= ((u - eu) / au) ** 2 + ((v - ev) / av) ** 2 > 1.0
         return band
+
+    def temple_strands(self, labels: np.ndarray, n: int, eyes: np.ndarray) -> np.ndarray:
+        """``(n,)`` bool: which of the ``n`` labelled components (``labels (H, W)``, 0 = background) are
+        strands of hair at the temples (see ``max_lateral_tilt_deg``). Eyes ``(2, 2)`` in crop pixels."""
+        strands = np.zeros(n, bool)
+        lo, hi = float(eyes[:, 0].min()), float(eyes[:, 0].max())
+        for k in range(1, n):  # a few dozen components at most, each reduced by cv2.moments
+            m = cv2.moments((labels == k).astype(np.uint8), binaryImage=True)
+            if m["m00"] == 0 or lo <= m["m10"] / m["m00"] <= hi:
+                continue
+            # the principal axes of the component's second central moments
+            mu20, mu02, mu11 = m["mu20"] / m["m00"], m["mu02"] / m["m00"], m["mu11"] / m["m00"]
+            spread = np.sqrt(((mu20 - mu02) / 2) ** 2 + mu11**2)
+            major, minor = (mu20 + mu02) / 2 + spread, (mu20 + mu02) / 2 - spread
+            tilt = abs(np.degrees(0.5 * np.arctan2(2 * mu11, mu20 - mu02)))  # major axis from +u, in [0, 90]
+            strands[k] = tilt > self.max_lateral_tilt_deg and major >= 4.0 * max(minor, 1e-9)  # axis ratio >= 2
+        return strands
 
     def __call__(self, crop: np.ndarray, source: str = "image", eyes: np.ndarray | None = None) -> BrowMask:
         """Segment the brow fibers of a canonical crop.
@@ -194,6 +220,8 @@ class DarknessBrowMasker:
         n, lab, stats, _ = cv2.connectedComponentsWithStats(raw, connectivity=8)
         keep = stats[:, cv2.CC_STAT_AREA] >= self.min_area_px * scale * scale
         keep[0] = False
+        if self.max_lateral_tilt_deg is not None and eyes is not None:
+            keep &= ~self.temple_strands(lab, n, np.asarray(eyes, dtype=np.float64).reshape(2, 2))
         mask = keep[lab]
         area = float(mask.mean())
         if area < self.min_area_fraction:
