@@ -97,7 +97,7 @@ class DarknessBrowMasker:
         band_v: tuple[float, float] | list[float] = (0.22, 0.80),
         eye_exclusion: tuple[float, float] | list[float] | None = (0.32, 0.14),
         drop_border_components: bool = True,
-        max_lateral_tilt_deg: float | None = None,
+        max_lateral_tilt_deg: float | None = 45.0,
         min_area_fraction: float = 0.003,
     ) -> None:
         def need(ok: bool, key: str, rule: str, value) -> None:
