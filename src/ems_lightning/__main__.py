@@ -19,7 +19,7 @@ import shutil
 import sys
 from pathlib import Path
 
-from .errors import EMSUserError, did_you_mean
+from .errors import EMSUserError, did_you_mean, user_error_cause
 from .tasks import TASKS, TaskSpec
 
 # Hydra command-line flags that take a value, and flags that disable pre-validation.
@@ -245,18 +245,6 @@ def _one_line_hydra_error(err: Exception) -> str:
     return " ".join(text.replace("\t", " ").split())
 
 
-def _user_error_cause(err: BaseException) -> EMSUserError | None:
-    """The project's own error that ``err`` wraps (OmegaConf reports a resolver's error as "DataError raised
-    while resolving interpolation: ..."), if any."""
-    seen = set()
-    while err is not None and id(err) not in seen:
-        if isinstance(err, EMSUserError):
-            return err
-        seen.add(id(err))
-        err = err.__cause__ or err.__context__
-    return None
-
-
 def _experiment_of_another_task(spec: TaskSpec, overrides: list[str], err: Exception) -> str | None:
     """The message for ``experiment=<name>`` of another task (a paper table under ``train``, a training
     recipe under ``evaluate``): its defaults override a config group this task does not have."""
@@ -359,7 +347,7 @@ def _compose_one(spec: TaskSpec, overrides: list[str], validate: bool = True):
     except EMSUserError as err:
         fail(str(err))
     except Exception as err:  # hydra and omegaconf raise several types
-        cause = _user_error_cause(err)  # e.g. a DataError of a resolver (${ems_weights:...}) that OmegaConf wraps
+        cause = user_error_cause(err)  # e.g. a DataError of a resolver (${ems_weights:...}) that OmegaConf wraps
         fail(str(cause) if cause else _experiment_of_another_task(spec, overrides, err) or _one_line_hydra_error(err))
     finally:
         GlobalHydra.instance().clear()

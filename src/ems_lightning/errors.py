@@ -22,6 +22,18 @@ class DataError(EMSUserError):
     """A missing or corrupt data file. The message names the file."""
 
 
+def user_error_cause(err: BaseException | None) -> EMSUserError | None:
+    """The project's own error that ``err`` is or wraps (OmegaConf reports a resolver's error as "DataError
+    raised while resolving interpolation: ..."), following ``__cause__`` / ``__context__``; None if none."""
+    seen = set()
+    while err is not None and id(err) not in seen:
+        if isinstance(err, EMSUserError):
+            return err
+        seen.add(id(err))
+        err = err.__cause__ or err.__context__
+    return None
+
+
 def did_you_mean(name: object, options) -> str:
     """``"; did you mean 'x'?"``, the end of an error message naming the option closest to ``name``, or ``""``
     when none is close (:func:`difflib.get_close_matches`)."""

@@ -14,7 +14,7 @@ from dataclasses import dataclass
 import torch
 
 from ..data.dataset import EyebrowViews
-from ..errors import DataError, EMSUserError
+from ..errors import DataError, EMSUserError, user_error_cause
 from ..geometry.camera import Camera
 from ..geometry.head import Head
 
@@ -117,10 +117,7 @@ def run_tool(main: Callable[[], object], name: str) -> int:
     try:
         code = main()
     except (EMSUserError, HydraException, OmegaConfBaseException) as err:
-        cause = err
-        while cause is not None and not isinstance(cause, EMSUserError):
-            cause = cause.__cause__ or cause.__context__
-        print(f"{name}: error: {' '.join(str(cause or err).split())}", file=sys.stderr)
+        print(f"{name}: error: {' '.join(str(user_error_cause(err) or err).split())}", file=sys.stderr)
         return 2
     return int(code or 0)
 

@@ -164,19 +164,29 @@ class DarknessBrowMasker:
 
     def temple_strands(self, labels: np.ndarray, n: int, eyes: np.ndarray) -> np.ndarray:
         """``(n,)`` bool: which of the ``n`` labelled components (``labels (H, W)``, 0 = background) are
-        strands of hair at the temples (see ``max_lateral_tilt_deg``). Eyes ``(2, 2)`` in crop pixels."""
-        strands = np.zeros(n, bool)
-        lo, hi = float(eyes[:, 0].min()), float(eyes[:, 0].max())
-        for k in range(1, n):  # a few dozen components at most, each reduced by cv2.moments
-            m = cv2.moments((labels == k).astype(np.uint8), binaryImage=True)
-            if m["m00"] == 0 or lo <= m["m10"] / m["m00"] <= hi:
-                continue
-            # the principal axes of the component's second central moments
-            mu20, mu02, mu11 = m["mu20"] / m["m00"], m["mu02"] / m["m00"], m["mu11"] / m["m00"]
-            spread = np.sqrt(((mu20 - mu02) / 2) ** 2 + mu11**2)
-            major, minor = (mu20 + mu02) / 2 + spread, (mu20 + mu02) / 2 - spread
-            tilt = abs(np.degrees(0.5 * np.arctan2(2 * mu11, mu20 - mu02)))  # major axis from +u, in [0, 90]
-            strands[k] = tilt > self.max_lateral_tilt_deg and major >= 4.0 * max(minor, 1e-9)  # axis ratio >= 2
+        strands of hair at the temples (see ``max_lateral_tilt_deg``). Eyes ``(2, 2)`` in crop pixels.
+
+        Every component's area, centroid and second central moments come from one ``np.bincount`` each
+        over the label image (u = column, v = row)."""
+        v, u = np.indices(labels.shape, dtype=np.float64)
+        flat = labels.ravel()
+
+        def total(weights: np.ndarray | None = None) -> np.ndarray:
+            return np.bincount(flat, None if weights is None else weights.ravel(), minlength=n)[:n]
+
+        area = total()
+        with np.errstate(invalid="ignore", divide="ignore"):  # a label without pixels: no centroid
+            cu, cv = total(u) / area, total(v) / area
+            mu20 = total(u * u) / area - cu * cu  # variances and covariance of u and v
+            mu02 = total(v * v) / area - cv * cv
+            mu11 = total(u * v) / area - cu * cv
+        spread = np.sqrt(((mu20 - mu02) / 2) ** 2 + mu11**2)
+        major, minor = (mu20 + mu02) / 2 + spread, (mu20 + mu02) / 2 - spread  # principal axes' variances
+        tilt = np.abs(np.degrees(0.5 * np.arctan2(2 * mu11, mu20 - mu02)))  # major axis from +u, in [0, 90]
+        beside = (cu < eyes[:, 0].min()) | (cu > eyes[:, 0].max())  # laterally of both eyes
+        elongated = major >= 4.0 * np.maximum(minor, 1e-9)  # axis ratio >= 2
+        strands = (area > 0) & beside & (tilt > self.max_lateral_tilt_deg) & elongated
+        strands[0] = False  # the background
         return strands
 
     def __call__(self, crop: np.ndarray, source: str = "image", eyes: np.ndarray | None = None) -> BrowMask:
