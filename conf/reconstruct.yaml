@@ -25,7 +25,7 @@ head_mesh: true         # also write head.obj: the template head the fibers are 
 ckpt:
   rootfinder: ${ems_weights:rootfinder}
   oripredictor: ${ems_weights:oripredictor_photo}   # trained on Gabor maps, like a photo's
-  fiberender: ${ems_weights:fiberender}
+  fiberender: ${ems_weights:fiberender_photo}       # pseudo-labels grown by oripredictor_photo on Gabor maps
   fiberender_nope: null          # pipeline/ender=rnn_nope (no bundled weights)
   fiberender_norecurrent: null   # pipeline/ender=rnn_norecurrent (no bundled weights)
 synthesis:

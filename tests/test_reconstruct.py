@@ -1,6 +1,7 @@
 """``reconstruct``: a real portrait → fibers on disk, with the bundled default weights."""
 
 import json
+from pathlib import Path
 
 import cv2
 import numpy as np
@@ -55,6 +56,11 @@ def test_astronaut_reconstructs_fibers_inside_the_brow_region(astronaut_run):
     # the bundled RootFinder's density integral on this photo: 279 roots (README), within 10 %
     assert 251 <= info["num_fibers"] <= 307, info["num_fibers"]
     assert all(str(weights_dir()) in p for p in info["checkpoints"].values())  # the bundled weights
+    # the photo networks: OriPredictor and FiberEnder trained on Gabor maps, the reproduction's RootFinder
+    assert {k: Path(p).name for k, p in info["checkpoints"].items()} == {
+        "rootfinder": "rootfinder.ckpt", "oripredictor": "oripredictor_photo.ckpt",
+        "fiberender": "fiberender_photo.ckpt",
+    }
     points, counts, _ = read_npz(out / "eyebrow.npz")
     assert len(counts) == info["num_fibers"]
     valid = np.arange(points.shape[1])[None] < counts[:, None]
@@ -288,9 +294,10 @@ def test_out_that_is_or_holds_the_input_is_refused_and_the_photos_survive(tmp_pa
 
 def test_bundled_weights_are_small_verified_and_weights_only(tmp_path, monkeypatch, capsys):
     manifest = load_manifest()
-    assert set(manifest["files"]) == {*WEIGHT_NAMES, "oripredictor_photo"}
+    assert set(manifest["files"]) == {*WEIGHT_NAMES, "oripredictor_photo", "fiberender_photo"}
     assert manifest["commit"] and manifest["command"]
-    assert manifest["files"]["oripredictor_photo"]["command"]  # not the reproduction's: its own training command
+    for name in ("oripredictor_photo", "fiberender_photo"):  # not the reproduction's: their own training commands
+        assert manifest["files"][name]["command"] and manifest["files"][name]["trained_at_commit"]
     total = 0
     for name, entry in manifest["files"].items():
         path = default_weight(name)

@@ -2,9 +2,9 @@
 
 ``weights/`` (the repository's top-level folder; ``ems_lightning/weights`` in a wheel;
 ``EMS_LIGHTNING_WEIGHTS_DIR`` overrides both) holds ``rootfinder.ckpt``, ``oripredictor.ckpt`` and
-``fiberender.ckpt`` (:data:`WEIGHT_NAMES`, from a reproduction), ``oripredictor_photo.ckpt`` (the
-OriPredictor trained on Gabor orientation maps, which ``reconstruct`` uses; its manifest entry names its
-own training command), plus ``manifest.json`` with each file's SHA-256, size, source checkpoint, and the
+``fiberender.ckpt`` (:data:`WEIGHT_NAMES`, from a reproduction), ``oripredictor_photo.ckpt`` and
+``fiberender_photo.ckpt`` (the OriPredictor and FiberEnder trained on Gabor orientation maps, which
+``reconstruct`` uses; each manifest entry names its own training command), plus ``manifest.json`` with each file's SHA-256, size, source checkpoint, and the
 command and commit that trained them. The files are Lightning-style dicts of tensors and plain
 containers only (``state_dict``, ``hyper_parameters``, the module type key), so
 :func:`~ems_lightning.modules.checkpoints.load_module_checkpoint` reads them with
