@@ -85,3 +85,42 @@ def test_reproduce_script_runs_every_stage_end_to_end(tmp_path):
                            env=env, cwd=tmp_path, capture_output=True, text=True, timeout=600)
     assert again.returncode == 0 and "not retrained" in again.stdout and "already complete" in again.stdout
     assert [line.split("\t")[0] for line in (out / "timings.tsv").read_text().splitlines()] == stages  # order kept
+
+
+def test_photo_weights_script_trains_both_networks_and_adds_them_with_their_commands(tmp_path, tiny_dataset):
+    """tools/train_photo_weights.sh: OriPredictor then FiberEnder on Gabor maps, resumable, exported with --add."""
+    import json
+    import os
+    import shutil
+
+    import torch
+
+    from ems_lightning.weights import weights_dir
+
+    out, weights = tmp_path / "photo", tmp_path / "weights"
+    shutil.copytree(weights_dir(), weights)
+    for name in ("oripredictor_photo", "fiberender_photo"):  # the script adds them back
+        (weights / f"{name}.ckpt").unlink()
+    manifest = json.loads((weights / "manifest.json").read_text())
+    manifest["files"] = {k: v for k, v in manifest["files"].items() if not k.endswith("_photo")}
+    (weights / "manifest.json").write_text(json.dumps(manifest))
+    env = dict(os.environ, OMP_NUM_THREADS="1", PYTHON=sys.executable, EMS_LIGHTNING_CACHE=str(tmp_path / "cache"),
+               PYTHONPATH=str(REPO / "src"), EXPORT_TO=str(weights))
+    args = ["bash", str(REPO / "tools/train_photo_weights.sh"), str(out), f"data.root={tiny_dataset}",
+            "trainer.max_epochs=1", "trainer.limit_train_batches=1", "trainer.limit_val_batches=1"]
+    res = subprocess.run(args, env=env, cwd=tmp_path, capture_output=True, text=True, timeout=900)
+    assert res.returncode == 0, res.stderr[-3000:]
+    files = json.loads((weights / "manifest.json").read_text())["files"]
+    ori_ckpt = out / "train/oripredictor_photo/checkpoints/best.ckpt"
+    for name, module_type in (("oripredictor_photo", "oripredictor"), ("fiberender_photo", "fiberender")):
+        entry = files[name]
+        assert entry["module_type"] == module_type and "experiment=gabor_orientation" in entry["command"]
+        assert entry["trained_at_commit"] == (out / "train" / name / "DONE").read_text().strip()
+        ckpt = torch.load(weights / entry["file"], weights_only=True)
+        assert ckpt["ems_module_type"] == module_type
+    assert f"module.params.pseudo_oripredictor={ori_ckpt}" in files["fiberender_photo"]["command"]
+    hparams = torch.load(out / "train/fiberender_photo/checkpoints/best.ckpt", weights_only=True)["hyper_parameters"]
+    assert hparams["pseudo_oripredictor"] == str(ori_ckpt) and hparams["labels"] == "pseudo"
+    again = subprocess.run(args, env={**env, "EXPORT_TO": ""}, cwd=tmp_path, capture_output=True, text=True,
+                           timeout=300)
+    assert again.returncode == 0 and again.stdout.count("not retrained") == 2

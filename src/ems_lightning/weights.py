@@ -4,11 +4,11 @@
 ``EMS_LIGHTNING_WEIGHTS_DIR`` overrides both) holds ``rootfinder.ckpt``, ``oripredictor.ckpt`` and
 ``fiberender.ckpt`` (:data:`WEIGHT_NAMES`, from a reproduction), ``oripredictor_photo.ckpt`` and
 ``fiberender_photo.ckpt`` (the OriPredictor and FiberEnder trained on Gabor orientation maps, which
-``reconstruct`` uses; each manifest entry names its own training command), plus ``manifest.json`` with each file's SHA-256, size, source checkpoint, and the
-command and commit that trained them. The files are Lightning-style dicts of tensors and plain
-containers only (``state_dict``, ``hyper_parameters``, the module type key), so
-:func:`~ems_lightning.modules.checkpoints.load_module_checkpoint` reads them with
-``torch.load(weights_only=True)``; no optimizer state, no pickled objects.
+``reconstruct`` uses; each manifest entry names its own training command), plus ``manifest.json`` with
+each file's SHA-256, size, source checkpoint, and the command and commit that trained them. The files
+are Lightning-style dicts of tensors and plain containers only (``state_dict``, ``hyper_parameters``,
+the module type key), so :func:`~ems_lightning.modules.checkpoints.load_module_checkpoint` reads them
+with ``torch.load(weights_only=True)``; no optimizer state, no pickled objects.
 
 ``reconstruct`` uses them for every ``ckpt.*`` left null (``${ems_weights:<name>}`` in its config).
 :func:`slim_checkpoint` writes them from training checkpoints (``tools/export_weights.py``).
