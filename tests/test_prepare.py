@@ -140,6 +140,52 @@ def test_a_large_photo_is_cropped_from_its_window_exactly_as_from_the_whole_phot
     assert 0 < (x1 - x0) * (y1 - y0) < 0.5 * big.size  # the window is a part of the photo
 
 
+def test_an_integer_photo_is_prepared_as_its_float_copy_without_one(prep, astronaut, prepared):
+    """uint8 pixels stay uint8 (as_photo): the crop, mask and orientation equal the float photo's exactly
+    (the region converts its window the same way), and no float copy of the whole photo is made."""
+    as_float = prep.prepare(astronaut.astype(np.float32) / np.float32(255.0), "astronaut")
+    assert prepared.photo is astronaut or np.shares_memory(prepared.photo, astronaut)
+    assert prepared.photo.dtype == np.uint8 and as_float.photo.dtype == np.float32
+    np.testing.assert_array_equal(prepared.crop, as_float.crop)
+    np.testing.assert_array_equal(prepared.mask, as_float.mask)
+    assert torch.equal(prepared.orientation, as_float.orientation)
+    np.testing.assert_array_equal(prepared.detection.eyes, as_float.detection.eyes)
+    np.testing.assert_array_equal(prepared.region_image(), as_float.region_image())
+
+    import tracemalloc
+
+    big = cv2.resize(astronaut, (2048, 2048), interpolation=cv2.INTER_CUBIC)  # shrunk for detection
+    float_copy = big.size * 4
+    tracemalloc.start()
+    try:
+        large = prep.prepare(big, "big")
+        peak = tracemalloc.get_traced_memory()[1]
+    finally:
+        tracemalloc.stop()
+    assert peak < 0.5 * float_copy, (peak, float_copy)  # was > float_copy: the whole photo as float32
+    reference = prep.prepare(big.astype(np.float32) / np.float32(255.0), "big")
+    # detection shrinks uint8 with uint8 rounding: the same face, eyes within a fraction of a pixel
+    assert np.abs(large.detection.eyes - reference.detection.eyes).max() < 1.0
+    assert abs(int(large.mask.sum()) - int(reference.mask.sum())) <= 0.05 * reference.mask.sum()
+
+
+def test_load_image_keeps_integer_pixels_on_request(tmp_path):
+    rgb = (np.arange(70 * 90 * 3) * 7 % 256).astype(np.uint8).reshape(70, 90, 3)
+    cv2.imwrite(str(tmp_path / "c.png"), rgb[..., ::-1])  # BGR on disk
+    kept = load_image(tmp_path / "c.png", keep_integer=True)
+    assert kept.dtype == np.uint8 and kept.flags.c_contiguous
+    np.testing.assert_array_equal(kept, rgb)  # RGB order, values as decoded
+    np.testing.assert_array_equal(load_image(tmp_path / "c.png"), rgb / np.float32(255.0))
+    deep = (np.arange(70 * 90) * 37 % 65536).astype(np.uint16).reshape(70, 90)
+    cv2.imwrite(str(tmp_path / "d.png"), deep)
+    assert load_image(tmp_path / "d.png", keep_integer=True).dtype == np.uint16
+    rgba = np.full((64, 64, 4), 255, np.uint8)
+    rgba[:, 32:, 3] = 0
+    cv2.imwrite(str(tmp_path / "a.png"), rgba)
+    out = load_image(tmp_path / "a.png", keep_integer=True)  # alpha: composited, so float all the same
+    assert out.dtype == np.float32 and out.shape == (64, 64, 3)
+
+
 def test_region_window_covers_the_polygon_with_its_margin_and_stays_in_the_photo():
     polygon = np.array([[10.2, -5.0], [30.7, 4.0], [25.0, 12.5]])
     assert region_window(polygon, 2, (100, 200)) == (8, 0, 34, 16)

@@ -3,8 +3,8 @@
 Upscales ``skimage.data.astronaut()`` (bicubic) to each ``--sides`` square size, then per size runs
 :meth:`ems_lightning.prepare.Preparation.prepare` and :meth:`Prepared.save` ``--repeats`` times and
 prints the median seconds of detection, region, mask, orientation, the save (``prepared/*.png``) and
-the peak of numpy/OpenCV-visible allocations during one prepare + save (``tracemalloc``; the photo
-as uint8 is allocated before and not counted, its float copy is). Reads the installed package, so running it with
+the peak of numpy/OpenCV-visible allocations during one prepare + save (``tracemalloc``; the uint8
+photo is allocated before and not counted, any float copy of it is). Reads the installed package, so running it with
 ``PYTHONPATH=<another checkout>/src`` measures that checkout on the same machine and photo.
 
 Usage:

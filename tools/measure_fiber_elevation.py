@@ -84,7 +84,7 @@ def main() -> None:
 
         image, source = skimage.data.astronaut(), "skimage.data.astronaut()"
     else:
-        image, source = load_image(args.photo), args.photo
+        image, source = load_image(args.photo, keep_integer=True), args.photo  # as reconstruct reads it
     prepared = Preparation.from_config(cfg.prepare).prepare(image, source=source)
     eyebrow = pipe.reconstruct(prepared.orientation, prepared.camera, prepared.head)
     rows = {"photo": [first_step_elevation(eyebrow.fibers.points, eyebrow.fibers.counts, prepared.head)]}

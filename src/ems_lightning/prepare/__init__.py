@@ -6,7 +6,7 @@ Registries: ``face_detectors`` (``haar``), ``brow_regions`` (``eye_similarity``)
 """
 
 from .detect import FaceDetection, HaarFaceDetector
-from .image import MIN_IMAGE_SIDE, as_float_image, load_image, to_gray
+from .image import MIN_IMAGE_SIDE, as_float_image, as_photo, load_image, to_gray
 from .mask import BrowMask, DarknessBrowMasker
 from .orientation import OrientationMapper, orientation_to_bgr
 from .prepare import STAGES, Preparation, Prepared, load_prepare_config
@@ -33,6 +33,7 @@ __all__ = [
     "Preparation",
     "Prepared",
     "as_float_image",
+    "as_photo",
     "canonical_brow_center",
     "canonical_frontal_camera",
     "load_image",

@@ -38,7 +38,7 @@ import numpy as np
 
 from ..errors import ConfigError, DataError
 from ..registry import FACE_DETECTORS
-from .image import as_float_image, to_gray_u8
+from .image import as_photo, to_gray_u8
 
 
 @dataclass
@@ -193,8 +193,12 @@ class HaarFaceDetector:
 
     # ------------------------------------------------------------------ steps
     def _grey(self, image: np.ndarray) -> tuple[np.ndarray, float]:
-        """uint8 grey for the cascades and the factor ``full-res px / detection px`` (>= 1)."""
-        image = as_float_image(image)
+        """uint8 grey for the cascades and the factor ``full-res px / detection px`` (>= 1).
+
+        A uint8 / uint16 photo is shrunk as it is (OpenCV's area averaging, rounded to its type) and only
+        the shrunken copy is converted; a float photo is shrunk in float.
+        """
+        image = as_photo(image)
         h, w = image.shape[:2]
         scale = max(1.0, max(h, w) / self.max_side)
         if scale > 1.0:  # shrink first (area averaging is linear, so it commutes with the grey weights)

@@ -1,9 +1,10 @@
 """Reading portraits and converting them to the grey level the model sees.
 
-Every image of the preparation path is a float32 array with values in [0, 1]:
-
-* grey ``(H, W)``, or
-* RGB ``(H, W, 3)`` in **RGB** channel order (not OpenCV's BGR).
+Every image of the preparation path is grey ``(H, W)`` or RGB ``(H, W, 3)`` in **RGB** channel order
+(not OpenCV's BGR), as float32 in [0, 1]. The whole photo may instead stay uint8 or uint16
+(:func:`as_photo`, ``load_image(keep_integer=True)``): the stages convert only what they read of it
+(the detector its shrunken copy, the region the window its crop samples), so a 64-megapixel RGB photo
+costs its 192 MB of uint8 rather than a 768 MB float32 copy.
 
 Pixel (u, v): u = column to the right, v = row *down*; pixel centres on integers (see
 :mod:`ems_lightning.geometry`).
@@ -74,6 +75,30 @@ def as_float_image(image: np.ndarray, source: str = "image") -> np.ndarray:
         alpha = out[..., 3:4]
         out = out[..., :3] * alpha + (1.0 - alpha)  # straight alpha over a white background
     return np.ascontiguousarray(out, dtype=np.float32)
+
+
+INTEGER_PHOTO_TYPES = (np.uint8, np.uint16)
+"""Pixel types :func:`as_photo` keeps as they are (the types image files decode to)."""
+
+
+def as_photo(image: np.ndarray, source: str = "image") -> np.ndarray:
+    """A whole photo as the stages take it: checked like :func:`as_float_image`, but uint8 and uint16
+    grey or RGB pixels are kept as they are (no float copy of the photo); anything else (RGBA, floats,
+    other types) is :func:`as_float_image`'s result.
+
+    Returns:
+        grey ``(H, W)`` or RGB ``(H, W, 3)``: uint8 / uint16 as given, else float32 in [0, 1].
+
+    Raises:
+        DataError: as :func:`as_float_image`.
+    """
+    image = np.asarray(image)
+    if image.ndim == 3 and image.shape[2] == 1:
+        image = image[..., 0]
+    integer = image.dtype in INTEGER_PHOTO_TYPES and (image.ndim == 2 or (image.ndim == 3 and image.shape[2] == 3))
+    if integer and image.size:
+        return np.ascontiguousarray(image)
+    return as_float_image(image, source)
 
 
 def to_gray(image: np.ndarray) -> np.ndarray:
@@ -158,7 +183,7 @@ def _imread(path: Path, flags: int) -> np.ndarray | None:
         cv2.utils.logging.setLogLevel(level)
 
 
-def load_image(path: str | Path, min_side: int = MIN_IMAGE_SIDE) -> np.ndarray:
+def load_image(path: str | Path, min_side: int = MIN_IMAGE_SIDE, keep_integer: bool = False) -> np.ndarray:
     """Read a portrait from disk.
 
     Decoded with ``cv2.imread``. Images without alpha are decoded with
@@ -169,10 +194,14 @@ def load_image(path: str | Path, min_side: int = MIN_IMAGE_SIDE) -> np.ndarray:
     Args:
         path: image file (any format OpenCV decodes: PNG, JPEG, TIFF, BMP, WebP, ...).
         min_side: smallest accepted width and height, pixels.
+        keep_integer: return 8- and 16-bit grey and RGB pixels as uint8 / uint16 (:func:`as_photo`)
+            instead of float32, for :meth:`~.prepare.Preparation.prepare`, which converts only what it
+            reads; images with alpha are composited and returned as float32 all the same.
 
     Returns:
         float32 in [0, 1]: grey ``(H, W)`` for single-channel files, else RGB ``(H, W, 3)``
-        (RGB order). 8-bit values are divided by 255, 16-bit values by 65535.
+        (RGB order). 8-bit values are divided by 255, 16-bit values by 65535. With ``keep_integer``,
+        the decoded uint8 / uint16 values instead.
 
     Raises:
         DataError: ``"<path>: file not found"``, ``"<path>: empty file (0 bytes), not an image"``,
@@ -196,9 +225,10 @@ def load_image(path: str | Path, min_side: int = MIN_IMAGE_SIDE) -> np.ndarray:
         raise DataError(f"{path}: empty image")
     has_alpha = raw.ndim == 3 and raw.shape[2] == 4
     if not has_alpha:
-        oriented = _imread(path, cv2.IMREAD_ANYDEPTH | cv2.IMREAD_ANYCOLOR)
-        if oriented is not None and oriented.size:
-            raw = oriented
+        del raw  # not kept alive during the second decode (192 MB of a 64-megapixel RGB photo)
+        raw = _imread(path, cv2.IMREAD_ANYDEPTH | cv2.IMREAD_ANYCOLOR)
+        if raw is None or raw.size == 0:  # not seen in practice: fall back to the first decode
+            raw = _imread(path, cv2.IMREAD_UNCHANGED)
     h, w = raw.shape[:2]
     if min(h, w) < min_side:
         raise DataError(f"{path}: image too small ({w}x{h} px, need at least {min_side}x{min_side})")
@@ -206,8 +236,10 @@ def load_image(path: str | Path, min_side: int = MIN_IMAGE_SIDE) -> np.ndarray:
         raw = raw[..., 0]
     if raw.ndim == 3:
         code = cv2.COLOR_BGRA2RGBA if raw.shape[2] == 4 else cv2.COLOR_BGR2RGB
-        raw = cv2.cvtColor(raw, code)
-    return as_float_image(raw, source=str(path))
+        raw = cv2.cvtColor(raw, code, dst=raw)  # in place: no second copy of the photo
+    return as_photo(raw, source=str(path)) if keep_integer else as_float_image(raw, source=str(path))
 
 
-__all__ = ["MIN_IMAGE_SIDE", "as_float_image", "load_image", "to_gray", "to_gray_u8"]
+__all__ = [
+    "INTEGER_PHOTO_TYPES", "MIN_IMAGE_SIDE", "as_float_image", "as_photo", "load_image", "to_gray", "to_gray_u8",
+]

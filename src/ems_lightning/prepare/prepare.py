@@ -38,7 +38,7 @@ from ..registry import BROW_MASKERS, BROW_REGIONS, FACE_DETECTORS, Registry
 from ..utils.atomic import atomic_path, write_json_atomic
 from ..utils.checks import config_mapping
 from .detect import FaceDetection
-from .image import as_float_image
+from .image import as_float_image, as_photo
 from .orientation import OrientationMapper, orientation_to_bgr
 from .region import BrowRegion
 
@@ -83,7 +83,8 @@ class Prepared:
 
     Attributes:
         source: the photo's name.
-        photo: the input image, float32 grey ``(H0, W0)`` or RGB ``(H0, W0, 3)`` in [0, 1].
+        photo: the input image, grey ``(H0, W0)`` or RGB ``(H0, W0, 3)``: uint8 / uint16 as given
+            (:func:`~.image.as_photo`; no float copy of a large photo), else float32 in [0, 1].
         crop: ``(H, W)`` float32 grey canonical eyebrow crop in [0, 1].
         mask: ``(H, W)`` bool fiber mask of the crop.
         orientation: ``(3, H, W)`` float32 tensor [mask, cos 2θ·mask, sin 2θ·mask] (model input).
@@ -119,7 +120,8 @@ class Prepared:
         if scale < 1.0:
             photo = cv2.resize(photo, (max(1, round(w * scale)), max(1, round(h * scale))),
                                interpolation=cv2.INTER_AREA)
-        photo = np.clip(np.rint(photo * 255.0), 0, 255).astype(np.uint8)
+        if photo.dtype != np.uint8:  # float [0, 1] or uint16: to 8 bits (uint8 as it is)
+            photo = np.clip(np.rint(as_float_image(photo) * 255.0), 0, 255).astype(np.uint8)
         img = cv2.cvtColor(photo, cv2.COLOR_GRAY2BGR) if photo.ndim == 2 else cv2.cvtColor(photo, cv2.COLOR_RGB2BGR)
 
         def px(p: np.ndarray) -> np.ndarray:  # photo px -> output px (pixel centres on integers)
@@ -231,14 +233,15 @@ class Preparation:
 
         Args:
             image: grey ``(H, W)`` or RGB ``(H, W, 3)`` (RGBA is composited over white), float in
-                [0, 1] or uint8/uint16 (e.g. from :func:`~.image.load_image`).
+                [0, 1] or uint8/uint16 (e.g. from :func:`~.image.load_image`). uint8/uint16 grey or RGB
+                is not converted as a whole: each stage converts only the part it reads.
             source: the photo's name, used in every error message.
 
         Raises:
             DataError: ``no face found in <source>``, ``no eyes found in the face of <source>``,
                 ``no eyebrow fibers visible in the brow region of <source>`` or a bad image.
         """
-        photo = as_float_image(image, source)
+        photo = as_photo(image, source)
         timings = {}
         t0 = time.perf_counter()
         detection = self.detector(photo, source)

@@ -50,7 +50,7 @@ from ..geometry.head import EYE_INNER_X, EYE_WIDTH, EYE_Y, Head, barycentric_xy,
 from ..registry import BROW_REGIONS
 from ..utils.checks import config_float, config_int, config_mapping, config_seed
 from .detect import FaceDetection
-from .image import as_float_image, to_gray
+from .image import as_photo, to_gray
 
 
 @lru_cache(maxsize=1)
@@ -309,7 +309,7 @@ class EyeSimilarityRegion:
                 f"{source}: the eyes are {detection.interocular:.1f} px apart, too small for an eyebrow crop "
                 f"(need >= {self.min_interocular_px:g} px)"
             )
-        photo = as_float_image(image, source)
+        photo = as_photo(image, source)  # uint8 / uint16 stay so: only the window below is converted
         sim, photo_to_crop, crop_to_photo = self.affines(eyes)
         cw, ch = self.synth.image_width, self.synth.image_height
         rect = np.array([[-0.5, -0.5], [cw - 0.5, -0.5], [cw - 0.5, ch - 0.5], [-0.5, ch - 0.5]])

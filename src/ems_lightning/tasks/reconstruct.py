@@ -151,7 +151,7 @@ def reconstruct_one(path: Path, dest: Path, prep, pipe, cfg, formats) -> dict:
     from ..utils.atomic import atomic_directory, atomic_path, write_json_atomic
 
     start = time.perf_counter()
-    prepared = prep.prepare(load_image(path), source=str(path))
+    prepared = prep.prepare(load_image(path, keep_integer=True), source=str(path))  # converted piecewise
     eyebrow = pipe.reconstruct(prepared.orientation, prepared.camera, prepared.head)
     if len(eyebrow.fibers) == 0:
         raise DataError(f"{path}: no fibers were grown: pipeline/roots={eyebrow.info['roots_strategy']} found no "
