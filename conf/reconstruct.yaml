@@ -16,7 +16,7 @@ task_name: reconstruct
 input: ???            # an image file or a folder of images
 out: ???              # the output folder (must not exist unless overwrite=true)
 overwrite: false
-formats: auto         # auto (every available) | a list of hair, ply, obj, npz, usd
+formats: auto         # auto (hair, ply, obj, npz, usd if pxr) | a list of hair, ply, obj, npz, usd, usda (text USD)
 seed: 0
 device: null            # where the networks run (null = CPU; e.g. cuda)
 fiber_thickness: 0.0015   # world units (face width 2) in .hair/.usd

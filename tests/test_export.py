@@ -331,7 +331,7 @@ def test_export_fibers_writes_every_available_format(tmp_path):
 def test_export_fibers_rejects_unknown_formats_before_writing(tmp_path, formats):
     with pytest.raises(ConfigError) as err:
         export_fibers(_fibers(), tmp_path / "never", formats=formats)
-    assert "hair, ply, obj, npz, usd" in str(err.value)
+    assert "hair, ply, obj, npz, usd, usda" in str(err.value)
     if formats:
         assert "gltf" in str(err.value) or "fbx" in str(err.value)
     assert not (tmp_path / "never").exists()
@@ -351,8 +351,24 @@ def test_usd_is_optional(tmp_path, monkeypatch):
     monkeypatch.setattr(export, "usd_available", lambda: False)
     assert "usd" not in available_formats()
     assert "usd" not in export_fibers(_fibers(), tmp_path)
-    with pytest.raises(ConfigError, match="ems_lightning\\[usd\\]"):
-        export_fibers(_fibers(), tmp_path, formats=["usd"])
+    for name in ("usd", "usda"):
+        with pytest.raises(ConfigError, match=f"format '{name}' needs pxr.*ems_lightning\\[usd\\]"):
+            export_fibers(_fibers(), tmp_path, formats=[name])
+
+
+def test_usda_is_the_same_stage_as_text_and_only_on_request(tmp_path):
+    pytest.importorskip("pxr")
+    from pxr import Usd, UsdGeom
+
+    fibers = _fibers(seed=3)
+    assert "usda" not in export_fibers(fibers, tmp_path / "auto")  # auto: the binary .usd only
+    paths = export_fibers(fibers, tmp_path, formats="usd,usda")
+    assert paths["usda"].name == "eyebrow.usda" and paths["usda"].read_text().startswith("#usda 1.0")
+    assert not paths["usd"].read_bytes().startswith(b"#usda")  # the binary crate
+    stages = [Usd.Stage.Open(str(paths[name])) for name in ("usd", "usda")]
+    text, binary = (UsdGeom.BasisCurves(s.GetPrimAtPath("/Eyebrow/fibers")) for s in stages)
+    np.testing.assert_array_equal(np.asarray(text.GetPointsAttr().Get()), np.asarray(binary.GetPointsAttr().Get()))
+    assert list(text.GetCurveVertexCountsAttr().Get()) == list(binary.GetCurveVertexCountsAttr().Get())
 
 
 def test_usd_basis_curves_round_trip(tmp_path):

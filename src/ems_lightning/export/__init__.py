@@ -1,4 +1,4 @@
-"""Fiber exporters: HAIR, PLY, OBJ, NPZ and (with the optional ``usd`` extra) USD.
+"""Fiber exporters: HAIR, PLY, OBJ, NPZ and (with the optional ``usd`` extra) USD, binary or text.
 
 Every file holds the valid points of each fiber, root first, in the project's world frame as they
 are: right-handed, +y up, +z out of the face, face width 2 (no axis or unit conversion). Each
@@ -21,15 +21,24 @@ from .npz import RESERVED_KEYS, read_npz, write_npz
 from .polylines import write_obj, write_ply
 from .usd import INSTALL_HINT, usd_available, write_usd
 
-FORMATS = ("hair", "ply", "obj", "npz", "usd")
-"""Every format name, in writing order."""
+FORMATS = ("hair", "ply", "obj", "npz", "usd", "usda")
+"""Every format name, in writing order. ``usd`` is USD's binary crate, ``usda`` the same stage as text
+(to read or diff); ``usda`` is written only when asked for, not by ``"auto"``."""
 
-SUFFIXES = {"hair": ".hair", "ply": ".ply", "obj": ".obj", "npz": ".npz", "usd": ".usd"}
+AUTO_FORMATS = ("hair", "ply", "obj", "npz", "usd")
+"""What ``formats="auto"`` writes (less ``usd`` without ``pxr``)."""
+
+USD_FORMATS = ("usd", "usda")
+"""The formats that need ``pxr`` (the ``usd`` extra)."""
+
+SUFFIXES = {"hair": ".hair", "ply": ".ply", "obj": ".obj", "npz": ".npz", "usd": ".usd", "usda": ".usda"}
 
 __all__ = [
+    "AUTO_FORMATS",
     "DEFAULT_THICKNESS",
     "FORMATS",
     "SUFFIXES",
+    "USD_FORMATS",
     "available_formats",
     "export_fibers",
     "read_hair",
@@ -45,15 +54,15 @@ __all__ = [
 
 
 def available_formats() -> tuple[str, ...]:
-    """The formats this environment can write: all of :data:`FORMATS`, less ``usd`` without ``pxr``."""
-    return tuple(f for f in FORMATS if f != "usd" or usd_available())
+    """What ``"auto"`` writes here: :data:`AUTO_FORMATS`, less ``usd`` without ``pxr``."""
+    return tuple(f for f in AUTO_FORMATS if f not in USD_FORMATS or usd_available())
 
 
 def resolve_formats(formats: str | Iterable[str]) -> tuple[str, ...]:
     """``"auto"`` (every available format), one name, ``"a,b"`` or a sequence → validated format names.
 
     Raises:
-        ConfigError: an unknown format (naming the valid ones), or ``usd`` without ``pxr``.
+        ConfigError: an unknown format (naming the valid ones), or ``usd`` / ``usda`` without ``pxr``.
     """
     if isinstance(formats, str):
         if formats == "auto":
@@ -67,8 +76,9 @@ def resolve_formats(formats: str | Iterable[str]) -> tuple[str, ...]:
             raise ConfigError(f"unknown export format {name!r}; valid formats: {', '.join(FORMATS)} (or 'auto')")
     if not chosen:
         raise ConfigError(f"no export format given; valid formats: {', '.join(FORMATS)} (or 'auto')")
-    if "usd" in chosen and not usd_available():
-        raise ConfigError(f"export format 'usd' needs pxr; {INSTALL_HINT}")
+    for name in USD_FORMATS:
+        if name in chosen and not usd_available():
+            raise ConfigError(f"export format {name!r} needs pxr; {INSTALL_HINT}")
     return tuple(dict.fromkeys(chosen))
 
 
@@ -95,15 +105,15 @@ def export_fibers(
         fibers: the fibers (a :class:`PaddedFibers`, or anything with ``points`` and ``counts``).
         out_dir: folder to write into (created if missing).
         stem: file name without suffix.
-        formats: ``"auto"`` (every available format: usd only when ``pxr`` is installed), one name,
-            a comma-separated string or a sequence of names from :data:`FORMATS`.
+        formats: ``"auto"`` (:data:`AUTO_FORMATS`: usd only when ``pxr`` is installed), one name,
+            a comma-separated string or a sequence of names from :data:`FORMATS` (``usda``: text USD).
         thickness: fiber diameter in world units for HAIR (header default) and USD (curve width).
 
     The npz also stores each per-fiber entry of ``fibers.meta`` (a numeric or bool ``(n, ...)``
     array or tensor, e.g. the synthesis' ``stopped_nonfinite`` flags) under its own key.
 
     Raises:
-        ConfigError: an unknown format (the message lists the valid ones), usd asked for without
+        ConfigError: an unknown format (the message lists the valid ones), usd / usda asked for without
             ``pxr``, a bad stem, or invalid fibers; checked before any file is written.
     """
     chosen = resolve_formats(formats)
@@ -117,6 +127,7 @@ def export_fibers(
         "obj": lambda p: write_obj(p, points, counts),
         "npz": lambda p: write_npz(p, points, counts, **_per_fiber_meta(fibers, len(counts))),
         "usd": lambda p: write_usd(p, points, counts, width=thickness),
+        "usda": lambda p: write_usd(p, points, counts, width=thickness),  # the suffix picks the text format
     }
     out_dir.mkdir(parents=True, exist_ok=True)
     return {name: writers[name](out_dir / f"{stem}{SUFFIXES[name]}") for name in chosen}
