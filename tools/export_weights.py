@@ -70,9 +70,7 @@ def export(run: Path, to: Path, command: str, commit: str) -> dict:
             files[name]["source"] = str(src.relative_to(run))  # inside the reproduction folder
             done = run / "train" / name / "DONE"
             files[name]["trained_at_commit"] = (done.read_text().strip() if done.is_file() else "") or "unknown"
-        total = sum(f["bytes"] for f in (*files.values(), *added.values()))
-        if total > LIMIT_BYTES:
-            raise ExportRefused(f"{total / 2**20:.1f} MB exceeds the 30 MB limit")
+        total = _total_within_limit({**files, **added})
         provenance = {"command": command, "commit": commit, "total_bytes": total, "reproduction_folder": str(run),
                       "note": "FiberEnder trained with pseudo-labels from the OriPredictor above (labels reset to "
                               "gt in the hyper-parameters: training-only)."}
@@ -111,12 +109,18 @@ def add_weight(to: Path, name: str, checkpoint: Path, command: str, commit: str)
         entry = slim_checkpoint(checkpoint, staging / f"{name}.ckpt")
         entry.update(source=str(checkpoint), trained_at_commit=commit, command=command)
         files = {**manifest["files"], name: entry}
-        total = sum(int(f.get("bytes", 0)) for f in files.values())
-        if total > LIMIT_BYTES:
-            raise ExportRefused(f"{total / 2**20:.1f} MB exceeds the 30 MB limit")
+        total = _total_within_limit(files)
         provenance = {k: v for k, v in manifest.items() if k != "files"}
         write_manifest(staging, files, {**provenance, "total_bytes": total})
     return entry
+
+
+def _total_within_limit(files: dict) -> int:
+    """The bytes of all manifest ``files`` entries; :class:`ExportRefused` above :data:`LIMIT_BYTES`."""
+    total = sum(int(entry.get("bytes", 0)) for entry in files.values())
+    if total > LIMIT_BYTES:
+        raise ExportRefused(f"{total / 2**20:.1f} MB exceeds the 30 MB limit")
+    return total
 
 
 def _added_entries(to: Path) -> dict:

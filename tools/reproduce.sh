@@ -88,19 +88,12 @@ stage() {  # stage NAME COMMAND... : run it; record its wall time (seconds) and 
   echo "== $name: ${took} s"
 }
 
-train() {  # train NAME OVERRIDES... : one network into OUT/train/NAME, skipped when already DONE
+source tools/train_once.sh
+train() {  # train NAME OVERRIDES... : one network into OUT/train/NAME (timed), skipped when already DONE
   local name=$1; shift
   local dir="$OUT/train/$name"
-  if [[ -f "$dir/DONE" ]]; then
-    echo "== train_$name: done earlier ($dir/DONE), not retrained"
-    return
-  fi
-  rm -rf "$dir"
-  stage "train_$name" "${EMS[@]}" train "${COMMON[@]}" "$@" hydra.run.dir="$dir" \
-    trainer.enable_progress_bar=false ${EXTRA[@]+"${EXTRA[@]}"}
-  best=$(ls "$dir"/checkpoints/best-*.ckpt | tail -n 1)
-  cp "$best" "$dir/checkpoints/best.ckpt"
-  echo "$COMMIT" > "$dir/DONE"  # the commit it was trained at (read by tools/export_weights.py)
+  train_once "train_$name" "$dir" "$COMMIT" stage "train_$name" "${EMS[@]}" train "${COMMON[@]}" "$@" \
+    hydra.run.dir="$dir" trainer.enable_progress_bar=false ${EXTRA[@]+"${EXTRA[@]}"}
 }
 
 stage dataset "${EMS[@]}" synth "${COMMON[0]}" ${DATA_EXTRA[@]+"${DATA_EXTRA[@]}"}

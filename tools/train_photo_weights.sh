@@ -27,20 +27,17 @@ PYTHON=${PYTHON:-python}
 COMMIT="$(git rev-parse --short=12 HEAD 2>/dev/null || echo unknown)$(git diff --quiet HEAD 2>/dev/null || echo '+dirty')"
 COMMON=(data=synth trainer=cpu experiment=gabor_orientation)
 
-train() {  # train NAME OVERRIDES... : one network into OUT/train/NAME, skipped when already DONE
-  local name=$1; shift
-  local dir="$OUT/train/$name"
-  if [[ -f "$dir/DONE" ]]; then
-    echo "== $name: done earlier ($dir/DONE), not retrained"
-    return
-  fi
-  rm -rf "$dir"
-  echo "== $name: train ${COMMON[*]} $*"
+source tools/train_once.sh
+run_train() {  # run_train DIR OVERRIDES... : the train call, its command line kept in DIR/COMMAND for the export
+  local dir=$1; shift
+  echo "== $(basename "$dir"): train ${COMMON[*]} $*"
   "$PYTHON" -m ems_lightning train "${COMMON[@]}" "$@" ${EXTRA[@]+"${EXTRA[@]}"} hydra.run.dir="$dir" \
     trainer.enable_progress_bar=false
-  cp "$(ls "$dir"/checkpoints/best-*.ckpt | tail -n 1)" "$dir/checkpoints/best.ckpt"
   echo "python -m ems_lightning train ${COMMON[*]} $* ${EXTRA[*]+${EXTRA[*]}}" > "$dir/COMMAND"
-  echo "$COMMIT" > "$dir/DONE"
+}
+train() {  # train NAME OVERRIDES... : one network into OUT/train/NAME, skipped when already DONE
+  local dir="$OUT/train/$1"; shift
+  train_once "$(basename "$dir")" "$dir" "$COMMIT" run_train "$dir" "$@"
 }
 
 ORI="$OUT/train/oripredictor_photo/checkpoints/best.ckpt"

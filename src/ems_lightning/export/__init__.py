@@ -21,17 +21,18 @@ from .npz import RESERVED_KEYS, read_npz, write_npz
 from .polylines import write_obj, write_ply
 from .usd import INSTALL_HINT, usd_available, write_usd
 
-FORMATS = ("hair", "ply", "obj", "npz", "usd", "usda")
-"""Every format name, in writing order. ``usd`` is USD's binary crate, ``usda`` the same stage as text
-(to read or diff); ``usda`` is written only when asked for, not by ``"auto"``."""
-
 AUTO_FORMATS = ("hair", "ply", "obj", "npz", "usd")
 """What ``formats="auto"`` writes (less ``usd`` without ``pxr``)."""
+
+FORMATS = (*AUTO_FORMATS, "usda")
+"""Every format name, in writing order. ``usd`` is USD's binary crate, ``usda`` the same stage as text
+(to read or diff); ``usda`` is written only when asked for, not by ``"auto"``."""
 
 USD_FORMATS = ("usd", "usda")
 """The formats that need ``pxr`` (the ``usd`` extra)."""
 
-SUFFIXES = {"hair": ".hair", "ply": ".ply", "obj": ".obj", "npz": ".npz", "usd": ".usd", "usda": ".usda"}
+SUFFIXES = {name: f".{name}" for name in FORMATS}
+"""Each format's file suffix: its name."""
 
 __all__ = [
     "AUTO_FORMATS",
@@ -127,7 +128,7 @@ def export_fibers(
         "obj": lambda p: write_obj(p, points, counts),
         "npz": lambda p: write_npz(p, points, counts, **_per_fiber_meta(fibers, len(counts))),
         "usd": lambda p: write_usd(p, points, counts, width=thickness),
-        "usda": lambda p: write_usd(p, points, counts, width=thickness),  # the suffix picks the text format
     }
+    writers["usda"] = writers["usd"]  # write_usd picks binary or text from the suffix
     out_dir.mkdir(parents=True, exist_ok=True)
     return {name: writers[name](out_dir / f"{stem}{SUFFIXES[name]}") for name in chosen}
