@@ -56,6 +56,18 @@ def test_uniform_in_mask_is_flat_on_the_mask_and_keeps_the_integral():
     assert not uniform_in_mask(np.zeros((4, 4), bool), 7.0).any()
 
 
+def test_blurred_ground_truth_keeps_the_count_and_loses_the_per_root_peaks():
+    blurred = _tool("ablate_root_density").blurred
+    density = np.zeros((40, 60))
+    density[18, 25] = density[20, 31] = 1.0     # two roots 6 px apart, well inside the image
+    smooth = blurred(density, 3.0)
+    assert np.isclose(smooth.sum(), 2.0, atol=1e-6)
+    assert smooth.max() < 0.05 and smooth[19, 28] > 0.5 * smooth.max()   # the gap between the roots filled in
+    edge = np.zeros((40, 60))
+    edge[0, 0] = 1.0                            # a corner root loses the mass blurred off the image
+    assert 0.2 < blurred(edge, 3.0).sum() < 0.5
+
+
 def test_root_metrics_markdown_averages_each_variant_over_its_views():
     from ems_lightning.evaluation.roots import root_metrics_markdown
 

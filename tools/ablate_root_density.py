@@ -10,6 +10,10 @@ script separates them by running the same extraction (threshold, K-Means weights
 - ``flat in mask``: a flat density over the fiber mask with the predicted integral. It keeps
   K-Means' spacing and the count but drops everything the network says about *where*;
 - ``ground truth``: the ground-truth density, the best a RootFinder could predict (upper bound);
+- ``ground truth, blurred σ = S px`` (``--blur S``, repeatable; default 3): the ground truth with its
+  per-root peaks smoothed away by a Gaussian. It keeps where the roots are dense at the scale of the
+  radii (φ = 0.04 is about 12 px at 384×160) and drops which pixel each root sits on, so it tells
+  whether the predicted map falls short in its coarse layout or only in per-root detail;
 - ``random in mask``: uniform random mask pixels, the predicted count (the paper's baseline).
 
 It prints the mean DCD / NDE at φ = 0.04, 0.02, 0.01 against the ground-truth roots, the roots per
@@ -27,6 +31,7 @@ import sys
 import warnings
 
 import numpy as np
+from scipy.ndimage import gaussian_filter
 
 from ems_lightning.evaluation.roots import root_metrics_markdown
 from ems_lightning.evaluation.views import evaluate_config_and_data, iter_views, run_tool, view_tool_parser
@@ -44,13 +49,25 @@ def uniform_in_mask(mask: np.ndarray, total: float) -> np.ndarray:
     return mask * (float(total) / area) if area else np.zeros(mask.shape)
 
 
+def blurred(density: np.ndarray, sigma: float) -> np.ndarray:
+    """``density`` (H, W) convolved with a Gaussian of ``sigma`` px, zero beyond the image. The integral,
+    and so the ``density_count`` count, stays that of ``density`` up to the mass blurred off the image."""
+    return gaussian_filter(np.asarray(density, dtype=np.float64), sigma, mode="constant")
+
+
 def main() -> None:
     parser = view_tool_parser(__doc__.splitlines()[0])
+    parser.add_argument("--blur", type=float, action="append", metavar="S",
+                        help="also score the ground truth blurred by a Gaussian of S px (repeatable; default 3)")
     args = parser.parse_args()
+    blurs = args.blur if args.blur is not None else [3.0]
+    if any(not np.isfinite(s) or s <= 0 for s in blurs):
+        parser.error(f"--blur must be a number of pixels > 0, got {blurs}")
     warnings.simplefilter("ignore", RuntimeWarning)
     cfg, dm = evaluate_config_and_data(["pipeline/roots=density_count", *args.overrides])
     roots = build_stage("roots", cfg.pipeline.roots)
-    names = ("predicted", "flat in mask", "ground truth", "random in mask")
+    blurs_by_name = {f"ground truth, blurred σ = {s:g} px": s for s in blurs}
+    names = ("predicted", "flat in mask", "ground truth", *blurs_by_name, "random in mask")
     rows: dict[str, list[dict]] = {name: [] for name in names}
     views = list(iter_views(dm, args.split, args.views))
     for view in views:
@@ -60,6 +77,7 @@ def main() -> None:
         gt_roots = view.item["fibers"][:, 0].double().numpy()
         maps = {"predicted": predicted, "flat in mask": uniform_in_mask(mask, predicted.sum()),
                 "ground truth": truth}
+        maps.update({name: blurred(truth, sigma) for name, sigma in blurs_by_name.items()})
         for name, density in maps.items():
             uv = roots.roots_2d(density)[0]  # the density_count rule: integral count, K-Means
             row = root_metrics(roots.lift(view.head, uv, view.camera), gt_roots, RADII)
