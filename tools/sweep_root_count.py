@@ -3,7 +3,8 @@
 ``density_count`` places ``round(Σ density)`` K-Means centres, so the count the RootFinder's map
 integrates to decides how many roots there are. This script multiplies the map by each factor
 (``--factors``, default 0.8, 0.9, 1, 1.1, 1.2) before the same extraction (threshold, K-Means
-weights ``density ** weight_power``, which a uniform factor leaves in the same proportions) and
+weights ``density ** weight_power``, which a uniform factor leaves in the same proportions; the
+responding-pixel threshold applies to the scaled map, so a factor below 1 drops a few faint pixels) and
 lifting, on three inputs per view:
 
 - ``ground truth ×f``: the ground-truth density, so the roots sit where a perfect RootFinder
@@ -34,11 +35,11 @@ from ems_lightning.evaluation.views import (
     run_tool,
     view_tool_parser,
 )
+from ems_lightning.metrics import DEFAULT_RADII as RADII
 from ems_lightning.metrics import root_metrics
 from ems_lightning.pipeline import build_stage
 from ems_lightning.strategies.roots import random_mask_points, view_rng
 
-RADII = (0.04, 0.02, 0.01)
 INPUTS = ("ground truth", "predicted", "random")
 
 
