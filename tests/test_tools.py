@@ -92,6 +92,17 @@ def test_comma_floats_parses_a_list_option_without_taking_the_overrides():
     assert comma_floats("2") == [2.0]
 
 
+@pytest.mark.parametrize("text", ["0", "1,-2", "nan", "inf", "", ","])
+def test_comma_positive_floats_refuses_what_is_not_a_positive_number(text):
+    import argparse
+
+    from ems_lightning.evaluation.views import comma_positive_floats
+
+    assert comma_positive_floats("0.9, 1,1.1") == [0.9, 1.0, 1.1]
+    with pytest.raises(argparse.ArgumentTypeError):
+        comma_positive_floats(text)
+
+
 def test_export_weights_reads_the_command_and_commit_that_reproduce_sh_writes():
     provenance = _tool("export_weights").reproduction_provenance
     script = (TOOLS / "reproduce.sh").read_text()

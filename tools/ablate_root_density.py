@@ -10,7 +10,7 @@ script separates them by running the same extraction (threshold, K-Means weights
 - ``flat in mask``: a flat density over the fiber mask with the predicted integral. It keeps
   K-Means' spacing and the count but drops everything the network says about *where*;
 - ``ground truth``: the ground-truth density, the best a RootFinder could predict (upper bound);
-- ``ground truth, blurred σ = S px`` (``--blur S``, repeatable; default 3): the ground truth with its
+- ``ground truth, blurred σ = S px`` (``--blur S`` or ``--blur 1,3,5``; default 3): the ground truth with its
   per-root peaks smoothed away by a Gaussian. It keeps where the roots are dense at the scale of the
   radii (φ = 0.04 is about 12 px at 384×160) and drops which pixel each root sits on, so it tells
   whether the predicted map falls short in its coarse layout or only in per-root detail;
@@ -34,7 +34,13 @@ import numpy as np
 from scipy.ndimage import gaussian_filter
 
 from ems_lightning.evaluation.roots import root_metrics_markdown
-from ems_lightning.evaluation.views import evaluate_config_and_data, iter_views, run_tool, view_tool_parser
+from ems_lightning.evaluation.views import (
+    comma_positive_floats,
+    evaluate_config_and_data,
+    iter_views,
+    run_tool,
+    view_tool_parser,
+)
 from ems_lightning.metrics import root_metrics
 from ems_lightning.pipeline import build_stage
 from ems_lightning.strategies.root_extraction import count_from_integral
@@ -57,16 +63,13 @@ def blurred(density: np.ndarray, sigma: float) -> np.ndarray:
 
 def main() -> None:
     parser = view_tool_parser(__doc__.splitlines()[0])
-    parser.add_argument("--blur", type=float, action="append", metavar="S",
-                        help="also score the ground truth blurred by a Gaussian of S px (repeatable; default 3)")
+    parser.add_argument("--blur", type=comma_positive_floats, default=[3.0], metavar="S[,S...]",
+                        help="also score the ground truth blurred by Gaussians of these sigmas, px (default 3)")
     args = parser.parse_args()
-    blurs = args.blur if args.blur is not None else [3.0]
-    if any(not np.isfinite(s) or s <= 0 for s in blurs):
-        parser.error(f"--blur must be a number of pixels > 0, got {blurs}")
     warnings.simplefilter("ignore", RuntimeWarning)
     cfg, dm = evaluate_config_and_data(["pipeline/roots=density_count", *args.overrides])
     roots = build_stage("roots", cfg.pipeline.roots)
-    blurs_by_name = {f"ground truth, blurred σ = {s:g} px": s for s in blurs}
+    blurs_by_name = {f"ground truth, blurred σ = {s:g} px": s for s in args.blur}
     names = ("predicted", "flat in mask", "ground truth", *blurs_by_name, "random in mask")
     rows: dict[str, list[dict]] = {name: [] for name in names}
     views = list(iter_views(dm, args.split, args.views))

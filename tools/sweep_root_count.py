@@ -23,13 +23,12 @@ Usage:
 
 from __future__ import annotations
 
-import math
 import sys
 import warnings
 
 from ems_lightning.evaluation.roots import root_metrics_markdown
 from ems_lightning.evaluation.views import (
-    comma_floats,
+    comma_positive_floats,
     evaluate_config_and_data,
     iter_views,
     run_tool,
@@ -45,11 +44,9 @@ INPUTS = ("ground truth", "predicted", "random")
 
 def main() -> None:
     parser = view_tool_parser(__doc__.splitlines()[0])
-    parser.add_argument("--factors", type=comma_floats, default=(0.8, 0.9, 1.0, 1.1, 1.2),
+    parser.add_argument("--factors", type=comma_positive_floats, default=(0.8, 0.9, 1.0, 1.1, 1.2),
                         help="comma-separated count factors (> 0)")
     args = parser.parse_args()
-    if not args.factors or any(not (math.isfinite(f) and f > 0) for f in args.factors):
-        parser.error(f"--factors must be finite numbers > 0, got {args.factors}")
     warnings.simplefilter("ignore", RuntimeWarning)
     cfg, dm = evaluate_config_and_data(["pipeline/roots=density_count", *args.overrides])
     roots = build_stage("roots", cfg.pipeline.roots)

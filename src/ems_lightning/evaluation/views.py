@@ -17,6 +17,7 @@ from ..data.dataset import EyebrowViews
 from ..errors import DataError, EMSUserError, user_error_cause
 from ..geometry.camera import Camera
 from ..geometry.head import Head
+from ..utils.checks import positive_finite
 
 
 @dataclass
@@ -126,3 +127,16 @@ def comma_floats(text: str) -> list[float]:
     """``"0,1,1.5"`` → ``[0.0, 1.0, 1.5]``: a list option of a script, comma-separated so that it cannot
     swallow the Hydra overrides that follow it (as ``nargs="+"`` would)."""
     return [float(part) for part in text.split(",") if part.strip()]
+
+
+def comma_positive_floats(text: str) -> list[float]:
+    """:func:`comma_floats` for an option whose values must be positive finite numbers (a blur in
+    pixels, a count factor): at least one value, each checked by
+    :func:`~ems_lightning.utils.checks.positive_finite`; argparse turns a refusal into one line and exit 2."""
+    values = comma_floats(text)
+    if not values:
+        raise argparse.ArgumentTypeError(f"expected comma-separated positive numbers, got {text!r}")
+    try:
+        return [positive_finite(value, "each value") for value in values]
+    except ValueError as err:
+        raise argparse.ArgumentTypeError(str(err)) from None
