@@ -68,6 +68,21 @@ def test_blurred_ground_truth_keeps_the_count_and_loses_the_per_root_peaks():
     assert 0.2 < blurred(edge, 3.0).sum() < 0.5
 
 
+def test_sampled_from_draws_pixels_in_proportion_to_the_density():
+    sampled_from = _tool("ablate_root_density").sampled_from
+    density = np.zeros((8, 10))
+    density[2, 3], density[5, 7] = 3.0, 1.0     # (u, v) = (3, 2) three times as likely as (7, 5)
+    uv = sampled_from(density, 4000, np.random.default_rng(0))
+    assert uv.shape == (4000, 2)
+    pixel = np.round(uv).astype(int)
+    at_first = (pixel == [3, 2]).all(1)
+    assert (at_first | (pixel == [7, 5]).all(1)).all()          # never off the two pixels
+    assert np.all(np.abs(uv - pixel) <= 0.5)                    # jittered within the pixel
+    assert 0.72 < at_first.mean() < 0.78                        # 3 : 1
+    assert sampled_from(np.zeros((4, 4)), 5, np.random.default_rng(0)).shape == (0, 2)
+    assert sampled_from(density, 0, np.random.default_rng(0)).shape == (0, 2)
+
+
 def test_root_metrics_markdown_averages_each_variant_over_its_views():
     from ems_lightning.evaluation.roots import root_metrics_markdown
 
