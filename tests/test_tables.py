@@ -294,6 +294,48 @@ def test_killed_run_restarted_gives_the_uninterrupted_metrics(tiny_dataset, isol
     assert len(list((run / "tensorboard").glob("events.out.tfevents*"))) == 1  # the killed run's log was cleared
 
 
+def test_evaluate_replaces_only_what_an_earlier_evaluate_wrote(tmp_path):
+    from ems_lightning.errors import ConfigError
+    from ems_lightning.tasks.evaluate import RUN_MARKER, check_run_folder_is_evaluates
+
+    check_run_folder_is_evaluates(tmp_path / "new")            # a fresh folder: nothing to replace
+    (tmp_path / ".hydra").mkdir()
+    check_run_folder_is_evaluates(tmp_path)                    # Hydra's own files are not evaluate's outputs
+    (tmp_path / "tensorboard").mkdir()                         # e.g. a training run's logs
+    (tmp_path / "metrics.json").write_text('{"val/loss": 0.1}')  # and its metrics
+    with pytest.raises(ConfigError, match=rf"^{tmp_path}: holds metrics.json, tensorboard that evaluate did not write"):
+        check_run_folder_is_evaluates(tmp_path)
+    (tmp_path / "metrics.json").write_text('{"stage": "roots", "config_sha256": "ab"}')  # an evaluate run's
+    check_run_folder_is_evaluates(tmp_path)
+    (tmp_path / "metrics.json").unlink()                       # an interrupted evaluate run leaves its marker
+    (tmp_path / RUN_MARKER).write_text("")
+    check_run_folder_is_evaluates(tmp_path)
+
+
+def test_evaluate_in_a_training_run_folder_or_beside_foreign_logs_stops_and_touches_nothing(
+        tiny_dataset, isolated_env, tmp_path):
+    train_run = tmp_path / "train_run"
+    (train_run / ".hydra").mkdir(parents=True)
+    (train_run / ".hydra/config.yaml").write_text("task_name: train\nseed: ${oc.env:HOME}\n")
+    (train_run / "tensorboard").mkdir()
+    (train_run / "tensorboard/events.out.tfevents.1").write_text("training logs")
+    before = sorted(p.relative_to(train_run) for p in train_run.rglob("*"))
+    res = run_cli(["evaluate", "stage=roots", "pipeline/roots=random", f"data.root={tiny_dataset}",
+                   f"hydra.run.dir={train_run}"], env=isolated_env, cwd=tmp_path)
+    assert res.returncode == 2
+    assert res.stderr.strip() == (f"ems_lightning: error: hydra.run.dir: {train_run} is the run folder of a train run, "
+                                  "whose .hydra/ config this evaluate run would overwrite: give it a folder of its own")
+    own = tmp_path / "own"                                      # hydra=quiet: the current folder, no .hydra/
+    (own / "tensorboard").mkdir(parents=True)
+    quiet = run_cli(["evaluate", "stage=roots", "pipeline/roots=random", f"data.root={tiny_dataset}", "hydra=quiet"],
+                    env=isolated_env, cwd=own)
+    assert quiet.returncode == 2 and quiet.stderr.count("\n") == 1
+    assert f"error: {own}: holds tensorboard that evaluate did not write" in quiet.stderr
+    assert sorted(p.relative_to(train_run) for p in train_run.rglob("*")) == before
+    assert (train_run / ".hydra/config.yaml").read_text().startswith("task_name: train")
+    assert [p.name for p in own.iterdir()] == ["tensorboard"]
+
+
 def test_checkpoint_of_another_module_stops_before_any_work(tiny_dataset, isolated_env, tmp_path):
     fake = tmp_path / "rootfinder.ckpt"
     torch.save({"state_dict": {}, "ems_module_type": "rootfinder"}, fake)

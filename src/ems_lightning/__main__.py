@@ -182,7 +182,8 @@ def os_error_message(err: OSError) -> str:
 def check_run_folder(cfg) -> None:
     """The folder Hydra will make for this run (``hydra.run.dir``, or ``hydra.sweep.dir`` of a multirun)
     must be creatable (:func:`~ems_lightning.utils.checks.folder_problem`). Hydra would otherwise fail with
-    a traceback when it makes it.
+    a traceback when it makes it. An existing ``hydra.run.dir`` must not be another task's run folder (say a
+    ``train`` run's given to ``evaluate``), whose ``.hydra/`` record of its config Hydra would overwrite.
 
     Raises:
         ConfigError: naming the key (``paths.log_dir`` sets both by default) and the folder.
@@ -201,6 +202,27 @@ def check_run_folder(cfg) -> None:
         raise ConfigError(f"{key} (paths.log_dir): cannot make {Path(str(folder)).absolute()}: {problem}")
     if folder is not None and key == "hydra.run.dir":
         _folder_before_run = nearest_existing(folder).resolve()
+        writes_config = OmegaConf.select(cfg, "hydra.output_subdir", default=None) is not None  # hydra=quiet: no
+        other = _task_of_run_folder(Path(str(folder))) if writes_config else None
+        this = OmegaConf.select(cfg, "task_name", default=None)
+        if other is not None and this is not None and other != this:
+            raise ConfigError(f"hydra.run.dir: {Path(str(folder)).absolute()} is the run folder of a {other} run, "
+                              f"whose .hydra/ config this {this} run would overwrite: give it a folder of its own")
+
+
+def _task_of_run_folder(folder: Path) -> str | None:
+    """The ``task_name`` of the run whose Hydra config ``folder/.hydra/config.yaml`` holds (None: no such file,
+    or not readable as one). Read as YAML, unresolved: nothing in it is interpolated or run."""
+    from omegaconf import DictConfig, OmegaConf
+
+    try:
+        stored = OmegaConf.load(folder / ".hydra" / "config.yaml")
+    except Exception:  # missing, unreadable, not YAML: nothing to protect that can be told apart
+        return None
+    if not isinstance(stored, DictConfig):
+        return None
+    task = OmegaConf.to_container(stored, resolve=False).get("task_name")
+    return task if isinstance(task, str) else None
 
 
 # the nearest ancestor of the run folder that existed before Hydra ran (set by check_run_folder; the run

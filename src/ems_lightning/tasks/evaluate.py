@@ -29,6 +29,8 @@ regenerated or edited at the same ``data.root`` is not mistaken for the old one)
 it without recomputing, so re-running an interrupted sweep in the same folder (the paper-table
 experiments use fixed folders) completes only the rows that have none. A folder with a ``metrics.json``
 of another config, or of a checkpoint since retrained at the same path, is recomputed and overwritten.
+Only evaluate's own folders are (:func:`check_run_folder_is_evaluates`): a folder whose ``metrics.json``,
+``per_view.csv``, ``renders/`` or ``tensorboard/`` another task wrote (a training run's) stops the run first.
 
 **Checkpoints** named by the selected stages are checked (type key only, weights-only read) by the
 validator, before Hydra creates any folder or the dataset is touched.
@@ -241,6 +243,43 @@ def _finished(out: Path, digest: str) -> dict | None:
     return stored if isinstance(stored, dict) and stored.get("config_sha256") == digest else None
 
 
+RUN_MARKER = ".ems_evaluate"
+"""Written in a run folder before a recomputing run removes anything there: the folder's outputs are evaluate's."""
+
+_OUTPUTS = ("metrics.json", "per_view.csv", "renders", "tensorboard")
+"""What a run writes in its folder, and so what a recomputing run removes first."""
+
+
+def _is_evaluate_metrics(path: Path) -> bool:
+    try:
+        stored = json.loads(path.read_text())
+    except (OSError, ValueError):
+        return False
+    return isinstance(stored, dict) and "config_sha256" in stored and "stage" in stored
+
+
+def check_run_folder_is_evaluates(out: Path) -> None:
+    """A recomputing run removes ``metrics.json``, ``per_view.csv``, ``renders/`` and ``tensorboard/`` from
+    ``out`` before its first view; it may only do so where an earlier ``evaluate`` wrote them.
+
+    ``out`` is evaluate's when it holds none of them, holds the :data:`RUN_MARKER` of an earlier (perhaps
+    interrupted) run, or holds a ``metrics.json`` that evaluate wrote (from before the marker existed).
+    Anything else, e.g. a training run's folder (its ``tensorboard/`` logs and ``metrics.json``) given as
+    ``hydra.run.dir`` or the current folder under ``hydra=quiet``, is left as it is.
+
+    Raises:
+        ConfigError: naming the folder and what in it evaluate did not write.
+    """
+    if (out / RUN_MARKER).is_file() or _is_evaluate_metrics(out / "metrics.json"):
+        return
+    foreign = [name for name in _OUTPUTS if (out / name).exists()]
+    if foreign:
+        raise ConfigError(
+            f"{out}: holds {', '.join(foreign)} that evaluate did not write (a training run's folder, or hydra=quiet "
+            f"in a folder of your own), which this run would replace: give it a folder of its own (hydra.run.dir=...)"
+        )
+
+
 def view_mean(rows: list[dict], key: str, weight: str | None = None) -> float:
     """Mean of ``key`` over the per-view rows that have it (NaN when none does).
 
@@ -277,6 +316,7 @@ def run_evaluate(cfg) -> dict:
     load_config_plugins(cfg.get("plugins"))
     _check_paths_and_devices(cfg)  # an int path (ckpt.rootfinder=123) becomes the string the run reads
     out = Path(HydraConfig.get().runtime.output_dir)
+    check_run_folder_is_evaluates(out)  # before the dataset is generated or anything is removed
     dm = EyebrowDataModule.from_config(cfg.data)
     dm.prepare_data()  # generates the embedded dataset on first use; a cached one is only checked
     digest = config_sha256(cfg, dataset_identity(dm.dataset_dir))
@@ -285,6 +325,8 @@ def run_evaluate(cfg) -> dict:
         return done
     # Recomputing: what this folder holds is another config's (or an interrupted run's), so it goes before
     # the first view, metrics.json first; a run that then fails leaves no stale metrics beside its config.
+    with atomic_path(out / RUN_MARKER) as tmp:
+        tmp.write_text(f"evaluate run folder: its {', '.join(_OUTPUTS)} are evaluate's to replace\n")
     for stale in ("metrics.json", "per_view.csv"):
         (out / stale).unlink(missing_ok=True)
     for partial in ("renders", "tensorboard"):
