@@ -5,6 +5,7 @@ from __future__ import annotations
 import dataclasses
 import math
 import re
+import warnings
 
 import cv2
 import numpy as np
@@ -24,6 +25,7 @@ from ems_lightning.prepare import (
 from ems_lightning.prepare.detect import HaarFaceDetector
 from ems_lightning.prepare.image import to_gray
 from ems_lightning.prepare.mask import DarknessBrowMasker
+from ems_lightning.prepare.prepare import mask_sides
 from ems_lightning.prepare.region import (
     EyeSimilarityRegion,
     apply_affine,
@@ -250,6 +252,49 @@ def test_astronaut_mask_is_two_brows_above_the_eyes(prepared):
     big = stats[1:, cv2.CC_STAT_AREA] >= 200
     centres = stats[1:, cv2.CC_STAT_LEFT][big] + stats[1:, cv2.CC_STAT_WIDTH][big] / 2
     assert (centres < 192).any() and (centres > 192).any()  # one brow on each side
+
+
+def test_mask_sides_split_the_mask_between_the_eyes():
+    mask = np.zeros((10, 20), bool)
+    mask[2, 1:4] = True                          # u = 1, 2, 3
+    mask[5, 12:15] = True                        # u = 12, 13, 14
+    mask[6, 8] = True                            # u = 8: left of both the eyes' midpoint 8.5 and the centre 9.5
+    assert mask_sides(mask, np.array([[5.0, 7.0], [12.0, 7.0]])) == pytest.approx((4 / 7, 3 / 7))
+    assert mask_sides(mask, None) == pytest.approx((4 / 7, 3 / 7))  # the centre column, 9.5
+    assert mask_sides(mask, np.array([[0.0, 7.0], [4.0, 7.0]])) == pytest.approx((1 / 7, 6 / 7))  # at u = 2: u = 1 left
+    assert mask_sides(np.zeros((4, 4), bool), None) == (0.0, 0.0)
+
+
+def _one_sided_warnings(prep, image, name) -> list[str]:
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        prep.prepare(image, name)
+    return [str(w.message) for w in caught if "eyebrow mask lies on" in str(w.message)]
+
+
+def test_a_brow_missing_on_one_side_is_warned_about(prep, astronaut, prepared):
+    """Both brows of the astronaut: no warning. Her image-right brow inpainted away: the warning names it."""
+    assert _one_sided_warnings(prep, astronaut, "astronaut") == []
+    assert min(prepared.to_json()["mask_sides"]) > 0.4
+    h, w = astronaut.shape[:2]
+    band = np.zeros((160, 384), np.uint8)
+    band[int(0.15 * 160): int(0.62 * 160), 200: int(0.95 * 384)] = 1
+    in_photo = cv2.warpAffine(band, prepared.region.photo_to_crop, (w, h),
+                              flags=cv2.INTER_NEAREST | cv2.WARP_INVERSE_MAP)
+    painted = cv2.inpaint(np.ascontiguousarray(astronaut), in_photo, 5, cv2.INPAINT_TELEA)
+    assert _one_sided_warnings(prep, painted, "painted") == [
+        "painted: the eyebrow mask lies on the image-left side (100% of it); the image-right brow was not found "
+        "(glasses, hair or a shadow over it?): check the mask (reconstruct's prepared/mask.png)"]
+
+
+def test_glasses_over_the_brows_are_warned_about(prep):
+    """matplotlib's Grace Hopper portrait: the darkness masker takes the dark top frame of her glasses on
+    the image-left for a brow and finds nothing on the right (the border rule drops that frame)."""
+    import matplotlib.cbook
+
+    photo = load_image(matplotlib.cbook.get_sample_data("grace_hopper.jpg", asfileobj=False))
+    found = _one_sided_warnings(prep, photo, "grace_hopper.jpg")
+    assert len(found) == 1 and "image-right brow was not found" in found[0]
 
 
 def test_orientation_map_is_the_masked_double_angle(prepared, prep):

@@ -22,6 +22,7 @@ Example:
 from __future__ import annotations
 
 import time
+import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -54,6 +55,27 @@ _DEFAULTS = {
 REGION_IMAGE_MAX_SIDE = 2048
 """Longest side of ``prepared/region.png`` in pixels: a larger photo is shown shrunk (a 64-megapixel
 photo at full size made a 37 MB PNG that took 2 s to encode)."""
+
+
+ONE_SIDED_MASK_FRACTION = 0.1
+"""``prepare`` warns when either half of the brow region (split between the eyes) holds less than this
+share of the fiber mask: one brow was missed (glasses, hair or a shadow over it) or the other taken for it."""
+
+
+def mask_sides(mask: np.ndarray, eyes: np.ndarray | None) -> tuple[float, float]:
+    """The shares of the fiber mask ``(H, W)`` bool left and right (image-left, image-right) of the
+    vertical line midway between ``eyes`` ``(2, 2)`` (u, v crop pixels; None: the crop's centre column).
+    ``(0.0, 0.0)`` for an empty mask."""
+    total = int(mask.sum())
+    if total == 0:
+        return 0.0, 0.0
+    width = mask.shape[1]
+    if eyes is None:
+        split = (width - 1) / 2
+    else:
+        split = float(np.mean(np.asarray(eyes, dtype=np.float64).reshape(2, 2)[:, 0]))
+    left = float(mask[:, np.arange(width) < split].sum()) / total
+    return left, 1.0 - left
 
 
 def load_prepare_config(name: str = "default") -> dict:
@@ -148,6 +170,7 @@ class Prepared:
             "crop_to_photo": self.region.crop_to_photo.tolist(),
             "polygon": self.polygon.tolist(),
             "mask_fraction": float(self.mask.mean()),
+            "mask_sides": list(mask_sides(self.mask, self.region.eyes_crop)),
             "timings_s": {k: round(v, 4) for k, v in self.timings.items()},
         }
 
@@ -250,6 +273,12 @@ class Preparation:
         t2 = time.perf_counter()
         brow = self.masker(region.crop, source, eyes=region.eyes_crop)
         mask = brow.mask & region.valid
+        sides = mask_sides(mask, region.eyes_crop)
+        if min(sides) < ONE_SIDED_MASK_FRACTION:
+            found, missed = ("left", "right") if sides[0] > sides[1] else ("right", "left")
+            warnings.warn(f"{source}: the eyebrow mask lies on the image-{found} side ({max(sides):.0%} of it); "
+                          f"the image-{missed} brow was not found (glasses, hair or a shadow over it?): "
+                          "check the mask (reconstruct's prepared/mask.png)", stacklevel=2)
         t3 = time.perf_counter()
         orientation = self.orientation(region.crop, mask)
         t4 = time.perf_counter()
@@ -262,4 +291,4 @@ class Preparation:
     __call__ = prepare
 
 
-__all__ = ["STAGES", "Preparation", "Prepared", "load_prepare_config"]
+__all__ = ["ONE_SIDED_MASK_FRACTION", "STAGES", "Preparation", "Prepared", "load_prepare_config", "mask_sides"]
