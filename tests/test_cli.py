@@ -235,6 +235,18 @@ def test_a_failed_run_removes_only_the_folders_it_made(isolated_env, tmp_path, t
         "outputs/evaluate", "outputs/evaluate/runs", "outputs/evaluate/runs/earlier"]
 
 
+def test_a_failed_run_keeps_the_existing_folder_it_was_given(isolated_env, tmp_path, tiny_dataset):
+    """``hydra.run.dir`` naming a folder that existed (empty, or with a log of the user's) is the user's: a
+    run that stops on a user error inside the task leaves the folder in place, with what was in it."""
+    given = tmp_path / "mine"
+    given.mkdir()
+    (given / "notes.log").write_text("my notes")
+    res = run_cli(["train", "module=rootfinder", "trainer.devices=0", f"data.root={tiny_dataset}",
+                   f"hydra.run.dir={given}"], env=isolated_env, cwd=tmp_path)
+    assert res.returncode == 2, res.stderr[-2000:]
+    assert (given / "notes.log").read_text() == "my notes"
+
+
 def test_a_run_that_fails_after_saving_checkpoints_keeps_them(isolated_env, tmp_path, tiny_dataset):
     """A user error after training (here a truncated test-split file, read by the test loop) still stops
     with one line, but the finished epochs' checkpoints stay, and the line says where."""

@@ -402,6 +402,7 @@ def _run_with_hydra(spec: TaskSpec, args: list[str], original_argv: list[str]) -
         # error (not in a DDP child, whose folder belongs to rank 0)
         fresh = (
             out_dir != Path.cwd().resolve()
+            and out_dir != _folder_before_run  # a folder the user gave that existed before is theirs to keep
             and "LOCAL_RANK" not in os.environ
             and all(p.name == ".hydra" or p.suffix == ".log" for p in out_dir.iterdir())
         )
