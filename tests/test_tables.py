@@ -331,9 +331,13 @@ def test_evaluate_in_a_training_run_folder_or_beside_foreign_logs_stops_and_touc
                     env=isolated_env, cwd=own)
     assert quiet.returncode == 2 and quiet.stderr.count("\n") == 1
     assert f"error: {own}: holds tensorboard that evaluate did not write" in quiet.stderr
+    assert [p.name for p in own.iterdir()] == ["tensorboard"]
+    given = run_cli(["evaluate", "stage=roots", "pipeline/roots=random", f"data.root={tiny_dataset}",
+                     f"hydra.run.dir={own}"], env=isolated_env, cwd=tmp_path)   # checked before Hydra writes there
+    assert given.returncode == 2 and f"error: {own}: holds tensorboard that evaluate did not write" in given.stderr
+    assert [p.name for p in own.iterdir()] == ["tensorboard"]                   # no .hydra/, no log
     assert sorted(p.relative_to(train_run) for p in train_run.rglob("*")) == before
     assert (train_run / ".hydra/config.yaml").read_text().startswith("task_name: train")
-    assert [p.name for p in own.iterdir()] == ["tensorboard"]
 
 
 def test_checkpoint_of_another_module_stops_before_any_work(tiny_dataset, isolated_env, tmp_path):

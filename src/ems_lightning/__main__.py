@@ -179,11 +179,12 @@ def os_error_message(err: OSError) -> str:
     return f"{target}: {reason}"
 
 
-def check_run_folder(cfg) -> None:
+def check_run_folder(cfg, folder_check=None) -> None:
     """The folder Hydra will make for this run (``hydra.run.dir``, or ``hydra.sweep.dir`` of a multirun)
     must be creatable (:func:`~ems_lightning.utils.checks.folder_problem`). Hydra would otherwise fail with
     a traceback when it makes it. An existing ``hydra.run.dir`` must not be another task's run folder (say a
-    ``train`` run's given to ``evaluate``), whose ``.hydra/`` record of its config Hydra would overwrite.
+    ``train`` run's given to ``evaluate``), whose ``.hydra/`` record of its config Hydra would overwrite, and
+    ``folder_check(folder)`` (the task's ``run_folder_check``), when given, must accept it.
 
     Raises:
         ConfigError: naming the key (``paths.log_dir`` sets both by default) and the folder.
@@ -208,6 +209,8 @@ def check_run_folder(cfg) -> None:
         if other is not None and this is not None and other != this:
             raise ConfigError(f"hydra.run.dir: {Path(str(folder)).absolute()} is the run folder of a {other} run, "
                               f"whose .hydra/ config this {this} run would overwrite: give it a folder of its own")
+        if folder_check is not None and Path(str(folder)).is_dir():
+            folder_check(Path(str(folder)).absolute())
 
 
 def _task_of_run_folder(folder: Path) -> str | None:
@@ -365,7 +368,7 @@ def _compose_one(spec: TaskSpec, overrides: list[str], validate: bool = True):
                 folders = f"{raw.get('dir', '')} {raw.get('subdir', '')}"
             if validate:
                 check_top_level_switches(task_cfg)
-                check_run_folder(cfg)
+                check_run_folder(cfg, _resolve(spec.run_folder_check) if spec.run_folder_check else None)
     except EMSUserError as err:
         fail(str(err))
     except Exception as err:  # hydra and omegaconf raise several types

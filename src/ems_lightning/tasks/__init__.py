@@ -21,6 +21,9 @@ class TaskSpec:
     """``"package.module:function(cfg)"`` raising ConfigError on invalid values."""
     pending: str = ""
     """Why the task is not available yet (shown when ``target`` is None)."""
+    run_folder_check: str | None = None
+    """``"package.module:function(folder: Path)"`` raising ConfigError when an existing ``hydra.run.dir`` holds
+    what the task must not replace; called before Hydra writes anything there."""
 
 
 TASKS: dict[str, TaskSpec] = {
@@ -52,6 +55,7 @@ TASKS: dict[str, TaskSpec] = {
             "ems_lightning.tasks.evaluate:run_evaluate",
             "evaluate",
             "ems_lightning.tasks.evaluate:validate_evaluate",
+            run_folder_check="ems_lightning.tasks.evaluate:check_run_folder_is_evaluates",
         ),
         TaskSpec(
             "tables",
