@@ -247,6 +247,19 @@ def test_a_failed_run_keeps_the_existing_folder_it_was_given(isolated_env, tmp_p
     assert (given / "notes.log").read_text() == "my notes"
 
 
+def test_task_of_run_folder_reads_hydras_record_without_resolving_it(tmp_path):
+    from ems_lightning.utils.run_folders import task_of_run_folder
+
+    assert task_of_run_folder(tmp_path) is None                          # no .hydra/
+    (tmp_path / ".hydra").mkdir()
+    record = tmp_path / ".hydra/config.yaml"
+    record.write_text("task_name: train\nroot: ${oc.env:EMS_NO_SUCH_VARIABLE}\n")
+    assert task_of_run_folder(tmp_path) == "train"                       # the interpolation is never resolved
+    for text in ("task_name: [1, 2", "- a list", "task_name: 3", ""):    # not YAML, not a mapping, not a name
+        record.write_text(text)
+        assert task_of_run_folder(tmp_path) is None, text
+
+
 def test_a_run_that_fails_after_saving_checkpoints_keeps_them(isolated_env, tmp_path, tiny_dataset):
     """A user error after training (here a truncated test-split file, read by the test loop) still stops
     with one line, but the finished epochs' checkpoints stay, and the line says where."""

@@ -193,6 +193,7 @@ def check_run_folder(cfg, folder_check=None) -> None:
 
     from .errors import ConfigError
     from .utils.checks import folder_problem, nearest_existing
+    from .utils.run_folders import task_of_run_folder
 
     global _folder_before_run
     multirun = OmegaConf.select(cfg, "hydra.mode", default=None)
@@ -204,28 +205,13 @@ def check_run_folder(cfg, folder_check=None) -> None:
     if folder is not None and key == "hydra.run.dir":
         _folder_before_run = nearest_existing(folder).resolve()
         writes_config = OmegaConf.select(cfg, "hydra.output_subdir", default=None) is not None  # hydra=quiet: no
-        other = _task_of_run_folder(Path(str(folder))) if writes_config else None
+        other = task_of_run_folder(Path(str(folder))) if writes_config else None
         this = OmegaConf.select(cfg, "task_name", default=None)
         if other is not None and this is not None and other != this:
             raise ConfigError(f"hydra.run.dir: {Path(str(folder)).absolute()} is the run folder of a {other} run, "
                               f"whose .hydra/ config this {this} run would overwrite: give it a folder of its own")
         if folder_check is not None and Path(str(folder)).is_dir():
             folder_check(Path(str(folder)).absolute())
-
-
-def _task_of_run_folder(folder: Path) -> str | None:
-    """The ``task_name`` of the run whose Hydra config ``folder/.hydra/config.yaml`` holds (None: no such file,
-    or not readable as one). Read as YAML, unresolved: nothing in it is interpolated or run."""
-    from omegaconf import DictConfig, OmegaConf
-
-    try:
-        stored = OmegaConf.load(folder / ".hydra" / "config.yaml")
-    except Exception:  # missing, unreadable, not YAML: nothing to protect that can be told apart
-        return None
-    if not isinstance(stored, DictConfig):
-        return None
-    task = OmegaConf.to_container(stored, resolve=False).get("task_name")
-    return task if isinstance(task, str) else None
 
 
 # the nearest ancestor of the run folder that existed before Hydra ran (set by check_run_folder; the run

@@ -264,6 +264,7 @@ def check_run_folder_is_evaluates(out: Path) -> None:
 
     ``out`` is evaluate's when it holds none of them, holds the :data:`RUN_MARKER` of an earlier (perhaps
     interrupted) run, or holds a ``metrics.json`` that evaluate wrote (from before the marker existed).
+    Hydra's ``.hydra/`` does not count: in a multirun job's folder Hydra writes it before the job starts.
     Anything else, e.g. a training run's folder (its ``tensorboard/`` logs and ``metrics.json``) given as
     ``hydra.run.dir`` or the current folder under ``hydra=quiet``, is left as it is.
 
