@@ -1,6 +1,7 @@
 """Paper-table sweeps: row/experiment configs, resumable and deterministic evaluate runs, the tables task."""
 
 import json
+import re
 import signal
 import subprocess
 import sys
@@ -303,7 +304,8 @@ def test_evaluate_replaces_only_what_an_earlier_evaluate_wrote(tmp_path):
     check_run_folder_is_evaluates(tmp_path)                    # Hydra's own files are not evaluate's outputs
     (tmp_path / "tensorboard").mkdir()                         # e.g. a training run's logs
     (tmp_path / "metrics.json").write_text('{"val/loss": 0.1}')  # and its metrics
-    with pytest.raises(ConfigError, match=rf"^{tmp_path}: holds metrics.json, tensorboard that evaluate did not write"):
+    foreign = rf"^{re.escape(str(tmp_path))}: holds metrics.json, tensorboard that evaluate did not write"
+    with pytest.raises(ConfigError, match=foreign):
         check_run_folder_is_evaluates(tmp_path)
     (tmp_path / "metrics.json").write_text('{"stage": "roots", "config_sha256": "ab"}')  # an evaluate run's
     check_run_folder_is_evaluates(tmp_path)
