@@ -47,12 +47,11 @@ from ems_lightning.evaluation.views import (
     run_tool,
     view_tool_parser,
 )
+from ems_lightning.metrics import DEFAULT_RADII as RADII
 from ems_lightning.metrics import root_metrics
 from ems_lightning.pipeline import build_stage
 from ems_lightning.strategies.root_extraction import count_from_integral
 from ems_lightning.strategies.roots import random_mask_points, view_rng
-
-RADII = (0.04, 0.02, 0.01)
 
 
 def uniform_in_mask(mask: np.ndarray, total: float) -> np.ndarray:

@@ -19,10 +19,10 @@ import time
 
 import numpy as np
 
+from ems_lightning.metrics import DEFAULT_RADII as RADII
 from ems_lightning.metrics import root_metrics
 
 BOX = (1.6, 0.5, 0.2)
-RADII = (0.04, 0.02, 0.01)
 
 
 def brute_force_root_metrics(pred: np.ndarray, gt: np.ndarray, radii=RADII, chunk: int = 256) -> dict[str, float]:

@@ -33,11 +33,10 @@ from ems_lightning.evaluation.views import (
     run_tool,
     view_tool_parser,
 )
+from ems_lightning.metrics import DEFAULT_RADII as RADII
 from ems_lightning.metrics import root_metrics
 from ems_lightning.pipeline import build_stage
 from ems_lightning.strategies.root_extraction import kmeans_centres, responding_pixels
-
-RADII = (0.04, 0.02, 0.01)
 
 
 def per_cluster_roots(density: np.ndarray, threshold: float, eps: float, min_samples: int,

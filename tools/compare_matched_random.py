@@ -19,11 +19,10 @@ import warnings
 
 from ems_lightning.evaluation.roots import root_metrics_markdown
 from ems_lightning.evaluation.views import evaluate_config_and_data, iter_views, run_tool, view_tool_parser
+from ems_lightning.metrics import DEFAULT_RADII as RADII
 from ems_lightning.metrics import root_metrics
 from ems_lightning.pipeline import build_stage
 from ems_lightning.strategies.roots import random_mask_points, view_rng
-
-RADII = (0.04, 0.02, 0.01)
 
 
 def score_views(roots, views) -> dict[str, list[dict]]:

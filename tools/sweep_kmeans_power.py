@@ -31,10 +31,9 @@ from ems_lightning.evaluation.views import (
     run_tool,
     view_tool_parser,
 )
+from ems_lightning.metrics import DEFAULT_RADII as RADII
 from ems_lightning.metrics import eyebrow_iou, root_metrics
 from ems_lightning.pipeline import EyebrowPipeline
-
-RADII = (0.04, 0.02, 0.01)
 
 
 def main() -> None:

@@ -204,14 +204,15 @@ def check_run_folder(cfg, folder_check=None) -> None:
         raise ConfigError(f"{key} (paths.log_dir): cannot make {Path(str(folder)).absolute()}: {problem}")
     if folder is not None and key == "hydra.run.dir":
         _folder_before_run = nearest_existing(folder).resolve()
+        run_dir = Path(str(folder)).absolute()
         writes_config = OmegaConf.select(cfg, "hydra.output_subdir", default=None) is not None  # hydra=quiet: no
-        other = task_of_run_folder(Path(str(folder))) if writes_config else None
+        other = task_of_run_folder(run_dir) if writes_config else None
         this = OmegaConf.select(cfg, "task_name", default=None)
         if other is not None and this is not None and other != this:
-            raise ConfigError(f"hydra.run.dir: {Path(str(folder)).absolute()} is the run folder of a {other} run, "
+            raise ConfigError(f"hydra.run.dir: {run_dir} is the run folder of a {other} run, "
                               f"whose .hydra/ config this {this} run would overwrite: give it a folder of its own")
-        if folder_check is not None and Path(str(folder)).is_dir():
-            folder_check(Path(str(folder)).absolute())
+        if folder_check is not None and run_dir.is_dir():
+            folder_check(run_dir)
 
 
 # the nearest ancestor of the run folder that existed before Hydra ran (set by check_run_folder; the run

@@ -231,31 +231,28 @@ def _drop_unread_checkpoint(key: str, stage) -> None:
         stage["params"].pop("checkpoint", None)
 
 
-def _finished(out: Path, digest: str) -> dict | None:
-    """The stored metrics of a finished run of the same config in ``out``, else None."""
-    path = out / "metrics.json"
-    if not path.is_file():
-        return None
+def _stored_metrics(out: Path) -> dict | None:
+    """The ``metrics.json`` in ``out`` as a dict; None when there is none or it is not a JSON object."""
     try:
-        stored = json.loads(path.read_text())
+        stored = json.loads((out / "metrics.json").read_text())
     except (OSError, ValueError):
         return None
-    return stored if isinstance(stored, dict) and stored.get("config_sha256") == digest else None
+    return stored if isinstance(stored, dict) else None
+
+
+def _finished(out: Path, digest: str) -> dict | None:
+    """The stored metrics of a finished run of the same config in ``out``, else None."""
+    stored = _stored_metrics(out)
+    return stored if stored is not None and stored.get("config_sha256") == digest else None
 
 
 RUN_MARKER = ".ems_evaluate"
 """Written in a run folder before a recomputing run removes anything there: the folder's outputs are evaluate's."""
 
-_OUTPUTS = ("metrics.json", "per_view.csv", "renders", "tensorboard")
-"""What a run writes in its folder, and so what a recomputing run removes first."""
-
-
-def _is_evaluate_metrics(path: Path) -> bool:
-    try:
-        stored = json.loads(path.read_text())
-    except (OSError, ValueError):
-        return False
-    return isinstance(stored, dict) and "config_sha256" in stored and "stage" in stored
+_OUTPUT_FILES = ("metrics.json", "per_view.csv")
+_OUTPUT_FOLDERS = ("renders", "tensorboard")
+_OUTPUTS = (*_OUTPUT_FILES, *_OUTPUT_FOLDERS)
+"""What a run writes in its folder, and so what a recomputing run removes first (``metrics.json`` first)."""
 
 
 def check_run_folder_is_evaluates(out: Path) -> None:
@@ -271,7 +268,8 @@ def check_run_folder_is_evaluates(out: Path) -> None:
     Raises:
         ConfigError: naming the folder and what in it evaluate did not write.
     """
-    if (out / RUN_MARKER).is_file() or _is_evaluate_metrics(out / "metrics.json"):
+    stored = _stored_metrics(out)
+    if (out / RUN_MARKER).is_file() or (stored is not None and {"config_sha256", "stage"} <= stored.keys()):
         return
     foreign = [name for name in _OUTPUTS if (out / name).exists()]
     if foreign:
@@ -328,9 +326,9 @@ def run_evaluate(cfg) -> dict:
     # the first view, metrics.json first; a run that then fails leaves no stale metrics beside its config.
     with atomic_path(out / RUN_MARKER) as tmp:
         tmp.write_text(f"evaluate run folder: its {', '.join(_OUTPUTS)} are evaluate's to replace\n")
-    for stale in ("metrics.json", "per_view.csv"):
+    for stale in _OUTPUT_FILES:
         (out / stale).unlink(missing_ok=True)
-    for partial in ("renders", "tensorboard"):
+    for partial in _OUTPUT_FOLDERS:
         shutil.rmtree(out / partial, ignore_errors=True)
     split = dm.splits.get(cfg.split, cfg.split)
     views = iter_views(dm, split, cfg.get("max_views"))  # an empty split stops here
