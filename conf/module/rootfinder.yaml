@@ -10,6 +10,7 @@ params:
   lr_decay: 0.1           # total exponential decay over max_epochs (paper preset: 0.01)
   max_epochs: ${trainer.max_epochs}
   density_scale: 10.0     # target multiplier: brow densities ~0.3 roots/px become O(1) outputs
+  loss_cell_sizes: [1]    # the paper's pixel MSE; e.g. [1, 3, 6, 12] adds cell-count errors (density_loss.py)
   image_log_every: 1
 monitor: val/loss
 monitor_mode: min

@@ -9,10 +9,12 @@ inside a brow at 384×160; a lone σ = 1.5 px kernel peaks at 0.07), so the targ
 divides it back: predictions are count-preserving densities again. Measured on the default data:
 with ×100 the network needed several epochs just to reach the output scale (the predicted count
 was 43 % of the truth after 6 epochs); with ×10 it is within 10 % after 3. The loss is
-``F.mse_loss``, the mean over every pixel of every map, where the paper writes
+the pixel MSE, the mean over every pixel of every map, where the paper writes
 ``1/N Σ_i ‖P(O_i) − P*_i‖²`` (a sum over each map's pixels, averaged over maps): the two differ by
 the constant ``H·W / density_scale²``, which moves neither the minimum nor, Adam being invariant to a
-constant loss scale, the updates (apart from its ε and a non-zero ``weight_decay``).
+constant loss scale, the updates (apart from its ε and a non-zero ``weight_decay``). That is the
+default, ``loss_cell_sizes=[1]``; coarser cells add the count errors of whole cells
+(:mod:`.density_loss`, beyond the paper).
 
 Optimiser: Adam(lr, weight_decay); the learning rate decays exponentially to
 ``lr · lr_decay`` over ``max_epochs`` (the paper: lr 1e-5 "decayed by the factor of 0.01" over
@@ -22,16 +24,17 @@ Optimiser: Adam(lr, weight_decay); the learning rate decays exponentially to
 from __future__ import annotations
 
 import warnings
+from collections.abc import Sequence
 
 import lightning.pytorch as pl
 import torch
-import torch.nn.functional as F
 
 from ..geometry.camera import nearest_pixels
 from ..nets.unet import UNet
 from ..registry import MODULES
 from ..utils.checks import config_int
 from .checkpoints import MODULE_TYPE_KEY
+from .density_loss import cell_count_mse, check_cell_sizes
 from .schedules import RunExponentialLR, check_optimizer_settings
 
 
@@ -45,6 +48,9 @@ class RootFinderModule(pl.LightningModule):
         lr_decay: total factor of the exponential learning-rate decay over ``max_epochs``.
         max_epochs: epochs over which ``lr_decay`` is reached.
         density_scale: target multiplier (see the module docstring).
+        loss_cell_sizes: cell sizes (px) of :func:`~.density_loss.cell_count_mse`; ``[1]``, the
+            default and the paper's, is the pixel MSE. Beyond the paper: e.g. ``[1, 3, 6, 12]``
+            also weighs the density's layout at the radii of the root metrics.
         image_log_every: log a TensorBoard image grid every this many epochs (0 = never).
     """
 
@@ -58,9 +64,12 @@ class RootFinderModule(pl.LightningModule):
         lr_decay: float = 0.1,
         max_epochs: int = 30,
         density_scale: float = 10.0,
+        loss_cell_sizes: Sequence[int] = (1,),
         image_log_every: int = 1,
     ) -> None:
         super().__init__()
+        # a plain list (not a tuple / ListConfig) in the saved hyper-parameters; read from the frame's locals
+        loss_cell_sizes = list(check_cell_sizes(loss_cell_sizes))
         self.save_hyperparameters()
         check_optimizer_settings(self.hparams, "lr_decay")
         self.net = UNet(in_channels=3, out_channels=1, base_channels=base_channels, depth=depth, norm=norm)
@@ -77,9 +86,12 @@ class RootFinderModule(pl.LightningModule):
     def _step(self, batch: dict, stage: str) -> tuple[torch.Tensor, torch.Tensor]:
         pred = self(batch["orientation"])
         target = batch["density"] * self.hparams.density_scale
-        loss = F.mse_loss(pred, target)
+        loss = cell_count_mse(pred, target, self.hparams.loss_cell_sizes)
         bs = batch["orientation"].shape[0]
         self.log(f"{stage}/loss", loss, prog_bar=True, batch_size=bs, sync_dist=stage != "train")
+        if list(self.hparams.loss_cell_sizes) != [1]:  # the paper's loss too, comparable across runs
+            self.log(f"{stage}/pixel_mse", cell_count_mse(pred.detach(), target), batch_size=bs,
+                     sync_dist=stage != "train")
         count_err = (pred.sum((1, 2, 3)) - target.sum((1, 2, 3))).abs() / self.hparams.density_scale
         self.log(f"{stage}/count_abs_error", count_err.mean(), batch_size=bs, sync_dist=stage != "train")
         return loss, pred
