@@ -17,7 +17,13 @@ from ems_lightning.errors import ConfigError, DataError
 from ems_lightning.modules.checkpoints import checkpoint_module_type, load_module_checkpoint
 from ems_lightning.modules.rootfinder import RootFinderModule
 from ems_lightning.registry import ROOTS
-from ems_lightning.strategies.root_extraction import count_from_integral, dbscan_count, extract_roots_2d
+from ems_lightning.strategies.root_extraction import (
+    count_from_integral,
+    dbscan_count,
+    extract_roots_2d,
+    responding_pixels,
+    supersampled_pixels,
+)
 
 
 def test_train_rootfinder_fast_dev_run(tiny_dataset, isolated_env, tmp_path):
@@ -144,10 +150,11 @@ def test_density_to_roots_on_separated_roots():
     dens = density_map(roots, 70, 130, sigma_min=1.0, sigma_max=2.0)
     assert count_from_integral(dens) == len(roots)
     for mode in ("dbscan", "integral"):
-        found, info = extract_roots_2d(dens, threshold=0.01, count=mode)
-        assert info["count"] == len(roots) and info["count_source"] == mode
-        d = np.linalg.norm(found[:, None] - roots[None], axis=-1).min(1)
-        assert d.max() < 0.5
+        for factor in (1, 2, 3):
+            found, info = extract_roots_2d(dens, threshold=0.01, count=mode, supersample=factor)
+            assert info["count"] == len(roots) and info["count_source"] == mode
+            d = np.linalg.norm(found[:, None] - roots[None], axis=-1).min(1)
+            assert d.max() < 0.5
     assert dbscan_count(np.zeros((0, 2))) == 0
 
 
@@ -161,6 +168,50 @@ def test_kmeans_centres_follow_density_to_the_power_half_of_their_weights(power,
     assert info["count"] == 400
     left = int((roots[:, 0] < 39.5).sum())
     assert left / (len(roots) - left) == pytest.approx(expected, rel=0.15)
+
+
+def test_supersampled_pixels_sit_inside_their_pixels_and_keep_the_layout():
+    """Factor 1 is the responding pixels themselves. At factor f each pixel of a flat map splits into f²
+    sub-pixel centres at offsets (i + 0.5)/f − 0.5 around its centre, with the pixel's density; the
+    weighted mean position of a smooth map's sub-pixels is the map's centroid."""
+    dens = density_map(np.array([[20.3, 11.6], [41.0, 17.2]]), 30, 60, sigma_min=3.0, sigma_max=3.0)
+    for threshold in (0.001, 0.01):
+        one, w_one = supersampled_pixels(dens, threshold, 1)
+        ref, w_ref = responding_pixels(dens, threshold)
+        assert np.array_equal(one, ref) and np.array_equal(w_one, w_ref)
+    flat = np.full((4, 6), 0.2)
+    centres, weights = supersampled_pixels(flat, 0.01, 2)
+    assert len(centres) == 4 * 4 * 6 and np.allclose(weights, 0.2)
+    assert np.allclose(np.unique(centres[:, 0]), np.arange(-0.25, 5.5, 0.5))
+    assert np.allclose(np.unique(centres[:, 1]), np.arange(-0.25, 3.5, 0.5))
+    pixels, w_pixels = responding_pixels(dens, 1e-6)
+    fine, w_fine = supersampled_pixels(dens, 1e-6, 3)
+    assert np.allclose(np.average(fine, axis=0, weights=w_fine), np.average(pixels, axis=0, weights=w_pixels),
+                       atol=0.02)
+
+
+def test_supersampling_keeps_the_count_and_frees_the_centres_from_the_pixel_grid():
+    """~0.3 roots per pixel, as in a brow at 384×160. The count is the map's at every factor; on the pixels
+    themselves many centres coincide with a pixel centre (a one-pixel cluster), on the resampled map fewer."""
+    rng = np.random.default_rng(3)
+    roots = rng.uniform([10, 10], [70, 30], (360, 2))
+    dens = density_map(roots, 40, 80)
+    counts = {}
+    for factor in (1, 2):
+        found, info = extract_roots_2d(dens, threshold=0.01, count="integral", supersample=factor)
+        assert info["count"] == count_from_integral(dens) == len(found)
+        counts[factor] = int((np.abs(found - np.round(found)).max(1) < 1e-9).sum())
+    assert counts[2] < counts[1]
+    with pytest.raises(ConfigError, match="supersample must be an integer >= 1"):
+        extract_roots_2d(dens, count="integral", supersample=0)
+
+
+def test_density_count_resamples_twice_finer_by_default_and_the_paper_rule_does_not():
+    """The class defaults match conf/pipeline/roots/*.yaml, so strategies built without a config (the
+    training callback's) place roots the way `evaluate` does."""
+    assert ROOTS.get("density")(module=torch.nn.Identity()).supersample == 1
+    assert ROOTS.get("density_count")(module=torch.nn.Identity()).supersample == 2
+    assert ROOTS.get("density_count")(module=torch.nn.Identity(), supersample=1).supersample == 1
 
 
 def test_negative_weight_power_is_an_error():
@@ -346,7 +397,8 @@ def test_validation_logs_orientation_density_and_roots_grid(batch, monkeypatch, 
 
 
 @pytest.mark.parametrize(("key", "value"), [("threshold", 0.0), ("eps", -1.0), ("min_samples", 0),
-                                            ("mask_dilate_px", -2), ("lift_samples", 0)])
+                                            ("mask_dilate_px", -2), ("lift_samples", 0), ("supersample", 0),
+                                            ("supersample", 1.5)])
 def test_density_strategy_settings_are_checked(key, value):
     with pytest.raises(ConfigError, match=f"pipeline.roots.params.{key} must be"):
         ROOTS.get("density")(module=torch.nn.Identity(), **{key: value})

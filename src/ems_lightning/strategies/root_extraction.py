@@ -19,10 +19,11 @@ from __future__ import annotations
 
 import warnings
 
+import cv2
 import numpy as np
 from sklearn.cluster import DBSCAN, KMeans
 
-from ..utils.checks import config_float
+from ..utils.checks import config_float, config_int
 
 
 def responding_pixels(density: np.ndarray, threshold: float) -> tuple[np.ndarray, np.ndarray]:
@@ -30,6 +31,21 @@ def responding_pixels(density: np.ndarray, threshold: float) -> tuple[np.ndarray
     density = np.asarray(density, dtype=np.float64)
     rows, cols = np.nonzero(density >= threshold)
     return np.stack([cols, rows], 1).astype(np.float64), density[rows, cols]
+
+
+def supersampled_pixels(density: np.ndarray, threshold: float, factor: int) -> tuple[np.ndarray, np.ndarray]:
+    """Responding *sub-pixels*: the map bilinearly resampled to ``factor`` × its size (OpenCV, pixel
+    centres aligned), as centres (M, 2) in the original pixel frame (u, v) and densities (M,) per
+    original pixel area. A sub-pixel responds when its interpolated density is ≥ ``threshold``.
+    ``factor = 1`` is :func:`responding_pixels`."""
+    if factor == 1:
+        return responding_pixels(density, threshold)
+    density = np.asarray(density, dtype=np.float32)
+    h, w = density.shape
+    fine = cv2.resize(density, (w * factor, h * factor), interpolation=cv2.INTER_LINEAR).astype(np.float64)
+    rows, cols = np.nonzero(fine >= threshold)
+    centres = (np.stack([cols, rows], 1).astype(np.float64) + 0.5) / factor - 0.5
+    return centres, fine[rows, cols]
 
 
 def dbscan_count(pixels: np.ndarray, eps: float = 1.5, min_samples: int = 2) -> int:
@@ -63,6 +79,7 @@ def extract_roots_2d(
     min_samples: int = 2,
     seed: int = 0,
     weight_power: float = 2.0,
+    supersample: int = 1,
 ) -> tuple[np.ndarray, dict]:
     """2D roots (n, 2) in pixels (u, v) from a density map (H, W).
 
@@ -74,6 +91,9 @@ def extract_roots_2d(
         seed: K-Means seed.
         weight_power: K-Means weighs each responding pixel by ``density ** weight_power`` (see the
             module docstring: 2 makes the centres follow the density).
+        supersample: K-Means places its centres on the responding sub-pixels of the map resampled
+            ``supersample`` times finer (:func:`supersampled_pixels`); 1, the paper's, uses the pixels
+            themselves. The count (DBSCAN on the pixels, or the integral) does not change.
 
     Returns:
         ``(roots_uv, info)`` with ``info = {"count_source": ..., "count": n, "responding": M,
@@ -96,6 +116,9 @@ def extract_roots_2d(
     if k == 0:
         warnings.warn(f"the {count} count of the density map is 0: zero roots", RuntimeWarning, stacklevel=2)
         return np.zeros((0, 2)), info
+    factor = config_int(supersample, "supersample", minimum=1)
+    if factor > 1:
+        pixels, weights = supersampled_pixels(density, threshold, factor)
     roots = kmeans_centres(pixels, weights ** config_float(weight_power, "weight_power", minimum=0.0), k, seed)
     info["count"] = int(len(roots))
     return roots, info

@@ -9,7 +9,8 @@ name           roots
 ============== ======================================================================
 density        the paper: RootFinder density → DBSCAN count → K-Means centres → lift
                (pixels weighted by density ** ``weight_power``, see ``root_extraction``)
-density_count  beyond the paper: the count is ``round(Σ density)`` instead of DBSCAN's
+density_count  beyond the paper: the count is ``round(Σ density)`` instead of DBSCAN's, and
+               K-Means runs on the map resampled ``supersample`` (2) times finer
                (both density strategies first zero the density outside the fiber mask
                dilated by ``mask_dilate_px``; an empty mask gives zero roots + a warning)
 random         the paper's baseline: uniform pixels of the fiber mask → lift; the count
@@ -191,7 +192,8 @@ class DensityRoots(_Lifting):
 
     def __init__(self, checkpoint: str | None = None, threshold: float = 0.01, eps: float = 1.5,
                  min_samples: int = 2, mask_dilate_px: int = 2, weight_power: float = 2.0,
-                 lift_samples: int = 50_000, seed: int = 0, module=None, device: str | None = None) -> None:
+                 lift_samples: int = 50_000, seed: int = 0, module=None, device: str | None = None,
+                 supersample: int = 1) -> None:
         super().__init__(lift_samples, seed)
         config_seed(seed, "pipeline.roots.params.seed")  # also K-Means' random_state: below 2**32
         self.threshold = config_float(threshold, "pipeline.roots.params.threshold", positive=True)
@@ -200,6 +202,7 @@ class DensityRoots(_Lifting):
         self.mask_dilate_px = config_int(mask_dilate_px, "pipeline.roots.params.mask_dilate_px", minimum=-1)
         self.model = _DensityModel(checkpoint, module, device)
         self.weight_power = config_float(weight_power, "pipeline.roots.params.weight_power", minimum=0.0)
+        self.supersample = config_int(supersample, "pipeline.roots.params.supersample", minimum=1)
 
     def gated_density(self, orientation: torch.Tensor) -> np.ndarray:
         """The RootFinder's density (H, W) for ``orientation`` (3, H, W), zero outside the fiber mask
@@ -210,7 +213,7 @@ class DensityRoots(_Lifting):
         """2D roots (n, 2) in pixels of a density map (H, W) by this strategy's count rule (DBSCAN or the
         integral) and K-Means, with the extraction info (:func:`extract_roots_2d`)."""
         return extract_roots_2d(density, self.threshold, self.count, self.eps, self.min_samples, self.seed,
-                                self.weight_power)
+                                self.weight_power, self.supersample)
 
     def __call__(self, view: RootView) -> RootResult:
         if _warn_empty_mask(view):
@@ -222,9 +225,15 @@ class DensityRoots(_Lifting):
 
 @ROOTS.register("density_count")
 class DensityCountRoots(DensityRoots):
-    """RootFinder roots whose count is the density integral (beyond the paper)."""
+    """RootFinder roots whose count is the density integral (beyond the paper). K-Means places them on
+    the map resampled twice finer by default (``supersample=2``, as in ``conf/pipeline/roots/density_count.yaml``):
+    with ~0.3 roots per pixel, centres restricted to the means of a few pixel centres lose much of the
+    layout (README, RootFinder)."""
 
     count = "integral"
+
+    def __init__(self, *args, supersample: int = 2, **kwargs) -> None:
+        super().__init__(*args, supersample=supersample, **kwargs)
 
 
 @ROOTS.register("random")
