@@ -78,7 +78,7 @@ def test_astronaut_reconstructs_fibers_inside_the_brow_region(astronaut_run):
     dist = np.array([cv2.pointPolygonTest(polygon, (float(x), float(y)), True) for x, y in in_photo[::25]])
     assert (dist >= -0.5).all()
     # The crop is the brow region by construction, so also hold the roots to hand-drawn boxes around the
-    # astronaut's two eyebrows (photo pixels, drawn on the 512x512 image). 93 % of them lie there with the
+    # astronaut's two eyebrows (photo pixels, drawn on the 512x512 image). 93.5 % of them lie there with the
     # bundled weights; the rest sit in the hair fringe above the glabella, which the brow mask keeps.
     roots_uv, _ = project(points[:, 0].astype(np.float64), camera.P)
     roots_photo = roots_uv @ to_photo[:, :2].T + to_photo[:, 2]
@@ -104,7 +104,7 @@ def test_astronaut_fibers_stay_out_of_the_head(astronaut_run):
 def test_astronaut_brow_fibers_grow_away_from_the_midline(astronaut_run):
     """Brow fibers grow laterally (root → tip away from x = 0). The reproduction's OriPredictor, trained on
     rendered maps, grew 59 of the image-right brow's 129 fibers toward the nose on this photo; the bundled
-    ``oripredictor_photo`` (trained on Gabor maps) grows all 259 brow fibers laterally (README)."""
+    ``oripredictor_photo`` (trained on Gabor maps) grows all 261 brow fibers laterally (README)."""
     _, out = astronaut_run
     points, counts, _ = read_npz(out / "eyebrow.npz")
     roots, tips = points[:, 0], points[np.arange(len(counts)), counts - 1]

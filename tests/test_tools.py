@@ -18,15 +18,20 @@ def _tool(name: str):
     return module
 
 
-def test_per_cluster_counts_follow_each_clusters_integral_and_skip_dbscan_noise():
+@pytest.mark.parametrize("supersample", [1, 2])
+def test_per_cluster_counts_follow_each_clusters_integral_and_skip_dbscan_noise(supersample):
+    """On the resampled map a cluster's K-Means runs on the sub-pixels nearest its pixels, which reach a
+    quarter pixel beyond them."""
     per_cluster_roots = _tool("compare_cluster_counts").per_cluster_roots
     density = np.zeros((20, 40))
     density[2:5, 2:5] = 3 / 9        # cluster A: 9 pixels holding 3 roots
     density[10:12, 30:32] = 2 / 4    # cluster B: 4 pixels holding 2 roots
     density[17, 15] = 0.4            # one isolated pixel: DBSCAN noise at min_samples=2
-    roots = per_cluster_roots(density, threshold=0.01, eps=1.5, min_samples=2, weight_power=2.0, seed=0)
-    in_a = (roots[:, 0] >= 2) & (roots[:, 0] <= 4) & (roots[:, 1] >= 2) & (roots[:, 1] <= 4)
-    in_b = (roots[:, 0] >= 30) & (roots[:, 0] <= 31) & (roots[:, 1] >= 10) & (roots[:, 1] <= 11)
+    roots = per_cluster_roots(density, threshold=0.01, eps=1.5, min_samples=2, weight_power=2.0, seed=0,
+                              supersample=supersample)
+    m = 0.25 if supersample > 1 else 0.0
+    in_a = (roots[:, 0] >= 2 - m) & (roots[:, 0] <= 4 + m) & (roots[:, 1] >= 2 - m) & (roots[:, 1] <= 4 + m)
+    in_b = (roots[:, 0] >= 30 - m) & (roots[:, 0] <= 31 + m) & (roots[:, 1] >= 10 - m) & (roots[:, 1] <= 11 + m)
     assert roots.shape == (5, 2)
     assert in_a.sum() == 3 and in_b.sum() == 2
 

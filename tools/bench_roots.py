@@ -4,11 +4,13 @@ For the first views of the test split of the default dataset (384×160) it times
 
 * ``unet``: the CPU-default RootFinder U-Net forward pass (untrained weights: the cost does not
   depend on them), or a given checkpoint's;
-* ``extract[dbscan]`` / ``extract[integral]``: :func:`extract_roots_2d` on the view's
-  *ground-truth* density, with the training target's kernels (``data.density``), so the integral's root
-  count is realistic, ~1000 per view, whatever the weights;
-* ``lift[dbscan]`` / ``lift[integral]``: :meth:`RootLifter.lift` of the roots that rule found
-  (visibility z-buffer + 2D KD-tree per view);
+* ``extract[dbscan]`` / ``extract[integral]`` / ``extract[integral x2]``: :func:`extract_roots_2d` on
+  the view's *ground-truth* density, with the training target's kernels (``data.density``), so the
+  integral's root count is realistic, ~1000 per view, whatever the weights. ``dbscan`` is the
+  ``density`` strategy (K-Means on the pixels), ``integral x2`` the ``density_count`` default (K-Means
+  on the map resampled twice finer), ``integral`` the same count on the pixels (``supersample=1``);
+* ``lift[<rule>]``: :meth:`RootLifter.lift` of the roots that rule found (visibility z-buffer + 2D
+  KD-tree per view);
 * ``lifter_init``: building the 50k dense brow samples of a head (once per head, not per view).
 
 Prints the median over views in milliseconds. Single process; torch uses ``--threads`` threads.
@@ -35,6 +37,8 @@ from ems_lightning.modules.checkpoints import load_module_checkpoint
 from ems_lightning.modules.rootfinder import RootFinderModule
 from ems_lightning.strategies.lifting import RootLifter
 from ems_lightning.strategies.root_extraction import extract_roots_2d
+
+RULES = {"dbscan": ("dbscan", 1), "integral": ("integral", 1), "integral x2": ("integral", 2)}  # count, supersample
 
 
 def _ms(fn) -> tuple[float, object]:
@@ -71,20 +75,21 @@ def main() -> None:
             t, _ = _ms(lambda item=item: module.predict_density(item["orientation"][None]))
         times.setdefault("unet", []).append(t)
         density = item["density"][0].numpy()
-        for count in ("dbscan", "integral"):  # each rule lifts its own roots (DBSCAN's are far fewer here)
-            t, (uv, info) = _ms(lambda count=count, density=density: extract_roots_2d(density, count=count))
-            times.setdefault(f"extract[{count}]", []).append(t)
-            counts.setdefault(count, []).append(len(uv))
+        for rule, (count, factor) in RULES.items():  # each rule lifts its own roots (DBSCAN's are far fewer)
+            t, (uv, info) = _ms(lambda count=count, factor=factor, density=density:
+                                extract_roots_2d(density, count=count, supersample=factor))
+            times.setdefault(f"extract[{rule}]", []).append(t)
+            counts.setdefault(rule, []).append(len(uv))
             lifter.forget_view()  # a strategy lifts once per view: each rule pays the view's visibility
             t, _ = _ms(lambda uv=uv, camera=camera, lifter=lifter: lifter.lift(uv, camera))
-            times.setdefault(f"lift[{count}]", []).append(t)
-    roots = ", ".join(f"{count} {statistics.median(n):.0f}" for count, n in counts.items())
+            times.setdefault(f"lift[{rule}]", []).append(t)
+    roots = ", ".join(f"{rule} {statistics.median(n):.0f}" for rule, n in counts.items())
     print(f"views: {len(counts['integral'])} at {w}x{h}, roots per view (median): {roots}")
     for key, values in times.items():
         print(f"{key:24s} median {statistics.median(values):8.1f} ms   max {max(values):8.1f} ms")
-    for count in ("dbscan", "integral"):
-        per_view = sum(statistics.median(times[k]) for k in ("unet", f"extract[{count}]", f"lift[{count}]"))
-        print(f"per view (unet + {count} extraction + lift): {per_view:.1f} ms")
+    for rule in RULES:
+        per_view = sum(statistics.median(times[k]) for k in ("unet", f"extract[{rule}]", f"lift[{rule}]"))
+        print(f"per view (unet + {rule} extraction + lift): {per_view:.1f} ms")
 
 
 if __name__ == "__main__":

@@ -147,13 +147,14 @@ class RootFinderModule(pl.LightningModule):
         return {"optimizer": opt, "lr_scheduler": {"scheduler": sched, "interval": "epoch"}}
 
 
-def roots_panel(mask: torch.Tensor, density: torch.Tensor, gt_uv: torch.Tensor) -> torch.Tensor:
+def roots_panel(mask: torch.Tensor, density: torch.Tensor, gt_uv: torch.Tensor, supersample: int = 2) -> torch.Tensor:
     """An RGB image ``(3, H, W)`` in [0, 1] of the roots extracted from ``density``.
 
     ``mask (H, W)`` is drawn dark grey, the ground-truth 2D roots ``gt_uv (n, 2)`` (pixels, u right,
-    v down) green, and the roots that the ``density_count`` rule (integral count, K-Means on the
-    responding pixels, :func:`~ems_lightning.strategies.root_extraction.extract_roots_2d`) places on
-    the count-preserving ``density (H, W)`` red; a pixel holding both is yellow.
+    v down) green, and the roots that the ``density_count`` rule with its default settings (integral
+    count, K-Means on the map resampled ``supersample`` times finer,
+    :func:`~ems_lightning.strategies.root_extraction.extract_roots_2d`) places on the count-preserving
+    ``density (H, W)`` red; a pixel holding both is yellow.
     """
     from ..strategies.root_extraction import extract_roots_2d
 
@@ -161,7 +162,7 @@ def roots_panel(mask: torch.Tensor, density: torch.Tensor, gt_uv: torch.Tensor) 
     image = (mask.detach().float().cpu() > 0.5).float().mul(0.25).expand(3, h, w).reshape(3, h * w).clone()
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", RuntimeWarning)  # an empty map simply draws no red roots
-        uv, _ = extract_roots_2d(density.detach().double().cpu().numpy(), count="integral")
+        uv, _ = extract_roots_2d(density.detach().double().cpu().numpy(), count="integral", supersample=supersample)
     for channel, points in ((1, gt_uv.detach().cpu()), (0, torch.as_tensor(uv))):
         image[channel, nearest_pixels(points.double(), w, h)[0]] = 1.0
     return image.view(3, h, w)
