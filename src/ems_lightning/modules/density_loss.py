@@ -5,14 +5,14 @@ error of the *counts* in ``k × k`` cells divided by ``k²``:
 
     L = Σ_k  (1 / k²) · mean_cells( (Σ_cell P − Σ_cell P*)² )
 
-With ``cell_sizes = (1,)`` this is exactly ``F.mse_loss(pred, target)``, the paper's loss. A
-coarser cell leaves an error that is smooth at its scale as large as at ``k = 1`` times ``k²``,
-while per-root detail that averages out inside a cell (the part of ``P*`` no network can
-predict from the orientation map) weighs about as much as at ``k = 1``. So extra sizes tell the
-network the layout of the density at the scale of the root metrics' radii (φ = 0.04 is about
-12 px at 384×160) is what matters. This is beyond the paper; it is the multi-scale density
-loss of crowd counting. Cells are aligned at the top-left corner; the maps are zero-padded at the
-bottom and right to whole cells, which keeps every count exact.
+With ``cell_sizes = (1,)`` this is exactly ``F.mse_loss(pred, target)``, the paper's loss. On
+``k``-px cells an error that is smooth at that scale costs ``k²`` times what it costs at ``k = 1``,
+while zero-mean per-root detail that averages out inside a cell (the part of ``P*`` no network can
+predict from the orientation map) costs about the same. So extra sizes weigh the layout of the
+density at the scale of the root metrics' radii (φ = 0.04 is about 12 px at 384×160). This is
+beyond the paper, in the spirit of the count losses of crowd counting; measured, it does not beat
+the pixel MSE in a CPU run (README, RootFinder). Cells are aligned at the top-left corner; the maps
+are zero-padded at the bottom and right to whole cells, which keeps every count exact.
 """
 
 from __future__ import annotations

@@ -11,6 +11,10 @@ square root of the weights (the asymptotic quantisation result, point density âˆ
 d = 2). So each pixel is weighed by ``density ** weight_power``; the default power 2 makes the centres
 follow the density itself, power 1 would spread them too evenly.
 
+Grid (beyond the paper): with ``supersample = n > 1`` K-Means runs on the responding sub-pixels of the
+map resampled n times finer (:func:`supersampled_pixels`) instead of on the pixels. A brow holds ~0.3
+roots per pixel at 384Ã—160, so a centre would otherwise be the mean of about six pixel centres.
+
 An all-zero map, one with no responding pixel, or one where DBSCAN finds only noise, gives zero roots
 and a warning, never an error.
 """
@@ -101,6 +105,7 @@ def extract_roots_2d(
         DBSCAN count can be read beside the count the map integrates to.
     """
     threshold = config_float(threshold, "threshold", positive=True)  # 0 would make every pixel respond
+    factor = config_int(supersample, "supersample", minimum=1)
     pixels, weights = responding_pixels(density, threshold)
     integral = count_from_integral(density)
     if count == "dbscan":
@@ -116,7 +121,6 @@ def extract_roots_2d(
     if k == 0:
         warnings.warn(f"the {count} count of the density map is 0: zero roots", RuntimeWarning, stacklevel=2)
         return np.zeros((0, 2)), info
-    factor = config_int(supersample, "supersample", minimum=1)
     if factor > 1:
         pixels, weights = supersampled_pixels(density, threshold, factor)
     roots = kmeans_centres(pixels, weights ** config_float(weight_power, "weight_power", minimum=0.0), k, seed)
