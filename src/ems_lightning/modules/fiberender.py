@@ -106,6 +106,7 @@ from ..registry import MODULES
 from ..utils.checks import config_float, config_int
 from .checkpoints import MODULE_TYPE_KEY, load_module_checkpoint
 from .fiber_pairs import FiberPairs, extend_straight, fibers_at_levels, first_stop, length_error_image, make_pairs
+from .image_logging import image_experiment
 from .schedules import (
     RunMultiStepLR,
     check_optimizer_settings,
@@ -540,8 +541,8 @@ class FiberEnderModule(pl.LightningModule):
 
     def _log_image(self, batch: dict, fib: dict, err: torch.Tensor) -> None:
         """TensorBoard image of the first view: orientation mask | fibers coloured by length error."""
-        experiment = getattr(self.logger, "experiment", None)
-        if experiment is None or not hasattr(experiment, "add_images"):
+        experiment = image_experiment(self)
+        if experiment is None:
             return
         o = batch["orientation"][0]
         h, w = o.shape[-2:]

@@ -56,6 +56,7 @@ from ..nets.pixel_aligned import sample_in_view
 from ..registry import MODULES
 from ..utils.checks import config_float, config_int
 from .checkpoints import MODULE_TYPE_KEY
+from .image_logging import image_experiment
 from .schedules import (
     RunMultiStepLR,
     check_optimizer_settings,
@@ -356,8 +357,8 @@ class OriPredictorModule(pl.LightningModule):
 
     def _log_images(self, batch: dict, pred: torch.Tensor, queries: tuple) -> None:
         """TensorBoard image per first sample: input orientation | predicted | ground-truth directions."""
-        experiment = getattr(self.logger, "experiment", None)
-        if experiment is None or not hasattr(experiment, "add_images"):
+        experiment = image_experiment(self)
+        if experiment is None:
             return
         points, target, valid = queries
         o = batch["orientation"][0]

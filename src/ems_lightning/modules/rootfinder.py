@@ -35,6 +35,7 @@ from ..registry import MODULES
 from ..utils.checks import config_int
 from .checkpoints import MODULE_TYPE_KEY
 from .density_loss import cell_count_mse, check_cell_sizes
+from .image_logging import image_experiment
 from .schedules import RunExponentialLR, check_optimizer_settings
 
 
@@ -111,8 +112,8 @@ class RootFinderModule(pl.LightningModule):
     def _log_images(self, batch: dict, pred: torch.Tensor) -> None:
         """TensorBoard grid per sample, stacked vertically: input orientation | predicted density |
         ground-truth density | extracted roots (:meth:`roots_panel`)."""
-        experiment = getattr(self.logger, "experiment", None)
-        if experiment is None or not hasattr(experiment, "add_images"):
+        experiment = image_experiment(self)
+        if experiment is None:
             return
         o = batch["orientation"][:4]
         orient = torch.stack([o[:, 0], (o[:, 1] + 1) / 2, (o[:, 2] + 1) / 2], 1)

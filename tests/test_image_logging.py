@@ -1,0 +1,50 @@
+"""Validation images are built only where they are written: on the global-zero process, for a logger
+that takes images."""
+
+from types import SimpleNamespace
+
+from lightning.pytorch.loggers.logger import DummyExperiment
+
+from ems_lightning.modules.image_logging import image_experiment
+from ems_lightning.modules.rootfinder import RootFinderModule
+
+
+class _Images:
+    def add_images(self, *args, **kwargs):
+        pass
+
+
+class _Module(RootFinderModule):
+    """A RootFinder whose logger and trainer the test sets."""
+
+    test_logger = None
+
+    @property
+    def logger(self):
+        return self.test_logger
+
+
+def _make(experiment, is_global_zero=None):
+    module = _Module(base_channels=4, depth=2)
+    module.test_logger = None if experiment is None else SimpleNamespace(experiment=experiment)
+    if is_global_zero is not None:
+        module._trainer = SimpleNamespace(is_global_zero=is_global_zero)
+    return module
+
+
+def test_a_tensorboard_like_experiment_on_rank_zero_or_without_a_trainer_gets_the_images():
+    images = _Images()
+    assert image_experiment(_make(images)) is images
+    assert image_experiment(_make(images, is_global_zero=True)) is images
+
+
+def test_other_ranks_build_no_image_though_their_dummy_experiment_answers_add_images():
+    dummy = DummyExperiment()
+    assert hasattr(dummy, "add_images")  # why the rank check is needed
+    assert image_experiment(_make(dummy, is_global_zero=False)) is None
+    assert image_experiment(_make(_Images(), is_global_zero=False)) is None
+
+
+def test_no_logger_or_one_without_images_gets_none():
+    assert image_experiment(_make(None)) is None
+    assert image_experiment(_make(SimpleNamespace())) is None  # e.g. the CSV logger's writer
