@@ -209,8 +209,14 @@ def test_supersampling_keeps_the_count_and_frees_the_centres_from_the_pixel_grid
 def test_density_count_resamples_twice_finer_by_default_and_the_paper_rule_does_not():
     """The class defaults match conf/pipeline/roots/*.yaml, so strategies built without a config (the
     training callback's) place roots the way `evaluate` does."""
-    assert ROOTS.get("density")(module=torch.nn.Identity()).supersample == 1
-    assert ROOTS.get("density_count")(module=torch.nn.Identity()).supersample == 2
+    from omegaconf import OmegaConf
+
+    from conftest import REPO
+
+    conf = REPO / "conf" / "pipeline" / "roots"
+    for name, factor in (("density", 1), ("density_count", 2)):
+        assert OmegaConf.load(conf / f"{name}.yaml").params.supersample == factor
+        assert ROOTS.get(name)(module=torch.nn.Identity()).supersample == factor
     assert ROOTS.get("density_count")(module=torch.nn.Identity(), supersample=1).supersample == 1
 
 

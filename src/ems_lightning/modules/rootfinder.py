@@ -148,16 +148,21 @@ class RootFinderModule(pl.LightningModule):
         return {"optimizer": opt, "lr_scheduler": {"scheduler": sched, "interval": "epoch"}}
 
 
-def roots_panel(mask: torch.Tensor, density: torch.Tensor, gt_uv: torch.Tensor, supersample: int = 2) -> torch.Tensor:
+def roots_panel(mask: torch.Tensor, density: torch.Tensor, gt_uv: torch.Tensor,
+                supersample: int | None = None) -> torch.Tensor:
     """An RGB image ``(3, H, W)`` in [0, 1] of the roots extracted from ``density``.
 
     ``mask (H, W)`` is drawn dark grey, the ground-truth 2D roots ``gt_uv (n, 2)`` (pixels, u right,
     v down) green, and the roots that the ``density_count`` rule with its default settings (integral
     count, K-Means on the map resampled ``supersample`` times finer,
     :func:`~ems_lightning.strategies.root_extraction.extract_roots_2d`) places on the count-preserving
-    ``density (H, W)`` red; a pixel holding both is yellow.
+    ``density (H, W)`` red; a pixel holding both is yellow. ``supersample``: None is ``density_count``'s.
     """
     from ..strategies.root_extraction import extract_roots_2d
+    from ..strategies.roots import DENSITY_COUNT_SUPERSAMPLE
+
+    if supersample is None:
+        supersample = DENSITY_COUNT_SUPERSAMPLE
 
     h, w = density.shape
     image = (mask.detach().float().cpu() > 0.5).float().mul(0.25).expand(3, h, w).reshape(3, h * w).clone()

@@ -223,6 +223,10 @@ class DensityRoots(_Lifting):
         return RootResult(self.lift(view.head, uv, view.camera), uv, info)
 
 
+DENSITY_COUNT_SUPERSAMPLE = 2
+"""``density_count``'s default grid (``conf/pipeline/roots/density_count.yaml`` sets the same; a test checks)."""
+
+
 @ROOTS.register("density_count")
 class DensityCountRoots(DensityRoots):
     """RootFinder roots whose count is the density integral (beyond the paper). K-Means places them on
@@ -232,7 +236,7 @@ class DensityCountRoots(DensityRoots):
 
     count = "integral"
 
-    def __init__(self, *args, supersample: int = 2, **kwargs) -> None:
+    def __init__(self, *args, supersample: int = DENSITY_COUNT_SUPERSAMPLE, **kwargs) -> None:
         super().__init__(*args, supersample=supersample, **kwargs)
 
 
