@@ -21,6 +21,7 @@ from ems_lightning.strategies.root_extraction import (
     count_from_integral,
     dbscan_count,
     extract_roots_2d,
+    kmeans_centres,
     responding_pixels,
     supersampled_pixels,
 )
@@ -168,6 +169,22 @@ def test_kmeans_centres_follow_density_to_the_power_half_of_their_weights(power,
     assert info["count"] == 400
     left = int((roots[:, 0] < 39.5).sum())
     assert left / (len(roots) - left) == pytest.approx(expected, rel=0.15)
+
+
+def test_kmeans_centres_start_lloyd_from_given_seeds():
+    """Without ``init`` the centres are scikit-learn's (k-means++ seeds, then Lloyd); a converged solution
+    given as ``init`` stays put; seeds in one half of the points move towards the two clusters; a wrong
+    number of seeds is refused."""
+    rng = np.random.default_rng(5)
+    points = np.concatenate([rng.normal([0, 0], 0.3, (200, 2)), rng.normal([10, 0], 0.3, (200, 2))])
+    weights = np.ones(len(points))
+    converged = kmeans_centres(points, weights, 2, seed=1)
+    assert np.allclose(np.sort(converged[:, 0]), [0, 10], atol=0.1)
+    assert np.allclose(kmeans_centres(points, weights, 2, seed=1, init=converged), converged)
+    moved = kmeans_centres(points, weights, 2, init=np.array([[-1.0, 0.0], [1.0, 0.0]]))
+    assert np.allclose(np.sort(moved[:, 0]), [0, 10], atol=0.1)
+    with pytest.raises(ValueError, match="init must hold 2 centres"):
+        kmeans_centres(points, weights, 2, init=np.zeros((3, 2)))
 
 
 def test_supersampled_pixels_sit_inside_their_pixels_and_keep_the_layout():

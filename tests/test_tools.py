@@ -333,3 +333,19 @@ def test_run_tool_turns_the_projects_errors_into_one_line_and_exit_2(capsys):
     assert run_tool(lambda: None, "tool") == 0
     with pytest.raises(ZeroDivisionError):  # a bug is still a traceback
         run_tool(lambda: 1 / 0, "tool")
+
+
+def test_kmeans_seeding_variants_place_the_integral_count_and_two_are_the_strategy_itself():
+    """The ``pixels`` and ``×2`` rows are exactly what :func:`extract_roots_2d` gives at ``supersample`` 1
+    and 2, so the other rows differ from the default in their seeds or their iterations only."""
+    from ems_lightning.data.density import density_map
+    from ems_lightning.strategies.root_extraction import extract_roots_2d
+
+    roots = np.random.default_rng(2).uniform([8, 8], [52, 22], (120, 2))
+    density = density_map(roots, 30, 60)
+    placed = {name: place() for name, place in _tool("compare_kmeans_seeding").variants(density, 0.01, 2.0, 0).items()}
+    assert len(placed) == 6 and all(uv.shape == (120, 2) for uv in placed.values())
+    for name, factor in (("pixels", 1), ("×2 (the default)", 2)):
+        expected, _ = extract_roots_2d(density, threshold=0.01, count="integral", weight_power=2.0, supersample=factor)
+        assert np.array_equal(placed[name], expected)
+    assert not np.allclose(placed["seeds on ×2, no Lloyd"], placed["×2 (the default)"])

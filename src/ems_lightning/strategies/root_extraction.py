@@ -13,7 +13,9 @@ follow the density itself, power 1 would spread them too evenly.
 
 Grid (beyond the paper): with ``supersample = n > 1`` K-Means runs on the responding sub-pixels of the
 map resampled n times finer (:func:`supersampled_pixels`) instead of on the pixels. A brow holds ~0.3
-roots per pixel at 384×160, so a centre would otherwise be the mean of about six pixel centres.
+roots per pixel at 384×160, so a centre would otherwise be the mean of about six pixel centres. The
+gain lies in where k-means++ draws its seeds: Lloyd's iterations on the finer grid, started from seeds
+drawn on the pixels, keep the pixels' layout (``tools/compare_kmeans_seeding.py``).
 
 An all-zero map, one with no responding pixel, or one where DBSCAN finds only noise, gives zero roots
 and a warning, never an error.
@@ -65,12 +67,20 @@ def count_from_integral(density: np.ndarray) -> int:
     return int(round(float(np.asarray(density, dtype=np.float64).clip(min=0).sum())))
 
 
-def kmeans_centres(pixels: np.ndarray, weights: np.ndarray, k: int, seed: int = 0) -> np.ndarray:
-    """``k`` weighted K-Means centres (k, 2) of the responding pixels (M, 2), weights (M,)."""
+def kmeans_centres(pixels: np.ndarray, weights: np.ndarray, k: int, seed: int = 0,
+                   init: np.ndarray | None = None) -> np.ndarray:
+    """``k`` weighted K-Means centres (k, 2) of the responding pixels (M, 2), weights (M,).
+
+    Lloyd's iterations start from scikit-learn's k-means++ seeds on the same points (``seed`` its
+    random state), or from ``init`` (k, 2) when given, e.g. seeds drawn on another grid
+    (``tools/compare_kmeans_seeding.py``); ``init`` must then hold exactly ``min(k, M)`` rows.
+    """
     k = int(min(k, len(pixels)))
     if k <= 0:
         return np.zeros((0, 2))
-    km = KMeans(n_clusters=k, n_init=1, max_iter=100, random_state=seed)
+    if init is not None and np.shape(init) != (k, 2):
+        raise ValueError(f"init must hold {k} centres (k, 2), got shape {np.shape(init)}")
+    km = KMeans(n_clusters=k, init="k-means++" if init is None else init, n_init=1, max_iter=100, random_state=seed)
     km.fit(pixels, sample_weight=weights)
     return km.cluster_centers_
 
