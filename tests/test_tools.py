@@ -349,3 +349,29 @@ def test_kmeans_seeding_variants_place_the_integral_count_and_two_are_the_strate
         expected, _ = extract_roots_2d(density, threshold=0.01, count="integral", weight_power=2.0, supersample=factor)
         assert np.array_equal(placed[name], expected)
     assert not np.allclose(placed["seeds on ×2, no Lloyd"], placed["×2 (the default)"])
+
+
+def test_compare_checkpoints_sees_the_weights_not_the_bytes(tmp_path):
+    """Two files that differ only in their recorded run (paths in the hyper-parameters) hold the same
+    network; a changed value, shape, epoch or key is named."""
+    import torch
+
+    from ems_lightning.modules.checkpoints import MODULE_TYPE_KEY
+
+    tool = _tool("compare_checkpoints")
+    weights = {"w": torch.arange(6.0).reshape(2, 3), "n": torch.tensor(3)}
+
+    def save(name, state, epoch=4, params="/run/a"):
+        path = tmp_path / name
+        torch.save({"state_dict": state, "epoch": epoch, MODULE_TYPE_KEY: "rootfinder",
+                    "hyper_parameters": {"init_from": params}}, path)
+        return str(path)
+
+    first = save("a.ckpt", weights)
+    assert tool.compare(first, save("b.ckpt", dict(weights), params="/elsewhere/b")) == []
+    changed = {**weights, "w": weights["w"] + torch.tensor([[0, 0, 0.5], [0, 0, 0]])}
+    assert tool.compare(first, save("c.ckpt", changed)) == ["w: values differ, max |a - b| = 0.5"]
+    assert tool.compare(first, save("d.ckpt", weights, epoch=5)) == ["epoch: 4 against 5"]
+    reshaped = {"w": weights["w"].reshape(3, 2), "extra": torch.zeros(1)}
+    assert tool.state_dict_differences(weights, reshaped) == [
+        "only in the first: n", "only in the second: extra", "w: (2, 3) torch.float32 against (3, 2) torch.float32"]
