@@ -17,7 +17,7 @@ same way:
 
 It scores each on the RootFinder's mask-gated density (``predicted``) and on the ground-truth density
 (the training target's kernels), prints the mean DCD / NDE at φ = 0.04, 0.02, 0.01 against the
-ground-truth roots, and the median time per view of the extraction (single process, one thread;
+ground-truth roots, and the median time per view of the extraction (one thread with OMP_NUM_THREADS=1 as below;
 compare the times within one run only). Run it on the validation split: the test split is for the
 tables.
 
