@@ -375,3 +375,8 @@ def test_compare_checkpoints_sees_the_weights_not_the_bytes(tmp_path):
     reshaped = {"w": weights["w"].reshape(3, 2), "extra": torch.zeros(1)}
     assert tool.state_dict_differences(weights, reshaped) == [
         "only in the first: n", "only in the second: extra", "w: (2, 3) torch.float32 against (3, 2) torch.float32"]
+
+
+def test_kmeans_seeding_variants_of_an_all_zero_map_place_no_roots():
+    placed = _tool("compare_kmeans_seeding").variants(np.zeros((20, 30)), 0.01, 2.0, 0)
+    assert all(place().shape == (0, 2) for place in placed.values())

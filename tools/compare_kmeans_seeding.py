@@ -17,7 +17,8 @@ same way:
 
 It scores each on the RootFinder's mask-gated density (``predicted``) and on the ground-truth density
 (the training target's kernels), prints the mean DCD / NDE at φ = 0.04, 0.02, 0.01 against the
-ground-truth roots, and the median time per view of the extraction (one thread with OMP_NUM_THREADS=1 as below;
+ground-truth roots, and the median time per view of the placement, seeds and Lloyd (the resampling
+is shared and not timed; one thread with OMP_NUM_THREADS=1 as below;
 compare the times within one run only). Run it on the validation split: the test split is for the
 tables.
 
@@ -57,6 +58,8 @@ def variants(density: np.ndarray, threshold: float, power: float, seed: int) -> 
     k = min(count_from_integral(density), len(pixels))
 
     def seeds(points, weights, trials=None):
+        if k == 0:  # an all-zero map: no roots, as extract_roots_2d gives
+            return np.zeros((0, 2))
         return kmeans_plusplus(points, k, sample_weight=weights, random_state=seed, n_local_trials=trials)[0]
 
     return {
