@@ -343,12 +343,15 @@ def test_kmeans_seeding_variants_place_the_integral_count_and_two_are_the_strate
 
     roots = np.random.default_rng(2).uniform([8, 8], [52, 22], (120, 2))
     density = density_map(roots, 30, 60)
-    placed = {name: place() for name, place in _tool("compare_kmeans_seeding").variants(density, 0.01, 2.0, 0).items()}
+    variants = _tool("compare_kmeans_seeding").variants
+    placed = {name: place() for name, place in variants(density, 0.01, 2.0, 0).items()}
     assert len(placed) == 6 and all(uv.shape == (120, 2) for uv in placed.values())
-    for name, factor in (("pixels", 1), ("×2 (the default)", 2)):
+    for name, factor in (("pixels", 1), ("×2 (the strategy's)", 2)):
         expected, _ = extract_roots_2d(density, threshold=0.01, count="integral", weight_power=2.0, supersample=factor)
         assert np.array_equal(placed[name], expected)
-    assert not np.allclose(placed["seeds on ×2, no Lloyd"], placed["×2 (the default)"])
+    assert not np.allclose(placed["seeds on ×2, no Lloyd"], placed["×2 (the strategy's)"])
+    on_x3 = variants(density, 0.01, 2.0, 0, factor=3)["×3 (the strategy's)"]()  # the strategy's supersample
+    assert np.array_equal(on_x3, extract_roots_2d(density, threshold=0.01, count="integral", supersample=3)[0])
 
 
 def test_compare_checkpoints_sees_the_weights_not_the_bytes(tmp_path):

@@ -8,7 +8,8 @@ count, weights (``density ** weight_power``), threshold and seed, and lifts ever
 same way:
 
 - ``pixels``: seeds and Lloyd on the pixels (``supersample=1``);
-- ``×2``: seeds and Lloyd on the ×2 grid, the ``density_count`` default;
+- ``×2 (the strategy's)``: seeds and Lloyd on the ×2 grid, the ``density_count`` default
+  (``pipeline.roots.params.supersample=3`` makes every ×2 below ×3);
 - ``seeds on pixels, Lloyd on ×2``: the seeds drawn on the pixels (four times fewer points), Lloyd on ×2;
 - ``pixel K-Means, refined on ×2``: the whole pixel K-Means, then Lloyd on ×2 from its centres;
 - ``seeds on ×2, no Lloyd``: the k-means++ seeds themselves;
@@ -50,10 +51,12 @@ from ems_lightning.strategies.root_extraction import (
 )
 
 
-def variants(density: np.ndarray, threshold: float, power: float, seed: int) -> dict:
-    """``{name: () -> roots_uv (k, 2)}`` for one density map (H, W), all with the integral count."""
+def variants(density: np.ndarray, threshold: float, power: float, seed: int, factor: int = 2) -> dict:
+    """``{name: () -> roots_uv (k, 2)}`` for one density map (H, W), all with the integral count; the fine
+    grid is the map resampled ``factor`` times finer (the strategy's ``supersample``, 2 by default)."""
     pixels, pixel_weights = responding_pixels(density, threshold)
-    fine, fine_weights = supersampled_pixels(density, threshold, 2)
+    fine, fine_weights = supersampled_pixels(density, threshold, factor)
+    x = f"×{factor}"
     pixel_weights, fine_weights = pixel_weights ** power, fine_weights ** power
     k = min(count_from_integral(density), len(pixels))
 
@@ -64,13 +67,13 @@ def variants(density: np.ndarray, threshold: float, power: float, seed: int) -> 
 
     return {
         "pixels": lambda: kmeans_centres(pixels, pixel_weights, k, seed),
-        "×2 (the default)": lambda: kmeans_centres(fine, fine_weights, k, seed),
-        "seeds on pixels, Lloyd on ×2": lambda: kmeans_centres(fine, fine_weights, k, seed,
-                                                               init=seeds(pixels, pixel_weights)),
-        "pixel K-Means, refined on ×2": lambda: kmeans_centres(
+        f"{x} (the strategy's)": lambda: kmeans_centres(fine, fine_weights, k, seed),
+        f"seeds on pixels, Lloyd on {x}": lambda: kmeans_centres(fine, fine_weights, k, seed,
+                                                                 init=seeds(pixels, pixel_weights)),
+        f"pixel K-Means, refined on {x}": lambda: kmeans_centres(
             fine, fine_weights, k, seed, init=kmeans_centres(pixels, pixel_weights, k, seed)),
-        "seeds on ×2, no Lloyd": lambda: seeds(fine, fine_weights),
-        "seeds on ×2 (3 local trials), Lloyd on ×2": lambda: kmeans_centres(
+        f"seeds on {x}, no Lloyd": lambda: seeds(fine, fine_weights),
+        f"seeds on {x} (3 local trials), Lloyd on {x}": lambda: kmeans_centres(
             fine, fine_weights, k, seed, init=seeds(fine, fine_weights, trials=3)),
     }
 
@@ -87,14 +90,15 @@ def main() -> None:
         gt_roots = view.item["fibers"][:, 0].double().numpy()
         maps = {"predicted": roots.gated_density(view.orientation), "ground truth": view.item["density"][0].numpy()}
         for map_name, density in maps.items():
-            for name, place in variants(density, roots.threshold, roots.weight_power, roots.seed).items():
+            for name, place in variants(density, roots.threshold, roots.weight_power, roots.seed,
+                                        roots.supersample).items():
                 start = time.perf_counter()
                 uv = place()
                 ms = 1000 * (time.perf_counter() - start)
                 row = root_metrics(roots.lift(view.head, uv, view.camera), gt_roots, RADII)
                 rows.setdefault(f"{map_name}: {name}", []).append({**row, "roots": len(uv), "ms": ms})
     print(f"{len(views)} {args.split} views; threshold {roots.threshold:g}, "
-          f"K-Means weights density^{roots.weight_power:g}, seed {roots.seed}")
+          f"K-Means weights density^{roots.weight_power:g}, seed {roots.seed}, fine grid x{roots.supersample}")
     for measured in rows.values():  # the table averages its columns: give every view the median time
         median_ms = statistics.median(r["ms"] for r in measured)
         for r in measured:
