@@ -118,6 +118,20 @@ def test_styles_span_short_sparse_to_long_bushy():
     assert 400 < stats[:, 1].mean() < 1600
 
 
+def test_few_fibers_leave_each_brow_at_least_one():
+    """The smallest valid ``mean_fibers`` can draw fewer fibers than glabella ones, or round a brow's
+    share to none: each brow still gets a fiber and the style's glabella count is the one generated."""
+    head = procedural_head()
+    samples = head.brow_samples(5_000, seed=0)
+    for seed in range(30):
+        rng = np.random.default_rng(seed)
+        style = sample_identity_style(rng, 10.0, 1.0)
+        fibers, info = generate_eyebrow(rng, head, samples, style, 0.0008)
+        assert len(fibers) == style.num_fibers
+        assert (info["side"] == 0).sum() == style.between_brows <= style.num_fibers - 2
+        assert (info["side"] == 1).sum() >= 1 and (info["side"] == -1).sum() >= 1
+
+
 def test_dataset_layout_and_views(tiny_dataset, tiny_config):
     index = read_dataset_index(tiny_dataset)
     assert index["config_hash"] == tiny_config.config_hash()

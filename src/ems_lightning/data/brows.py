@@ -140,9 +140,13 @@ def sample_identity_style(rng: np.random.Generator, mean_fibers: float, between_
     )
     e_lo = rng.uniform(5.0, 9.0)
     between = int(rng.integers(8, 40)) if rng.random() < between_brows_prob else 0
+    num_fibers = int(round(count))
+    # leave each brow a fiber: a small ``mean_fibers`` can draw fewer fibers than glabella ones. This
+    # and the split's clamp in generate_eyebrow only change styles that could not generate before.
+    between = min(between, max(num_fibers - 2, 0))
     return IdentityStyle(
         style=s,
-        num_fibers=int(round(count)),
+        num_fibers=num_fibers,
         thickness_scale=ts,
         elevation_range=(e_lo, min(20.0, e_lo + rng.uniform(6.0, 11.0))),
         between_brows=between,
@@ -279,6 +283,7 @@ def generate_eyebrow(
     n_glabella = style.between_brows
     n_side = style.num_fibers - n_glabella
     split = int(round(n_side * (0.5 + rng.normal(0.0, 0.015))))
+    split = min(max(split, 1), n_side - 1)  # a brow of few fibers may round one side to none: keep one each
     counts = {+1: split, -1: n_side - split}
 
     xy, t_all, w_all, side_all = [], [], [], []
