@@ -130,6 +130,12 @@ def test_resample_respects_counts_and_degenerate_fibers():
     out = resample_arclength(pts, counts, num=5)
     assert out[0, :, 0] == pytest.approx([0, 0.5, 1, 1.5, 2])
     assert np.all(out[1] == 0)
+    # padding is never read, so NaN or infinite padding (as_fiber_arrays allows NaN) changes nothing
+    for fill in (np.nan, np.inf):
+        padded = pts.copy()
+        padded[0, 3:] = fill
+        padded[1, 1:] = fill
+        assert np.array_equal(resample_arclength(padded, counts, num=5), out)
 
 
 def test_length_levels_paper_convention():

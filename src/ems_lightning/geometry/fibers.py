@@ -132,7 +132,7 @@ def resample_arclength(points, counts=None, num: int = NUM_FIBER_POINTS):
     if counts is not None:
         cnt, _ = _as_tensor(counts)
         cnt = cnt.to(work.device).long()
-        seg = seg * _valid_mask(t, cnt)[:, 1:]
+        seg = torch.where(_valid_mask(t, cnt)[:, 1:], seg, torch.zeros_like(seg))  # padding may be NaN
     else:
         cnt = torch.full((n,), t, dtype=torch.long, device=work.device)
     cum = torch.cat([seg.new_zeros(n, 1), seg.cumsum(-1)], dim=1)  # (n, T)
@@ -150,6 +150,7 @@ def resample_arclength(points, counts=None, num: int = NUM_FIBER_POINTS):
         frac = frac.clamp(0.0, 1.0)[..., None]
         p0 = torch.gather(work, 1, idx[..., None].expand(-1, -1, 3))
         p1 = torch.gather(work, 1, (idx + 1)[..., None].expand(-1, -1, 3))
+        p1 = torch.where((idx + 1 < cnt[:, None])[..., None], p1, p0)  # a one-point fiber's p1 is padding
         out = p0 + frac * (p1 - p0)
     out = out.to(pts.dtype)
     return out.numpy() if to_np else out
