@@ -142,6 +142,8 @@ def _malformed(data: bytes, case: str) -> bytes:
         return data[:12] + struct.pack("<I", 0b100011) + data[16:]
     if case == "segments":  # the strands' points no longer add up to the header's count
         return data[:128] + struct.pack("<H", 3) + data[130:]
+    if case == "default_segments":  # no segments array: 2**32 - 1 strands claimed, no points, 128 bytes
+        return data[:4] + struct.pack("<III", 2**32 - 1, 0, 0b10) + data[16:128]
     if case == "no_points":
         return data[:12] + struct.pack("<I", 0b1) + data[16:]
     raise AssertionError(case)
@@ -156,6 +158,7 @@ def _malformed(data: bytes, case: str) -> bytes:
         ("header", "shorter than the 128-byte header"),
         ("flags", "reserved flag bits"),
         ("segments", "is inconsistent"),
+        ("default_segments", "is inconsistent"),
         ("no_points", "has no points array"),
     ],
 )

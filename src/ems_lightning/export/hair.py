@@ -161,8 +161,12 @@ def read_hair(path: str | Path) -> tuple[np.ndarray, np.ndarray, dict]:
 
     if has_seg:
         counts = take("<u2", n).astype(np.int64) + 1
-    else:
-        counts = np.full(n, int(head["default_segments"]) + 1, dtype=np.int64)
+    else:  # every strand has default_segments + 1 points: check the sum before allocating n of them
+        per_strand = int(head["default_segments"]) + 1
+        if n * per_strand != total:
+            raise DataError(f"{path} is inconsistent: its {n} strands of {per_strand} points hold {n * per_strand} "
+                            f"points, the header says {total}")
+        counts = np.full(n, per_strand, dtype=np.int64)
     if int(counts.sum()) != total:
         raise DataError(f"{path} is inconsistent: its strands hold {int(counts.sum())} points, the header says {total}")
     flat = take("<f4", 3 * total).reshape(total, 3)
