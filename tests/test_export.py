@@ -330,6 +330,14 @@ def test_export_fibers_writes_every_available_format(tmp_path):
     assert export_fibers(fibers, tmp_path, formats="obj,ply").keys() == {"obj", "ply"}
 
 
+@pytest.mark.parametrize("thickness", [-1.0, float("nan"), np.ones(2), "thin", True])
+def test_export_fibers_checks_thickness_before_writing_any_format(tmp_path, thickness):
+    with pytest.raises(ConfigError, match="thickness must be a scalar or") as err:
+        export_fibers(_fibers(), tmp_path / "never", formats="ply,obj,hair", thickness=thickness)
+    _assert_one_line_naming(err, tmp_path / "never" / "eyebrow")
+    assert not (tmp_path / "never").exists()
+
+
 @pytest.mark.parametrize("formats", ["gltf", ("hair", "fbx"), ()])
 def test_export_fibers_rejects_unknown_formats_before_writing(tmp_path, formats):
     with pytest.raises(ConfigError) as err:

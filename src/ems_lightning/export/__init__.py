@@ -25,8 +25,9 @@ AUTO_FORMATS = ("hair", "ply", "obj", "npz", "usd")
 """What ``formats="auto"`` writes (less ``usd`` without ``pxr``)."""
 
 FORMATS = (*AUTO_FORMATS, "usda")
-"""Every format name, in writing order. ``usd`` is USD's binary crate, ``usda`` the same stage as text
-(to read or diff); ``usda`` is written only when asked for, not by ``"auto"``."""
+"""Every format name; ``"auto"`` writes in this order, a list in its own. ``usd`` is USD's binary
+crate, ``usda`` the same stage as text (to read or diff); ``usda`` is written only when asked for,
+not by ``"auto"``."""
 
 USD_FORMATS = ("usd", "usda")
 """The formats that need ``pxr`` (the ``usd`` extra)."""
@@ -93,6 +94,14 @@ def _per_fiber_meta(fibers, n: int) -> dict:
     return out
 
 
+def _check_thickness(target: Path, thickness, n: int) -> None:
+    """The one rule HAIR and USD share: a scalar or ``(n,)`` of finite values >= 0 (before any file is written)."""
+    arr = np.asarray(thickness.detach().cpu().numpy() if hasattr(thickness, "detach") else thickness)
+    if arr.dtype.kind not in "iuf" or arr.shape not in ((), (n,)) or not np.isfinite(arr).all() or (arr < 0).any():
+        raise ConfigError(f"cannot export {target}.*: thickness must be a scalar or ({n},) of finite values >= 0, "
+                          f"got {thickness!r}")
+
+
 def export_fibers(
     fibers: PaddedFibers,
     out_dir: str | Path,
@@ -108,20 +117,22 @@ def export_fibers(
         stem: file name without suffix.
         formats: ``"auto"`` (:data:`AUTO_FORMATS`: usd only when ``pxr`` is installed), one name,
             a comma-separated string or a sequence of names from :data:`FORMATS` (``usda``: text USD).
-        thickness: fiber diameter in world units for HAIR (header default) and USD (curve width).
+        thickness: fiber diameter in world units for HAIR (header default) and USD (curve width): a
+            scalar, or one per fiber ``(n,)``.
 
     The npz also stores each per-fiber entry of ``fibers.meta`` (a numeric or bool ``(n, ...)``
     array or tensor, e.g. the synthesis' ``stopped_nonfinite`` flags) under its own key.
 
     Raises:
         ConfigError: an unknown format (the message lists the valid ones), usd / usda asked for without
-            ``pxr``, a bad stem, or invalid fibers; checked before any file is written.
+            ``pxr``, a bad stem, a bad thickness, or invalid fibers; checked before any file is written.
     """
     chosen = resolve_formats(formats)
     if not stem or Path(stem).name != stem:
         raise ConfigError(f"export stem must be a plain file name, got {stem!r}")
     out_dir = Path(out_dir)
     points, counts = fiber_arrays(out_dir / stem, fibers)
+    _check_thickness(out_dir / stem, thickness, len(counts))
     writers = {
         "hair": lambda p: write_hair(p, points, counts, thickness=thickness),
         "ply": lambda p: write_ply(p, points, counts),
