@@ -93,6 +93,13 @@ def test_camera_rejects_nan_and_bad_shapes():
         Camera(np.eye(3), 10, 10)
     with pytest.raises(DataError, match="cam.json"):
         Camera.from_json({"P": [[0] * 4] * 3, "width": 0, "height": 5}, source="cam.json")
+    # json.loads reads Infinity, 1e999 and 383.7 as floats and true as a bool: none is a pixel count
+    for key, value in (("width", float("inf")), ("height", 383.7), ("width", True), ("height", "160")):
+        data = {"P": np.eye(3, 4).tolist(), "width": 384, "height": 160, key: value}
+        with pytest.raises(DataError, match=f"^cam.json: {key} must be a whole number of pixels, got ") as err:
+            Camera.from_json(data, source="cam.json")
+        assert "\n" not in str(err.value)
+    assert Camera.from_json({"P": np.eye(3, 4).tolist(), "width": 384, "height": 160}).width == 384
 
 
 def test_positional_encoding_matches_formula():
