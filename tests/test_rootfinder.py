@@ -274,6 +274,34 @@ def test_evaluate_roots_writes_metrics_and_csv(tiny_dataset, isolated_env, tmp_p
     assert len((run / "per_view.csv").read_text().strip().splitlines()) == 3  # header + 2 views
 
 
+def test_a_camera_that_sees_no_brow_stops_with_the_view_named(tiny_dataset, isolated_env, tmp_path):
+    """RootLifter gives NaN points when the camera sees no brow sample; the run names the view's folder
+    in one line, exits 2 and leaves no run folder, instead of a metric's traceback on NaN roots."""
+    import shutil
+
+    from ems_lightning.geometry.camera import Camera
+
+    data = tmp_path / "data"
+    shutil.copytree(tiny_dataset, data)
+    model = json.loads((data / "dataset.json").read_text())["splits"]["test"][0]
+    view = data / "models" / model / "views" / "0"
+    behind = Camera.from_look_at([0, 0.35, -4.0], [0, 0.35, 0.95], 731.4, 384, 160)  # looks at the back
+    (view / "camera.json").write_text(json.dumps(behind.to_json()))
+    res = run_cli(["evaluate", "stage=roots", "pipeline/roots=random", f"data.root={data}", "max_views=1",
+                   "hydra.run.dir=out"], env=isolated_env, cwd=tmp_path)
+    assert res.returncode == 2, res.stderr[-3000:]
+    last = res.stderr.strip().splitlines()[-1]
+    assert last.startswith(f"ems_lightning: error: {view}: the camera sees none of the head's brow-region samples")
+    assert "Traceback" not in res.stderr and not (tmp_path / "out").exists()
+
+
+def test_dense_uniform_num_roots_must_be_a_whole_number():
+    with pytest.raises(ConfigError, match=r"pipeline.roots.params.num_roots must be an integer >= 1, got 2.5"):
+        ROOTS.get("dense_uniform")(num_roots=2.5)
+    with pytest.raises(ConfigError, match="num_roots must be an integer >= 1, got True"):
+        ROOTS.get("dense_uniform")(num_roots=True)
+
+
 def test_density_roots_need_a_checkpoint_before_any_work(isolated_env, tmp_path):
     """The default (generated) dataset: the missing checkpoint stops the run before it is generated."""
     res = run_cli(["evaluate", "stage=roots", "pipeline/roots=density"], env=isolated_env, cwd=tmp_path)

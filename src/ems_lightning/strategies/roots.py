@@ -104,6 +104,9 @@ class _Lifting:
         if entry is None or entry[0] is not head:
             entry = self._lifters[id(head)] = (head, RootLifter(head, num_samples=self.lift_samples, seed=self.seed))
         points, _ = entry[1].lift(uv, camera)
+        if len(points) and not np.isfinite(points).all():  # RootLifter's answer when no sample is seen
+            raise DataError(f"the camera sees none of the head's brow-region samples, so its {len(points)} roots "
+                            "cannot be lifted (is the view's camera.json facing the brows?)")
         return points
 
 
@@ -293,9 +296,8 @@ class DenseUniformRoots:
     """``num_roots`` area-uniform samples of the whole brow-bone region (scalp-hair convention)."""
 
     def __init__(self, num_roots: int = 4000, seed: int = 0) -> None:
-        if int(num_roots) < 1:
-            raise ConfigError(f"pipeline.roots.params.num_roots must be >= 1, got {num_roots!r}")
-        self.num_roots, self.seed = int(num_roots), config_int(seed, "pipeline.roots.params.seed", minimum=0)
+        self.num_roots = config_int(num_roots, "pipeline.roots.params.num_roots", minimum=1)
+        self.seed = config_int(seed, "pipeline.roots.params.seed", minimum=0)
 
     def __call__(self, view: RootView) -> RootResult:
         points, _ = view.head.sample_brow_region(self.num_roots, seed=self.seed)

@@ -50,7 +50,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..errors import ConfigError, did_you_mean
+from ..errors import ConfigError, DataError, did_you_mean
 from ..plugins import load_config_plugins
 from ..utils.atomic import atomic_path, write_json_atomic
 from ..utils.checks import check_paths_and_devices, config_float, config_int, config_seed
@@ -337,7 +337,11 @@ def run_evaluate(cfg) -> dict:
     rows = []
     for view in views:
         row = {"model": view.item["model"], "view": view.item["view"]}
-        row.update(stage.evaluate_view(built, view, cfg))
+        try:
+            row.update(stage.evaluate_view(built, view, cfg))
+        except DataError as err:  # name the view the data failed in
+            folder = dm.dataset_dir / "models" / str(row["model"]) / "views" / str(row["view"])
+            raise DataError(f"{folder}: {err}") from None
         rows.append(row)
     keys = stage.metric_keys(cfg)
     metrics: dict = {"stage": cfg.stage, "split": split, "num_views": len(rows)}
