@@ -193,3 +193,18 @@ def test_learned_orienter_needs_a_checkpoint(tiny_checkpoint, tmp_path):
 
     with pytest.raises(DataError, match="expected oripredictor"):
         ORIENTERS.get("learned")(checkpoint=str(other))
+
+
+@pytest.mark.parametrize(
+    ("name", "params", "message"),
+    [
+        ("image_lift", {"mask_threshold": float("nan")}, "mask_threshold must be a finite number"),
+        ("image_lift", {"up_weight": "up"}, "up_weight must be a finite number"),
+        ("image_lift", {"normal_samples": 2.5}, "normal_samples must be an integer >= 3"),
+        ("oracle", {"candidates": True}, "candidates must be an integer >= 1"),
+    ],
+)
+def test_orienter_settings_are_checked_and_named(name, params, message):
+    """A NaN threshold would compare false everywhere and silently drop the image; 2.5 or true are not counts."""
+    with pytest.raises(ConfigError, match=rf"^pipeline\.orienter\.params\.{message}, got "):
+        ORIENTERS.get(name)(**params)

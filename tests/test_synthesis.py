@@ -282,6 +282,29 @@ def test_a_nan_direction_stops_that_fiber_and_is_counted():
         assert fibers.meta["stopped_nonfinite"].tolist() == [True, False, True]
 
 
+def test_a_zero_direction_keeps_the_previous_one_at_any_theta():
+    """Every step has length s̄: a zero orienter output after the first step repeats the last direction,
+    also for θ ≥ 90°, where the θ rule alone would keep the zero (and θ = true is refused, not 1°)."""
+
+    class ThenZero:
+        def __init__(self) -> None:
+            self.calls = 0
+
+        def __call__(self, points):
+            self.calls += 1
+            d = torch.zeros_like(points)
+            d[:, 0] = 1.0 if self.calls == 1 else 0.0
+            return d
+
+    for fn in (grow, grow_reference):
+        for theta in (30.0, 120.0, 180.0):
+            fibers = fn(torch.zeros(1, 3, dtype=torch.float64), ThenZero(), MaxStepsEnder(3), theta_deg=theta)
+            steps = fibers.points[0, 1:] - fibers.points[0, :-1]
+            assert torch.allclose(steps, torch.tensor([[STEP_LENGTH, 0.0, 0.0]] * 3, dtype=torch.float64))
+    with pytest.raises(ConfigError, match="theta_deg must be in"):
+        grow(torch.zeros(1, 3), ThenZero(), MaxStepsEnder(3), theta_deg=True)
+
+
 def test_zero_roots_give_an_empty_eyebrow():
     fibers = grow(torch.zeros(0, 3), lambda p: p, MaxStepsEnder(3))
     assert len(fibers) == 0 and fibers.meta["num_stopped_nonfinite"] == 0

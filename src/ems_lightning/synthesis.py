@@ -33,7 +33,8 @@ Our reading, followed exactly by both :func:`grow` and :func:`grow_reference`:
   if ``angle(d, d_prev) > θ`` (strictly, i.e. ``d·d_prev < cos θ``) the step uses ``(d + d_prev)/‖d + d_prev‖``,
   else ``d``. The first step (``j = 0``) has no previous direction and uses ``d`` as is. If ``d + d_prev`` is
   (numerically) zero — exactly opposite directions — ``d_prev`` is kept. A zero orienter output normalises to
-  zero; after the first step it is then always smoothed (its dot product 0 < cos θ), i.e. replaced by ``d_prev``.
+  zero; after the first step it is replaced by ``d_prev`` whatever θ (for θ < 90° the rule does so anyway:
+  its dot product 0 < cos θ; for θ ≥ 90° it would keep the zero and take a step of length 0).
 * A non-finite (NaN/inf) orienter direction stops that fiber where it is (the tip stays ``p_j``); the fiber
   is flagged in ``meta["stopped_nonfinite"]`` (n,) bool and counted in ``meta["num_stopped_nonfinite"]``.
 * Every step therefore has length exactly ``s̄`` (unless the orienter returns zero on the first step).
@@ -114,7 +115,7 @@ def _checked_settings(step_length: Any, theta_deg: Any, max_steps: Any, prefix: 
             [0, 180]"`` or ``"<prefix>max_steps must be an integer >= 0"``, each with the value.
     """
     step_length = config_float(step_length, f"{prefix}step_length", positive=True)
-    if not (isinstance(theta_deg, numbers.Real) and 0.0 <= theta_deg <= 180.0):
+    if isinstance(theta_deg, bool) or not (isinstance(theta_deg, numbers.Real) and 0.0 <= theta_deg <= 180.0):
         raise ConfigError(f"{prefix}theta_deg must be in [0, 180], got {theta_deg!r}")
     return step_length, float(theta_deg), config_int(max_steps, f"{prefix}max_steps", minimum=0)
 
@@ -149,11 +150,12 @@ def _unit(d: torch.Tensor) -> torch.Tensor:
 
 
 def _smooth(d: torch.Tensor, prev: torch.Tensor, cos_theta: float) -> torch.Tensor:
-    """The θ rule on ``(m, 3)`` unit rows: ``normalize(d + prev)`` where ``d·prev < cos θ``, else ``d``."""
+    """The θ rule on ``(m, 3)`` unit rows: ``normalize(d + prev)`` where ``d·prev < cos θ``, else ``d``;
+    a zero row ``d`` (the orienter's zero) becomes ``prev`` at every θ."""
     mean = d + prev
     norm = mean.norm(dim=-1, keepdim=True)
     mean = torch.where(norm > _EPS, mean / norm.clamp_min(_EPS), prev)
-    turn = (d * prev).sum(-1, keepdim=True) < cos_theta
+    turn = ((d * prev).sum(-1, keepdim=True) < cos_theta) | (d.norm(dim=-1, keepdim=True) <= _EPS)
     return torch.where(turn, mean, d)
 
 

@@ -39,7 +39,7 @@ from ..geometry.head import Head
 from ..modules import oripredictor as _oripredictor  # noqa: F401  (registers modules: oripredictor)
 from ..modules.checkpoints import load_module_checkpoint
 from ..registry import ORIENTERS
-from ..utils.checks import config_int
+from ..utils.checks import config_float, config_int
 
 __all__ = ["ImageLiftOrienter", "LearnedOrienter", "OracleOrienter", "OrientationView", "lateral_sign_rule"]
 
@@ -114,9 +114,7 @@ class LearnedOrienter:
             module = load_module_checkpoint(checkpoint, "oripredictor")
         if device is not None:
             module = module.to(device)
-        if int(chunk) < 1:
-            raise ConfigError(f"pipeline.orienter.params.chunk must be >= 1, got {chunk!r}")
-        self.module, self.chunk = module, int(chunk)
+        self.module, self.chunk = module, config_int(chunk, "pipeline.orienter.params.chunk", minimum=1)
 
     @torch.no_grad()
     def bind(self, view: OrientationView) -> Field:
@@ -171,9 +169,7 @@ class OracleOrienter:
     needs_ground_truth = True  # reads the view's ground-truth fibers: evaluation only, never a photo
 
     def __init__(self, candidates: int = 8) -> None:
-        if int(candidates) < 1:
-            raise ConfigError(f"pipeline.orienter.params.candidates must be >= 1, got {candidates!r}")
-        self.candidates = int(candidates)
+        self.candidates = config_int(candidates, "pipeline.orienter.params.candidates", minimum=1)
 
     def bind(self, view: OrientationView) -> Field:
         if view.gt_fibers is None:
@@ -294,11 +290,10 @@ class ImageLiftOrienter:
 
     def __init__(self, normal_samples: int = 50_000, seed: int = 0, mask_threshold: float = 0.5,
                  up_weight: float = 0.0) -> None:
-        if int(normal_samples) < 3:
-            raise ConfigError(f"pipeline.orienter.params.normal_samples must be >= 3, got {normal_samples!r}")
-        self.normal_samples = int(normal_samples)
+        self.normal_samples = config_int(normal_samples, "pipeline.orienter.params.normal_samples", minimum=3)
         self.seed = config_int(seed, "pipeline.orienter.params.seed", minimum=0)
-        self.mask_threshold, self.up_weight = float(mask_threshold), float(up_weight)
+        self.mask_threshold = config_float(mask_threshold, "pipeline.orienter.params.mask_threshold")
+        self.up_weight = config_float(up_weight, "pipeline.orienter.params.up_weight")
 
     def bind(self, view: OrientationView) -> Field:
         o = view.orientation
