@@ -256,6 +256,21 @@ def test_stage_seeds_are_checked_where_they_go():
             ROOTS.get(name)(module=torch.nn.Identity(), seed=2**32)
 
 
+@pytest.mark.parametrize(
+    ("key", "value", "message"),
+    [
+        ("density_scale", 0, "module.params.density_scale must be a finite number > 0, got 0"),
+        ("density_scale", float("nan"), "module.params.density_scale must be a finite number > 0"),
+        ("image_log_every", -1, "module.params.image_log_every must be an integer >= 0, got -1"),
+        ("base_channels", 16.5, "base_channels must be an integer >= 1, got 16.5"),
+    ],
+)
+def test_rootfinder_settings_are_checked_when_built(key, value, message):
+    """density_scale divides every prediction (0 made the first validation batch crash)."""
+    with pytest.raises(ConfigError, match=re.escape(message)):
+        RootFinderModule(**{key: value})
+
+
 def test_all_zero_density_gives_zero_roots_and_a_warning():
     with pytest.warns(RuntimeWarning, match="zero roots"):
         roots, info = extract_roots_2d(np.zeros((40, 60)))

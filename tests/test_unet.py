@@ -98,6 +98,9 @@ def test_depth_zero_is_a_plain_block():
         {"depth": -1},
         {"base_channels": 0},
         {"padding_mode": "zeros"},
+        {"base_channels": 16.5},  # would build 16 channels while the checkpoint records 16.5
+        {"depth": True},
+        {"in_channels": "3"},
     ],
 )
 def test_bad_options_raise(kwargs):

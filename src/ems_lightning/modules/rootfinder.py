@@ -32,7 +32,7 @@ import torch
 from ..geometry.camera import nearest_pixels
 from ..nets.unet import UNet
 from ..registry import MODULES
-from ..utils.checks import config_int
+from ..utils.checks import config_float, config_int
 from .checkpoints import MODULE_TYPE_KEY
 from .density_loss import cell_count_mse, check_cell_sizes
 from .image_logging import image_experiment
@@ -73,6 +73,8 @@ class RootFinderModule(pl.LightningModule):
         loss_cell_sizes = list(check_cell_sizes(loss_cell_sizes))
         self.save_hyperparameters()
         check_optimizer_settings(self.hparams, "lr_decay")
+        config_float(density_scale, "module.params.density_scale", positive=True)  # divides every prediction
+        config_int(image_log_every, "module.params.image_log_every", minimum=0)
         self.net = UNet(in_channels=3, out_channels=1, base_channels=base_channels, depth=depth, norm=norm)
 
     def forward(self, orientation: torch.Tensor) -> torch.Tensor:

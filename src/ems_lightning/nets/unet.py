@@ -18,8 +18,8 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from ..errors import ConfigError
-from .common import group_count, one_of
+from ..utils.checks import config_int
+from .common import group_count, one_of, positive_int
 
 NORMS = ("batch", "group", "none")
 UPSAMPLES = ("bilinear", "transpose")
@@ -109,20 +109,15 @@ class UNet(nn.Module):
         padding_mode: str = "reflect",
     ) -> None:
         super().__init__()
-        for key, value in (("in_channels", in_channels), ("out_channels", out_channels)):
-            if int(value) < 1:
-                raise ConfigError(f"{key} must be >= 1, got {value!r}")
-        if int(base_channels) < 1:
-            raise ConfigError(f"base_channels must be >= 1, got {base_channels!r}")
-        if int(depth) < 0:
-            raise ConfigError(f"depth must be >= 0, got {depth!r}")
+        in_channels, out_channels = positive_int(in_channels, "in_channels"), positive_int(out_channels, "out_channels")
+        base_channels, depth = positive_int(base_channels, "base_channels"), config_int(depth, "depth", minimum=0)
         self.norm = one_of(norm, NORMS, "norm")
         self.final_activation = one_of(final_activation, FINAL_ACTIVATIONS, "final_activation")
         self.upsample = one_of(upsample, UPSAMPLES, "upsample")
         self.padding_mode = one_of(padding_mode, PADDING_MODES, "padding_mode")
-        self.in_channels, self.out_channels = int(in_channels), int(out_channels)
-        self.depth = int(depth)
-        widths = [int(base_channels) * 2**i for i in range(self.depth + 1)]
+        self.in_channels, self.out_channels = in_channels, out_channels
+        self.depth = depth
+        widths = [base_channels * 2**i for i in range(self.depth + 1)]
         self.widths = widths
 
         self.inc = DoubleConv(self.in_channels, widths[0], norm)
