@@ -94,6 +94,26 @@ def test_load_config_plugins_takes_a_list_of_module_names():
             load_config_plugins(["nonexistent_mod", entry])
 
 
+@pytest.mark.parametrize(
+    ("source", "expected"),
+    [
+        ("def broken(:\n",
+         r"^plugins: importing 'bad_plugin_\w+' failed: SyntaxError: .*bad_plugin_\w+\.py, line 1\)$"),
+        ("raise RuntimeError('no licence\\nfound')\n",
+         r"^plugins: importing 'bad_plugin_\w+' failed: RuntimeError: no licence found$"),
+    ],
+)
+def test_a_plugin_that_fails_on_import_is_a_one_line_config_error(tmp_path, monkeypatch, source, expected):
+    from ems_lightning.errors import ConfigError
+    from ems_lightning.plugins import load_config_plugins
+
+    name = f"bad_plugin_{len(source)}"
+    (tmp_path / f"{name}.py").write_text(source)
+    monkeypatch.syspath_prepend(str(tmp_path))
+    with pytest.raises(ConfigError, match=expected):
+        load_config_plugins([name])
+
+
 def test_readme_command_trains_the_plugin_module(tmp_path, isolated_env, tiny_dataset):
     site = _install_plugin(tmp_path, with_entry_point=False)
     command = " ".join(_readme_block("shell").replace("\\\n", " ").split())

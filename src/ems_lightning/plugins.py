@@ -15,7 +15,7 @@ import warnings
 from collections.abc import Iterable, Mapping
 from importlib.metadata import entry_points
 
-from .errors import ConfigError
+from .errors import ConfigError, EMSUserError
 from .registry import registration_origin
 
 ENTRY_POINT_GROUP = "ems_lightning.plugins"
@@ -87,5 +87,10 @@ def load_config_plugins(modules: Iterable[str] | None) -> None:
         try:
             with registration_origin(f"config plugins: {name}"):
                 importlib.import_module(name)
+        except EMSUserError:  # e.g. the registry refusing a name the module registers: already one line
+            raise
         except ImportError as err:
             raise ConfigError(f"plugins: cannot import '{name}': {err}") from None
+        except Exception as err:  # noqa: BLE001  a SyntaxError or any error the module raises on import
+            message = " ".join(str(err).split())  # one line; a SyntaxError names its file and line
+            raise ConfigError(f"plugins: importing '{name}' failed: {type(err).__name__}: {message}") from None
