@@ -411,6 +411,37 @@ def test_validation_root_metrics_of_a_perfect_density(tiny_dataset):
     assert values["density_count/dcd@0.04"] < 0.03
     # the paper's DBSCAN count finds only a few clusters even on a perfect density at 384x160 (README, RootFinder)
     assert 1 <= values["density/num_roots"] < 0.1 * values["density_count/num_roots"]
+    # random roots, the baseline, get each view's ground-truth count and score worse than the perfect density
+    baseline = RootMetricsCallback(num_views=1, lift_samples=20_000, strategies=["random"])
+    random_values = baseline.compute(_FixedDensity(item["density"][0].numpy()), dm)
+    assert random_values["random/num_roots"] == len(item["fibers"])
+    assert random_values["random/dcd@0.04"] > values["density_count/dcd@0.04"]
+
+
+@pytest.mark.parametrize(
+    ("setting", "message"),
+    [
+        ({"strategies": ["densty"]}, "strategies: unknown roots 'densty'; known: .*did you mean 'density'\\?"),
+        ({"strategies": ["dense_uniform"]}, "strategies: pipeline/roots=dense_uniform takes no module="),
+        ({"strategies": "density"}, "strategies must be a list of roots strategy names"),
+        ({"num_views": -1}, "num_views must be an integer >= 0, got -1"),
+        ({"every_n_epochs": 0}, "every_n_epochs must be an integer >= 1, got 0"),
+        ({"radii": [0.04, 0.0]}, "radii must be a finite number > 0, got 0.0"),
+        ({"lift_samples": 2.5}, "lift_samples must be an integer >= 1, got 2.5"),
+    ],
+)
+def test_root_metrics_settings_are_checked_before_training(setting, message, cli_check):
+    """A typo in the callback's strategies used to surface after the first training epoch; the checks run
+    when the config is validated, before any folder is made, and name the key."""
+    from ems_lightning.callbacks.root_metrics import RootMetricsCallback
+
+    with pytest.raises(ConfigError, match="^module\\.callbacks\\.root_metrics\\." + message):
+        RootMetricsCallback(**setting)
+    key, value = next(iter(setting.items()))
+    value = f"[{','.join(value)}]" if isinstance(value, list) and isinstance(value[0], str) else value
+    value = f"[{','.join(map(str, value))}]" if isinstance(value, list) else value
+    code, err = cli_check(["train", "module=rootfinder", f"module.callbacks.root_metrics.{key}={value}"])
+    assert code == 2 and err.strip().splitlines()[-1].startswith("ems_lightning: error: module.callbacks.root_metrics.")
 
 
 def test_random_mask_points_lie_in_mask_pixels_and_repeat_with_the_seed():

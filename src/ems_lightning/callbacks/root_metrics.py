@@ -11,6 +11,7 @@ views) against the ground-truth roots (the first point of every ground-truth fib
 
 from __future__ import annotations
 
+import inspect
 import warnings
 from collections.abc import Sequence
 
@@ -19,11 +20,51 @@ import numpy as np
 import torch
 
 from ..data.dataset import collate_views
+from ..errors import ConfigError, EMSUserError
 from ..geometry.camera import Camera
 from ..geometry.head import Head
 from ..metrics import root_metrics
 from ..registry import ROOTS
 from ..strategies.roots import RootView
+from ..utils.checks import config_float, config_int
+
+CONFIG_KEY = "module.callbacks.root_metrics"
+"""Where the RootFinder's config (``conf/module/rootfinder.yaml``) puts this callback; its errors name it."""
+
+
+def _module_strategies(names, key: str) -> list[str]:
+    """``names`` checked: registered ``roots`` strategies that take the module being trained (``module=``).
+
+    Raises:
+        ConfigError: naming ``key``, for an unknown name (with the closest one) or a strategy without
+            ``module`` (``random`` and ``dense_uniform`` have no density map to score).
+    """
+    if isinstance(names, str) or not isinstance(names, Sequence):
+        raise ConfigError(f"{key} must be a list of roots strategy names, got {names!r}")
+    for name in names:
+        try:
+            cls = ROOTS.get(name)
+        except EMSUserError as err:
+            raise ConfigError(f"{key}: {err}") from None
+        if not _takes_module(cls):
+            raise ConfigError(f"{key}: pipeline/roots={name} takes no module= (the RootFinder being trained); "
+                              "give strategies that do, e.g. [density, density_count]")
+    return list(names)
+
+
+def _takes_module(cls) -> bool:
+    """Whether ``cls(module=...)`` is accepted: an ``__init__`` along the MRO names ``module``, reached through
+    ``**kwargs`` of the ones before it (``density_count`` passes its keywords on to ``density``)."""
+    for klass in cls.__mro__:
+        init = klass.__dict__.get("__init__")
+        if init is None:
+            continue
+        params = inspect.signature(init).parameters
+        if "module" in params:
+            return True
+        if not any(p.kind is inspect.Parameter.VAR_KEYWORD for p in params.values()):
+            return False
+    return False
 
 
 class RootMetricsCallback(pl.Callback):
@@ -32,7 +73,8 @@ class RootMetricsCallback(pl.Callback):
     Args:
         num_views: the first this many views of the validation split (fixed, so epochs compare).
         every_n_epochs: evaluate every this many epochs (and after the last one).
-        strategies: ``roots`` registry names that accept ``module=`` (density, density_count).
+        strategies: ``roots`` registry names that accept ``module=`` (density, density_count; random, which
+            gets each view's ground-truth count, as the baseline).
         radii: the radii φ.
         lift_samples: dense brow samples for lifting (the paper: ≥ 50k).
     """
@@ -46,10 +88,14 @@ class RootMetricsCallback(pl.Callback):
         lift_samples: int = 50_000,
     ) -> None:
         super().__init__()
-        self.num_views, self.every_n_epochs = int(num_views), max(1, int(every_n_epochs))
-        self.strategy_names = list(strategies)
-        self.radii = [float(r) for r in radii]
-        self.lift_samples = int(lift_samples)
+        key = CONFIG_KEY
+        self.num_views = config_int(num_views, f"{key}.num_views", minimum=0)
+        self.every_n_epochs = config_int(every_n_epochs, f"{key}.every_n_epochs", minimum=1)
+        self.strategy_names = _module_strategies(strategies, f"{key}.strategies")
+        if isinstance(radii, str) or not isinstance(radii, Sequence) or not radii:
+            raise ConfigError(f"{key}.radii must be a non-empty list of radii, got {radii!r}")
+        self.radii = [config_float(r, f"{key}.radii", positive=True) for r in radii]
+        self.lift_samples = config_int(lift_samples, f"{key}.lift_samples", minimum=1)
         self._heads: dict[str, Head] = {}
         self._strategies: dict | None = None
         self._module = None
@@ -105,10 +151,9 @@ class RootMetricsCallback(pl.Callback):
                 if item["head"] not in self._heads:
                     self._heads[item["head"]] = Head.load(item["head"])
                 h, w = item["orientation"].shape[-2:]
-                view = RootView(
-                    batch["orientation"][i], Camera(item["P"].double().numpy(), w, h), self._heads[item["head"]]
-                )
                 gt = item["fibers"][:, 0].double().numpy()
+                view = RootView(batch["orientation"][i], Camera(item["P"].double().numpy(), w, h),
+                                self._heads[item["head"]], gt_count=len(gt))  # random's oracle count
                 for name, strategy in self._strategies.items():
                     result = strategy(view)
                     sums.setdefault(f"{name}/num_roots", []).append(float(len(result.points)))

@@ -15,7 +15,7 @@ import os
 import warnings
 from pathlib import Path
 
-from ..errors import ConfigError, EMSUserError
+from ..errors import ConfigError, EMSUserError, user_error_cause
 from ..plugins import load_config_plugins
 from ..registry import MODULES
 from ..utils.atomic import write_json_atomic
@@ -50,6 +50,9 @@ def validate_train(cfg) -> None:
         if params.get(key):  # e.g. the FiberEnder's pseudo-label OriPredictor, read only once fit starts
             check_checkpoint_param(f"module.params.{key}", params[key], accepted)
     module = build_module(cfg)  # the module's own parameter checks (cheap: no checkpoint is read)
+    for name, c in (cfg.module.get("callbacks") or {}).items():  # e.g. RootFinder's root_metrics: its names
+        if c:
+            build_callback(f"module.callbacks.{name}", c)
     if callable(getattr(module, "check_training", None)):  # settings only fitting reads (RootFinder's schedule)
         module.check_training()
     if cfg.get("ckpt_path") is not None:  # resuming: a training checkpoint of this module, weights that fit
@@ -108,6 +111,20 @@ def _check_numeric_params(cls, params: dict) -> None:
             raise ConfigError(f"module.params.{name} must be a number (its default is {default!r}), got {value!r}")
 
 
+def build_callback(key: str, node):
+    """``instantiate(node)``; the callback's own check (a ConfigError naming its setting) comes out as it is,
+    any other failure as one ConfigError naming ``key``, instead of Hydra's wrapped traceback."""
+    from hydra.errors import InstantiationException
+    from hydra.utils import instantiate
+
+    try:
+        return instantiate(node)
+    except InstantiationException as err:
+        if (cause := user_error_cause(err)) is not None:
+            raise cause from None
+        raise ConfigError(f"{key}: {' '.join(str(err.__cause__ or err).split())}") from None
+
+
 def build_trainer(cfg, loggers: list, callbacks: list):
     """The Lightning Trainer of ``cfg.trainer``; a setting Lightning refuses becomes one ConfigError.
 
@@ -144,7 +161,7 @@ def run_train(cfg) -> dict:
     for name, c in {**(cfg.get("callbacks") or {}), **(cfg.module.get("callbacks") or {})}.items():
         if not c or (name == "lr_monitor" and not loggers) or (name == "progress_bar" and no_bar):
             continue
-        callbacks.append(instantiate(c))
+        callbacks.append(build_callback(name, c))
     trainer = build_trainer(cfg, loggers, callbacks)
     # resuming (and the test loop's best checkpoint) reads tensors and plain containers only: no code runs
     from lightning.fabric.utilities.exceptions import MisconfigurationException
