@@ -383,3 +383,30 @@ def test_compare_checkpoints_sees_the_weights_not_the_bytes(tmp_path):
 def test_kmeans_seeding_variants_of_an_all_zero_map_place_no_roots():
     placed = _tool("compare_kmeans_seeding").variants(np.zeros((20, 30)), 0.01, 2.0, 0)
     assert all(place().shape == (0, 2) for place in placed.values())
+
+
+def test_tools_reading_user_files_answer_a_damaged_one_in_one_line(tmp_path, monkeypatch, capsys):
+    """A damaged checkpoint or npz is the project's DataError: one line and exit 2, not a traceback."""
+    import sys
+
+    from ems_lightning.evaluation.views import run_tool
+    from ems_lightning.weights import WEIGHT_NAMES
+
+    (tmp_path / "eyebrow.npz").write_bytes(b"not a zip")
+    monkeypatch.setattr(sys, "argv", ["measure_growth_directions", str(tmp_path)])
+    assert run_tool(_tool("measure_growth_directions").main, "measure_growth_directions") == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("measure_growth_directions: error: ") and "eyebrow.npz" in err and "\n" not in err
+
+    tool = _tool("export_weights")
+    to = tmp_path / "weights"
+    _fake_reproduction(tmp_path / "run", WEIGHT_NAMES)
+    tool.export(tmp_path / "run", to, "cmd", "abc")
+    before = {p.name: p.read_bytes() for p in to.iterdir()}
+    (tmp_path / "bad.ckpt").write_bytes(b"PK\x03\x04 truncated")
+    monkeypatch.setattr(sys, "argv", ["export_weights", "--add", f"extra={tmp_path / 'bad.ckpt'}", "--command", "x",
+                                      "--to", str(to), "--commit", "abc"])
+    assert tool.main() == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("export_weights: error: ") and "bad.ckpt" in err and err.endswith("left as it was)")
+    assert {p.name: p.read_bytes() for p in to.iterdir()} == before

@@ -26,6 +26,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+from ems_lightning.errors import EMSUserError
 from ems_lightning.weights import WEIGHT_NAMES, slim_checkpoint, write_manifest
 
 LIMIT_BYTES = 30 * 1024 * 1024
@@ -165,7 +166,7 @@ def main() -> int:
                                                text=True).stdout.strip() or "unknown"
         try:
             f = add_weight(args.to, name, Path(checkpoint), args.command, commit)
-        except ExportRefused as err:
+        except (ExportRefused, EMSUserError) as err:  # EMSUserError: e.g. a damaged checkpoint
             print(f"export_weights: error: {err} ({args.to} left as it was)", file=sys.stderr)
             return 2
         print(f"{name}: {f['file']} {f['bytes'] / 2**20:.2f} MB sha256 {f['sha256'][:16]}… (epoch {f['epoch']})")
@@ -178,7 +179,7 @@ def main() -> int:
         ["git", "rev-parse", "HEAD"], capture_output=True, text=True).stdout.strip()
     try:
         files = export(args.run, args.to, command, commit)
-    except ExportRefused as err:
+    except (ExportRefused, EMSUserError) as err:  # EMSUserError: e.g. a damaged checkpoint
         print(f"export_weights: error: {err} ({args.to} left as it was)", file=sys.stderr)
         return 2
     for name, f in files.items():

@@ -14,6 +14,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -25,6 +26,7 @@ from ems_lightning.data.dataset import EyebrowViews, collate_views
 from ems_lightning.data.gabor import GaborOrientationFilter, angular_error_deg
 from ems_lightning.data.lengths import PAPER_LEVEL_SHARES
 from ems_lightning.data.synth_config import SynthConfig
+from ems_lightning.evaluation.views import run_tool
 from ems_lightning.tasks.synth import dataset_statistics
 
 
@@ -79,4 +81,4 @@ def main() -> None:
 
 
 if __name__ == "__main__":
-    main()
+    sys.exit(run_tool(main, "measure_dataset"))

@@ -15,10 +15,12 @@ Usage:
 from __future__ import annotations
 
 import argparse
+import sys
 from pathlib import Path
 
 import numpy as np
 
+from ems_lightning.evaluation.views import run_tool
 from ems_lightning.export import read_npz
 
 
@@ -93,4 +95,4 @@ def main() -> None:
 
 
 if __name__ == "__main__":
-    main()
+    sys.exit(run_tool(main, "measure_growth_directions"))

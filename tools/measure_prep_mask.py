@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import sys
 import time
 from pathlib import Path
 
@@ -25,6 +26,7 @@ import yaml
 from ems_lightning.data.datamodule import EyebrowDataModule
 from ems_lightning.data.dataset import EyebrowViews
 from ems_lightning.errors import DataError
+from ems_lightning.evaluation.views import run_tool
 from ems_lightning.geometry.camera import project
 from ems_lightning.prepare import load_prepare_config
 from ems_lightning.prepare.region import EyeSimilarityRegion, template_eye_points
@@ -90,4 +92,4 @@ def main() -> None:
 
 
 if __name__ == "__main__":
-    main()
+    sys.exit(run_tool(main, "measure_prep_mask"))

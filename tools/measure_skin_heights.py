@@ -17,6 +17,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -24,6 +25,7 @@ import numpy as np
 from ems_lightning.data.brows import CLEARANCE_FLOOR
 from ems_lightning.data.datamodule import EyebrowDataModule
 from ems_lightning.data.synth_config import SynthConfig
+from ems_lightning.evaluation.views import run_tool
 from ems_lightning.geometry.head import Head
 
 
@@ -71,4 +73,4 @@ def main() -> None:
 
 
 if __name__ == "__main__":
-    main()
+    sys.exit(run_tool(main, "measure_skin_heights"))
