@@ -35,8 +35,9 @@ mean over all pairs of the batch.
 
 * ``gt`` (default; needs nothing but the dataset): every ground-truth 20-point fiber is resampled in arc
   length to ``k + 1`` points (:func:`fibers_at_levels`), so consecutive points are ``length / k ≈ s̄``
-  apart (exactly s̄ when the length is a whole number of steps; within ``[⅔ s̄, 2 s̄]`` for ``k = 1``,
-  and ever closer to s̄ as ``k`` grows) — the fiber as the synthesis would grow it along a perfect field.
+  apart (exactly s̄ when the length is a whole number of steps; within ``[(1 − 1/(2k)) s̄, (1 + 1/(2k)) s̄)``
+  for ``k ≥ 2``, ever closer to s̄ as ``k`` grows; below 1.5 s̄ for ``k = 1``, which also holds every fiber
+  shorter than s̄/2) — the fiber as the synthesis would grow it along a perfect field.
 * ``pseudo`` (the supplementary's recipe): fibers grown by a trained OriPredictor (``pseudo_oripredictor``,
   via the ``learned`` orienter and :func:`~ems_lightning.synthesis.grow` with the θ = 30° smoothing) from
   the ground-truth roots, ended by the ``lengths`` ender at the ground-truth levels ``k``: the labels are
