@@ -185,7 +185,7 @@ def test_synth_into_a_file_is_a_one_line_error_before_any_work(isolated_env, tmp
         (["module=oripredictor", "module.params.lr_gamma=2"], "module.params.lr_gamma must lie in (0, 1]"),
         (["module=fiberender", "module.params.weight_decay=-1"], "module.params.weight_decay must be a finite number"),
         (["module=fiberender", "module.params.fiber_chunk=abc"], "module.params.fiber_chunk must be an integer >= 1"),
-        (["module=rootfinder", "module.params.depth=abc"], "module.params.depth must be a number (its default is 4)"),
+        (["module=rootfinder", "module.params.depth=abc"], "module.params.depth must be an integer >= 0, got 'abc'"),
         (["module=oripredictor", "module.params.point_jitter=abc"], "module.params.point_jitter must be a finite"),
         (["module=rootfinder", "+module.params.no_such=1"], "module.params: "),
         (["module=rootfinder", "trainer.max_epochs=null"], "module.params.max_epochs (trainer.max_epochs: lr decays"),
@@ -532,14 +532,14 @@ def test_synth_into_the_cache_is_reused(isolated_env, tmp_path):
 
 
 def test_bad_strategy_params_are_one_line_and_leave_no_run_folder(tiny_dataset, isolated_env, tmp_path):
-    """A parameter the strategy cannot convert surfaces when it is built: one line, its run folder removed."""
+    """A parameter the strategy does not take surfaces when it is built: one line, its run folder removed.
+    (One it takes but cannot convert is named by the strategy's own check: ``test_dense_uniform_num_roots...``.)"""
     res = run_cli(["evaluate", "stage=roots", "pipeline/roots=dense_uniform", f"data.root={tiny_dataset}",
-                   "pipeline.roots.params.num_roots=abc"], env=isolated_env, cwd=tmp_path)
+                   "+pipeline.roots.params.no_such=1"], env=isolated_env, cwd=tmp_path)
     assert res.returncode == 2, res.stderr
-    assert res.stderr.strip().splitlines()[-1] == (
-        "ems_lightning: error: pipeline/roots=dense_uniform: bad params under pipeline.roots.params "
-        "(invalid literal for int() with base 10: 'abc')"
-    )
+    assert res.stderr.strip().splitlines()[-1].startswith(
+        "ems_lightning: error: pipeline/roots=dense_uniform: bad params under pipeline.roots.params ("
+    ) and "no_such" in res.stderr.strip().splitlines()[-1]
     assert "Traceback" not in res.stderr
     assert not list(tmp_path.rglob("metrics.json")) and not list(tmp_path.rglob("__main__.log"))
 

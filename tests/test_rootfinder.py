@@ -262,7 +262,7 @@ def test_stage_seeds_are_checked_where_they_go():
         ("density_scale", 0, "module.params.density_scale must be a finite number > 0, got 0"),
         ("density_scale", float("nan"), "module.params.density_scale must be a finite number > 0"),
         ("image_log_every", -1, "module.params.image_log_every must be an integer >= 0, got -1"),
-        ("base_channels", 16.5, "base_channels must be an integer >= 1, got 16.5"),
+        ("base_channels", 16.5, "module.params.base_channels must be an integer >= 1, got 16.5"),
     ],
 )
 def test_rootfinder_settings_are_checked_when_built(key, value, message):
@@ -315,6 +315,8 @@ def test_dense_uniform_num_roots_must_be_a_whole_number():
         ROOTS.get("dense_uniform")(num_roots=2.5)
     with pytest.raises(ConfigError, match="num_roots must be an integer >= 1, got True"):
         ROOTS.get("dense_uniform")(num_roots=True)
+    with pytest.raises(ConfigError, match="num_roots must be an integer >= 1, got 'abc'"):
+        ROOTS.get("dense_uniform")(num_roots="abc")
 
 
 def test_density_roots_need_a_checkpoint_before_any_work(isolated_env, tmp_path):

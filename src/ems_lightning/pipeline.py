@@ -75,8 +75,8 @@ def build_stage(key: str, spec):
 
     Raises:
         ConfigError: a parameter the strategy does not take or cannot convert, as one line naming the
-            stage, e.g. ``"pipeline/roots=density: bad params under pipeline.roots.params (invalid literal
-            for int() with base 10: 'abc')"``.
+            stage, e.g. ``"pipeline/roots=density: bad params under pipeline.roots.params
+            (DensityRoots.__init__() got an unexpected keyword argument 'no_such')"``.
             The strategies' own :class:`~ems_lightning.errors.EMSUserError` messages pass unchanged.
     """
     name, params = _stage(spec, key)

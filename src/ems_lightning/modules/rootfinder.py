@@ -74,6 +74,8 @@ class RootFinderModule(pl.LightningModule):
         self.save_hyperparameters()
         check_optimizer_settings(self.hparams, "lr_decay")
         config_float(density_scale, "module.params.density_scale", positive=True)  # divides every prediction
+        config_int(base_channels, "module.params.base_channels", minimum=1)  # the U-Net's checks name no config
+        config_int(depth, "module.params.depth", minimum=0)
         config_int(image_log_every, "module.params.image_log_every", minimum=0)
         self.net = UNet(in_channels=3, out_channels=1, base_channels=base_channels, depth=depth, norm=norm)
 
