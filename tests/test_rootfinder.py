@@ -172,17 +172,20 @@ def test_kmeans_centres_follow_density_to_the_power_half_of_their_weights(power,
 
 
 def test_kmeans_centres_start_lloyd_from_given_seeds():
-    """Without ``init`` the centres are scikit-learn's (k-means++ seeds, then Lloyd); a converged solution
-    given as ``init`` stays put; seeds in one half of the points move towards the two clusters; a wrong
-    number of seeds is refused."""
+    """Without ``init`` the centres are scikit-learn's (k-means++ seeds, then Lloyd); with ``init`` Lloyd
+    starts from the given seeds and stops in the local optimum next to them. Three clusters and k = 2 have
+    several such optima, so two different seedings must land in two different ones (an ignored ``init``
+    would land both in one); a wrong number of seeds is refused."""
     rng = np.random.default_rng(5)
-    points = np.concatenate([rng.normal([0, 0], 0.3, (200, 2)), rng.normal([10, 0], 0.3, (200, 2))])
+    points = np.concatenate([rng.normal([x, 0], 0.3, (200, 2)) for x in (0, 10, 20)])
     weights = np.ones(len(points))
     converged = kmeans_centres(points, weights, 2, seed=1)
-    assert np.allclose(np.sort(converged[:, 0]), [0, 10], atol=0.1)
-    assert np.allclose(kmeans_centres(points, weights, 2, seed=1, init=converged), converged)
-    moved = kmeans_centres(points, weights, 2, init=np.array([[-1.0, 0.0], [1.0, 0.0]]))
-    assert np.allclose(np.sort(moved[:, 0]), [0, 10], atol=0.1)
+    assert np.allclose(kmeans_centres(points, weights, 2, seed=1), converged)  # seeded: repeatable
+    assert np.allclose(kmeans_centres(points, weights, 2, seed=7, init=converged), converged)  # stays put
+    left = kmeans_centres(points, weights, 2, init=np.array([[0.0, 0.0], [15.0, 0.0]]))
+    right = kmeans_centres(points, weights, 2, init=np.array([[5.0, 0.0], [20.0, 0.0]]))
+    assert np.allclose(np.sort(left[:, 0]), [0, 15], atol=0.1)
+    assert np.allclose(np.sort(right[:, 0]), [5, 20], atol=0.1)
     with pytest.raises(ValueError, match="init must hold 2 centres"):
         kmeans_centres(points, weights, 2, init=np.zeros((3, 2)))
 
