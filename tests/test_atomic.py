@@ -137,11 +137,12 @@ def test_json_is_written_strict_with_non_finite_floats_as_null(tmp_path):
     from ems_lightning.utils.atomic import write_json_atomic
 
     path = tmp_path / "metrics.json"
-    write_json_atomic(path, {"dcd@0.04": float("nan"), "rows": [1.5, float("inf"), {"x": -float("inf")}], "n": 3})
+    write_json_atomic(path, {"dcd@0.04": float("nan"), "rows": [1.5, float("inf"), {"x": -float("inf")}], "n": 3,
+                             "pair": (float("nan"), 2.0)})
     text = path.read_text()
     assert "NaN" not in text and "Infinity" not in text
     assert json.loads(text, parse_constant=lambda name: pytest.fail(f"non-JSON constant {name}")) == {
-        "dcd@0.04": None, "rows": [1.5, None, {"x": None}], "n": 3}
+        "dcd@0.04": None, "rows": [1.5, None, {"x": None}], "n": 3, "pair": [None, 2.0]}
 
 
 def test_a_symlinked_folder_is_replaced_where_it_points_and_the_link_is_kept(tmp_path):

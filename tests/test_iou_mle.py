@@ -108,6 +108,8 @@ def test_iou_edge_cases():
     assert 0.0 < eyebrow_iou(one, a) < 1.0
     single = np.array([[[0.1, 0.2, 0.3]]])
     assert eyebrow_iou(single, single) == 1.0
+    # both occupancies empty although both hold fibers (particles far thinner than a voxel): 0/0 := 1 too
+    assert eyebrow_iou(a, _fibers(5, seed=6), particle_radius=1e-9) == 1.0
     with pytest.raises(ValueError, match="pred_fibers"):
         eyebrow_iou(np.zeros((3, 3)), a)
     with pytest.raises(ValueError, match="gt_fibers"):
