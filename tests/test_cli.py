@@ -601,3 +601,12 @@ def test_more_cpu_processes_than_cores_is_warned_about():
         warnings.simplefilter("error")
         _check_trainer_values(OmegaConf.create({"accelerator": "cpu", "devices": cores}))
         _check_trainer_values(OmegaConf.create({"accelerator": "gpu", "devices": cores + 1}))
+
+
+def test_task_help_without_its_mandatory_group_is_one_line(cli_check):
+    """``train --help`` composes the config like Hydra's help would, so a missing ``module=`` is one line,
+    exit 2, not Hydra's ConfigCompositionException traceback."""
+    for flags in (["--help"], ["--cfg", "job"]):
+        code, err = cli_check(["train", *flags])
+        assert code == 2 and err.strip().splitlines() == [err.strip()]
+        assert err.strip().startswith("ems_lightning: error: You must specify 'module'")

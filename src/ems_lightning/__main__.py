@@ -447,6 +447,9 @@ def main(argv: list[str] | None = None) -> int:
         fail(str(err))
     if not info:
         compose_config(spec, overrides, multirun)
+    else:  # --help, --cfg, ...: Hydra composes too, and answers a missing module=... with a traceback
+        fixed, swept = _split_sweeps(overrides)
+        _compose_one(spec, [*fixed, *(values[0] for values in swept.values())], validate=False)
     os.environ.setdefault("HYDRA_FULL_ERROR", "0")
     _run_with_hydra(spec, [*flags, *overrides], original_argv)
     return 0
