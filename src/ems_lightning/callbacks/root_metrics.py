@@ -37,7 +37,7 @@ def _module_strategies(names, key: str) -> list[str]:
 
     Raises:
         ConfigError: naming ``key``, for an unknown name (with the closest one) or a strategy without
-            ``module`` (``random`` and ``dense_uniform`` have no density map to score).
+            ``module`` (``dense_uniform``, which reads no density map).
     """
     if isinstance(names, str) or not isinstance(names, Sequence):
         raise ConfigError(f"{key} must be a list of roots strategy names, got {names!r}")

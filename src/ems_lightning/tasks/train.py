@@ -158,10 +158,11 @@ def run_train(cfg) -> dict:
     loggers = [instantiate(c) for c in (cfg.get("logger") or {}).values() if c]
     callbacks = []
     no_bar = cfg.trainer.get("enable_progress_bar") is False
-    for name, c in {**(cfg.get("callbacks") or {}), **(cfg.module.get("callbacks") or {})}.items():
+    own = cfg.module.get("callbacks") or {}
+    for name, c in {**(cfg.get("callbacks") or {}), **own}.items():
         if not c or (name == "lr_monitor" and not loggers) or (name == "progress_bar" and no_bar):
             continue
-        callbacks.append(build_callback(name, c))
+        callbacks.append(build_callback(f"module.callbacks.{name}" if name in own else f"callbacks.{name}", c))
     trainer = build_trainer(cfg, loggers, callbacks)
     # resuming (and the test loop's best checkpoint) reads tensors and plain containers only: no code runs
     from lightning.fabric.utilities.exceptions import MisconfigurationException
