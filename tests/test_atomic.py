@@ -157,3 +157,16 @@ def test_a_symlinked_folder_is_replaced_where_it_points_and_the_link_is_kept(tmp
     assert sorted(p.name for p in real.iterdir()) == ["new.txt"]
     assert sorted(p.name for p in tmp_path.iterdir()) == ["out", "store"]  # no .old / .partial left
     assert sorted(p.name for p in real.parent.iterdir()) == ["results"]
+
+
+def test_a_folder_made_at_the_target_during_the_build_is_kept_and_the_build_refused(tmp_path):
+    """The existence check runs again after the build: another writer's folder that appeared meanwhile
+    is not replaced (without ``overwrite``), and the build leaves no staging folder behind."""
+    target = tmp_path / "run"
+    with pytest.raises(FileExistsError, match="already exists"):
+        with atomic_directory(target) as staging:
+            (staging / "ours.txt").write_text("ours")
+            target.mkdir()  # another process finishes first
+            (target / "theirs.txt").write_text("theirs")
+    assert [p.name for p in target.iterdir()] == ["theirs.txt"]
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["run"]
