@@ -299,8 +299,7 @@ def compose_config(spec: TaskSpec, overrides: list[str], multirun: bool = True):
         key, _, value = raw.partition("=")
         fail(f"{raw}: a comma-separated value is a sweep; add -m to run one job per value, or give a list "
              f"{key}=[{value}] or a string {key}='{value}'")
-    base = [*fixed, *(first for values in swept.values() for first in values[:1])]
-    _, config_sweep, folders = _compose_one(spec, base, validate=False)
+    _, config_sweep, folders = _compose_one(spec, _at_first_values(fixed, swept), validate=False)
     # keys the sweep's folders are made of (`tables_name`, `paths.log_dir`) give each value its own folder
     extra = [key for key in swept if key not in config_sweep and "${" + key not in folders]
     if config_sweep and extra:
@@ -320,6 +319,11 @@ def compose_config(spec: TaskSpec, overrides: list[str], multirun: bool = True):
         for value in values[1:]:
             _compose_one(spec, [*fixed, *others, value])
     return task_cfg
+
+
+def _at_first_values(fixed: list[str], swept: dict[str, list[str]]) -> list[str]:
+    """The overrides of a sweep's first run: the fixed ones and each swept key at its first value."""
+    return [*fixed, *(first for values in swept.values() for first in values[:1])]
 
 
 def _compose_one(spec: TaskSpec, overrides: list[str], validate: bool = True):
@@ -448,8 +452,7 @@ def main(argv: list[str] | None = None) -> int:
     if not info:
         compose_config(spec, overrides, multirun)
     else:  # --help, --cfg, ...: Hydra composes too, and answers a missing module=... with a traceback
-        fixed, swept = _split_sweeps(overrides)
-        _compose_one(spec, [*fixed, *(values[0] for values in swept.values())], validate=False)
+        _compose_one(spec, _at_first_values(*_split_sweeps(overrides)), validate=False)
     os.environ.setdefault("HYDRA_FULL_ERROR", "0")
     _run_with_hydra(spec, [*flags, *overrides], original_argv)
     return 0

@@ -26,7 +26,7 @@ from ..geometry.head import Head
 from ..metrics import root_metrics
 from ..registry import ROOTS
 from ..strategies.roots import RootView
-from ..utils.checks import config_float, config_int
+from ..utils.checks import config_int, config_radii
 
 CONFIG_KEY = "module.callbacks.root_metrics"
 """Where the RootFinder's config (``conf/module/rootfinder.yaml``) puts this callback; its errors name it."""
@@ -92,9 +92,7 @@ class RootMetricsCallback(pl.Callback):
         self.num_views = config_int(num_views, f"{key}.num_views", minimum=0)
         self.every_n_epochs = config_int(every_n_epochs, f"{key}.every_n_epochs", minimum=1)
         self.strategy_names = _module_strategies(strategies, f"{key}.strategies")
-        if isinstance(radii, str) or not isinstance(radii, Sequence) or not radii:
-            raise ConfigError(f"{key}.radii must be a non-empty list of radii, got {radii!r}")
-        self.radii = [config_float(r, f"{key}.radii", positive=True) for r in radii]
+        self.radii = config_radii(radii, f"{key}.radii")
         self.lift_samples = config_int(lift_samples, f"{key}.lift_samples", minimum=1)
         self._heads: dict[str, Head] = {}
         self._strategies: dict | None = None

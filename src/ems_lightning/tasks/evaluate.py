@@ -45,7 +45,6 @@ import io
 import json
 import os
 import shutil
-from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
@@ -53,7 +52,7 @@ import numpy as np
 from ..errors import ConfigError, DataError, did_you_mean
 from ..plugins import load_config_plugins
 from ..utils.atomic import atomic_path, write_json_atomic
-from ..utils.checks import check_paths_and_devices, config_float, config_int, config_seed
+from ..utils.checks import check_paths_and_devices, config_int, config_radii, config_seed
 from ..utils.hashing import combined_sha256, sha256_file
 
 STAGES = ("roots", "orientation", "length", "full")
@@ -86,12 +85,7 @@ def validate_evaluate(cfg) -> None:
     _check_paths_and_devices(cfg)
     if cfg.get("max_views") is not None:
         config_int(cfg.max_views, "max_views (or null)", minimum=1)
-    radii = cfg.radii
-    if isinstance(radii, str) or not isinstance(radii, Sequence) or not radii:
-        raise ConfigError(f"radii must be a non-empty list of positive numbers, got {radii!r}")
-    keys = [f"{config_float(radius, 'radii', positive=True):g}" for radius in radii]
-    if len(set(keys)) < len(keys):  # the metric keys (dcd@0.04, ...) would collide
-        raise ConfigError(f"radii must be distinct (as printed in the keys dcd@…), got {keys}")
+    config_radii(cfg.radii, "radii")
     config_seed(cfg.get("seed", 0))
     config_int(cfg.get("render_views", 3), "render_views", minimum=0)
     if cfg.get("threads") is not None:

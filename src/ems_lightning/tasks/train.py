@@ -112,17 +112,8 @@ def _check_numeric_params(cls, params: dict) -> None:
 
 
 def build_callback(key: str, node):
-    """``instantiate(node)``; the callback's own check (a ConfigError naming its setting) comes out as it is,
-    any other failure as one ConfigError naming ``key``, instead of Hydra's wrapped traceback."""
-    from hydra.errors import InstantiationException
-    from hydra.utils import instantiate
-
-    try:
-        return instantiate(node)
-    except InstantiationException as err:
-        if (cause := user_error_cause(err)) is not None:
-            raise cause from None
-        raise ConfigError(f"{key}: {' '.join(str(err.__cause__ or err).split())}") from None
+    """``instantiate(node)`` as one config error naming ``key`` (:func:`_instantiate`)."""
+    return _instantiate(key, node)
 
 
 def build_trainer(cfg, loggers: list, callbacks: list):
@@ -130,17 +121,25 @@ def build_trainer(cfg, loggers: list, callbacks: list):
 
     Checkpoints are written with :class:`AtomicCheckpointIO` unless ``trainer.plugins`` names its own.
     """
-    from hydra.errors import InstantiationException
-    from hydra.utils import instantiate
-
     from ..utils.atomic_checkpoint_io import AtomicCheckpointIO
 
     extra = {} if cfg.trainer.get("plugins") else {"plugins": [AtomicCheckpointIO()]}
+    return _instantiate("trainer", cfg.trainer, logger=loggers or False, callbacks=callbacks, **extra)
+
+
+def _instantiate(key: str, node, **kwargs):
+    """Hydra's ``instantiate(node, **kwargs)``. The project's own error inside it (a callback's check, naming
+    its setting) comes out as it is; any other failure (a value Lightning refuses) as one ConfigError
+    ``"<key>: <message>"``, instead of Hydra's wrapped traceback."""
+    from hydra.errors import InstantiationException
+    from hydra.utils import instantiate
+
     try:
-        return instantiate(cfg.trainer, logger=loggers or False, callbacks=callbacks, **extra)
+        return instantiate(node, **kwargs)
     except InstantiationException as err:
-        cause = err.__cause__ or err
-        raise ConfigError(f"trainer: {' '.join(str(cause).split())}") from None
+        if (cause := user_error_cause(err)) is not None:
+            raise cause from None
+        raise ConfigError(f"{key}: {' '.join(str(err.__cause__ or err).split())}") from None
 
 
 def run_train(cfg) -> dict:

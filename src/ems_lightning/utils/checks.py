@@ -7,6 +7,7 @@ import numbers
 import operator
 import os
 import tempfile
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
@@ -97,6 +98,22 @@ def config_float(value: Any, key: str, minimum: float | None = None, positive: b
     if not ok or (positive and value <= 0) or (minimum is not None and value < minimum):
         raise ConfigError(f"{key} must be a finite number{bound}, got {value!r}")
     return float(value)
+
+
+def config_radii(radii: Any, key: str) -> list[float]:
+    """The density radii φ of NDE/DCD: a non-empty list of positive finite numbers whose metric keys
+    (``dcd@{φ:g}``, ...) are distinct.
+
+    Raises:
+        ConfigError: naming ``key``, e.g. ``"radii must be distinct (as printed in the keys dcd@…), got [...]"``.
+    """
+    if isinstance(radii, str) or not isinstance(radii, Sequence) or not radii:
+        raise ConfigError(f"{key} must be a non-empty list of positive numbers, got {radii!r}")
+    values = [config_float(radius, key, positive=True) for radius in radii]
+    keys = [f"{value:g}" for value in values]
+    if len(set(keys)) < len(keys):  # the metric keys (dcd@0.04, ...) would collide
+        raise ConfigError(f"{key} must be distinct (as printed in the keys dcd@…), got {keys}")
+    return values
 
 
 def nearest_existing(path: Any) -> Path | None:
