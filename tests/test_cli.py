@@ -167,14 +167,14 @@ def test_the_in_process_checks_match_the_command_line(isolated_env, tmp_path, cl
     assert (res.returncode, res.stderr) == cli_check(args)
 
 
-def test_synth_into_a_file_is_a_one_line_error_before_any_work(isolated_env, tmp_path):
+def test_synth_into_a_file_is_a_one_line_error_before_any_work(cli_check, tmp_path):
     (tmp_path / "afile").write_text("x")
     for out, needle in (("afile", "out=afile is a file, not a folder"),
                         ("afile/sub", f"out=afile/sub: {tmp_path / 'afile'} is a file, not a folder")):
         args = ["synth", f"out={out}", "data.num_identities=3", "data.val_identities=1", "data.test_identities=1",
                 "overwrite=true"]
-        res = run_cli(args, env=isolated_env, cwd=tmp_path)
-        assert res.returncode == 2 and res.stderr.strip().splitlines() == [f"ems_lightning: error: {needle}"]
+        code, stderr = cli_check(args, cwd=tmp_path)
+        assert code == 2 and stderr.strip().splitlines() == [f"ems_lightning: error: {needle}"]
     assert (tmp_path / "afile").read_text() == "x"
 
 
@@ -211,10 +211,10 @@ def test_synth_into_a_file_is_a_one_line_error_before_any_work(isolated_env, tmp
 def test_bad_module_trainer_and_resume_settings_are_one_line_exit_2(args, needle, isolated_env, tmp_path,
                                                                      tiny_dataset, cli_check):
     command = ["train", *args, f"data.root={tiny_dataset}"]
-    if needle.startswith("trainer"):  # Lightning checks the trainer settings once the task runs
+    if needle.startswith("trainer: "):  # Lightning's own check of the Trainer's arguments runs in the task
         res = run_cli(command, env=isolated_env, cwd=tmp_path)
         code, stderr = res.returncode, res.stderr
-    else:  # the module's and the checkpoint's checks run before the task
+    else:  # the module's, the checkpoint's and our trainer-setting checks run before the task
         code, stderr = cli_check(command)
     assert code == 2, stderr[-2000:]
     errors = [ln for ln in stderr.splitlines() if ln.startswith("ems_lightning: error:")]
@@ -351,16 +351,15 @@ def test_resume_continues_from_the_checkpoint_epoch(isolated_env, tmp_path, tiny
      ("fiberender", "module.params.pseudo_oripredictor", "rootfinder"),  # read only once fit starts
      ("fiberender_nope", "module.params.init_from", "rootfinder")],
 )
-def test_a_checkpoint_of_another_module_is_refused_before_any_work(module, key, kind, isolated_env, tmp_path,
+def test_a_checkpoint_of_another_module_is_refused_before_any_work(module, key, kind, cli_check, tmp_path,
                                                                    tiny_dataset):
     other = tmp_path / "other.ckpt"
     torch.save({"state_dict": {}, "ems_module_type": kind}, other)
     extra = ["module.params.labels=pseudo"] if key.endswith("pseudo_oripredictor") else []
-    res = run_cli(["train", f"module={module}", f"data.root={tiny_dataset}", f"{key}={other}", *extra],
-                  env=isolated_env, cwd=tmp_path)
-    assert res.returncode == 2
+    code, stderr = cli_check(["train", f"module={module}", f"data.root={tiny_dataset}", f"{key}={other}", *extra])
+    assert code == 2
     expected = module if key == "ckpt_path" else "oripredictor"
-    assert res.stderr.strip().splitlines() == [
+    assert stderr.strip().splitlines() == [
         f"ems_lightning: error: {key}: {other} is a checkpoint of module type {kind}, not {expected}"]
     assert not (tmp_path / "outputs").exists()
 
@@ -564,14 +563,14 @@ def test_evaluating_an_empty_split_is_one_line_not_nan_metrics(tiny_dataset, iso
     ("synthesis.max_steps=1.5", "synthesis.max_steps must be an integer >= 0, got 1.5"),
     ("head_mesh=no", "head_mesh must be true or false, got 'no'"),
 ])
-def test_reconstruct_refuses_bad_numbers_before_any_work(override, needle, isolated_env, tmp_path):
+def test_reconstruct_refuses_bad_numbers_before_any_work(override, needle, cli_check, tmp_path):
     import cv2
     import numpy as np
 
     cv2.imwrite(str(tmp_path / "face.png"), np.full((64, 64, 3), 128, np.uint8))
-    res = run_cli(["reconstruct", "input=face.png", "out=result", override], env=isolated_env, cwd=tmp_path)
-    assert res.returncode == 2, res.stderr
-    assert res.stderr.strip().splitlines() == [f"ems_lightning: error: {needle}"]
+    code, stderr = cli_check(["reconstruct", "input=face.png", "out=result", override], cwd=tmp_path)
+    assert code == 2, stderr
+    assert stderr.strip().splitlines() == [f"ems_lightning: error: {needle}"]
     assert not (tmp_path / "result").exists()
 
 

@@ -38,13 +38,11 @@ def test_mean_length_and_mesh_cut(tiny_dataset, isolated_env, tmp_path):
     assert cut["iou"] > mean["iou"]
 
 
-def test_rnn_ender_needs_a_checkpoint(tiny_dataset, isolated_env, tmp_path):
-    res = run_cli(
-        ["evaluate", "stage=length", f"data.root={tiny_dataset}", "pipeline/orienter=oracle", "pipeline/ender=rnn"],
-        env=isolated_env,
-        cwd=tmp_path,
+def test_rnn_ender_needs_a_checkpoint(tiny_dataset, cli_check, tmp_path):
+    code, stderr = cli_check(
+        ["evaluate", "stage=length", f"data.root={tiny_dataset}", "pipeline/orienter=oracle", "pipeline/ender=rnn"]
     )
-    assert res.returncode == 2 and res.stderr.strip().splitlines()[-1] == (
+    assert code == 2 and stderr.strip().splitlines()[-1] == (
         "ems_lightning: error: pipeline/ender=rnn needs a checkpoint: give ckpt.fiberender=PATH"
     )
     assert not (tmp_path / "outputs").exists()

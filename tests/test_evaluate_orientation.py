@@ -59,9 +59,10 @@ def test_per_view_csv(scores):
     assert len(rows) == 2
 
 
-def test_learned_orienter_needs_a_checkpoint(tiny_dataset, isolated_env, tmp_path):
-    res = _evaluate(tiny_dataset, isolated_env, tmp_path, "pipeline/orienter=learned")
-    assert res.returncode == 2 and res.stderr.strip().splitlines()[-1] == (
+def test_learned_orienter_needs_a_checkpoint(tiny_dataset, cli_check, tmp_path):
+    code, stderr = cli_check(["evaluate", "stage=orientation", f"data.root={tiny_dataset}", "max_views=2",
+                              "pipeline/orienter=learned"])
+    assert code == 2 and stderr.strip().splitlines()[-1] == (
         "ems_lightning: error: pipeline/orienter=learned needs a checkpoint: give ckpt.oripredictor=PATH"
     )
     assert not (tmp_path / "outputs").exists()

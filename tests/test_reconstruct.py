@@ -241,22 +241,19 @@ def test_folder_whose_images_all_fail_writes_nothing(tmp_path, isolated_env):
     assert left == []  # no out, no .partial-* folder
 
 
-def test_existing_output_and_unknown_format_stop_before_any_work(tmp_path, isolated_env):
+def test_existing_output_and_unknown_format_stop_before_any_work(tmp_path, cli_check):
     photo = _write(tmp_path / "p.png", skimage.data.astronaut())
     (tmp_path / "taken").mkdir()
-    res = run_cli(["reconstruct", f"input={photo}", f"out={tmp_path / 'taken'}"], env=_env(isolated_env),
-                  cwd=tmp_path)
-    assert res.returncode == 2 and "already exists (overwrite=true replaces it)" in res.stderr
-    res = run_cli(["reconstruct", f"input={photo}", f"out={tmp_path / 'o'}", "formats=[gltf]"],
-                  env=_env(isolated_env), cwd=tmp_path)
-    assert res.returncode == 2 and "unknown export format 'gltf'" in res.stderr and not (tmp_path / "o").exists()
+    code, stderr = cli_check(["reconstruct", f"input={photo}", f"out={tmp_path / 'taken'}"])
+    assert code == 2 and "already exists (overwrite=true replaces it)" in stderr
+    code, stderr = cli_check(["reconstruct", f"input={photo}", f"out={tmp_path / 'o'}", "formats=[gltf]"])
+    assert code == 2 and "unknown export format 'gltf'" in stderr and not (tmp_path / "o").exists()
     (tmp_path / "afile").write_text("x")
     for out, needle in ((tmp_path / "afile", f"out={tmp_path / 'afile'} is a file, not a folder"),
                         (tmp_path / "afile" / "sub",
                          f"out={tmp_path / 'afile' / 'sub'}: {tmp_path / 'afile'} is a file, not a folder")):
-        res = run_cli(["reconstruct", f"input={photo}", f"out={out}", "overwrite=true"], env=_env(isolated_env),
-                      cwd=tmp_path)
-        assert res.returncode == 2 and res.stderr.strip().splitlines() == [f"ems_lightning: error: {needle}"]
+        code, stderr = cli_check(["reconstruct", f"input={photo}", f"out={out}", "overwrite=true"])
+        assert code == 2 and stderr.strip().splitlines() == [f"ems_lightning: error: {needle}"]
 
 
 @pytest.mark.parametrize(("override", "needle"), [
@@ -272,7 +269,7 @@ def test_stages_that_need_ground_truth_or_bad_prepare_values_are_one_line_errors
     assert needle in res.stderr and not (tmp_path / "o").exists()
 
 
-def test_out_that_is_or_holds_the_input_is_refused_and_the_photos_survive(tmp_path, isolated_env):
+def test_out_that_is_or_holds_the_input_is_refused_and_the_photos_survive(tmp_path, cli_check):
     """``overwrite=true`` replaces ``out`` as a whole: an ``out`` that is the input folder, or holds the input
     image, would delete the user's photos. It is refused; an ``out`` inside the input folder is fine."""
     from ems_lightning.tasks.reconstruct import check_out_spares_input
@@ -286,9 +283,8 @@ def test_out_that_is_or_holds_the_input_is_refused_and_the_photos_survive(tmp_pa
             check_out_spares_input(source, out)
     check_out_spares_input(photos, photos / "results")
     check_out_spares_input(photo, tmp_path / "elsewhere")
-    res = run_cli(["reconstruct", f"input={photos}", f"out={photos}", "overwrite=true"], env=_env(isolated_env),
-                  cwd=tmp_path)
-    assert res.returncode == 2 and "writing it would delete the input" in res.stderr
+    code, stderr = cli_check(["reconstruct", f"input={photos}", f"out={photos}", "overwrite=true"])
+    assert code == 2 and "writing it would delete the input" in stderr
     assert sorted(p.name for p in photos.iterdir()) == ["me.png"]
 
 

@@ -322,11 +322,11 @@ def test_dense_uniform_num_roots_must_be_a_whole_number():
         ROOTS.get("dense_uniform")(num_roots="abc")
 
 
-def test_density_roots_need_a_checkpoint_before_any_work(isolated_env, tmp_path):
+def test_density_roots_need_a_checkpoint_before_any_work(cli_check, tmp_path):
     """The default (generated) dataset: the missing checkpoint stops the run before it is generated."""
-    res = run_cli(["evaluate", "stage=roots", "pipeline/roots=density"], env=isolated_env, cwd=tmp_path)
-    assert res.returncode == 2
-    assert res.stderr.strip().splitlines()[-1] == (
+    code, stderr = cli_check(["evaluate", "stage=roots", "pipeline/roots=density"])
+    assert code == 2
+    assert stderr.strip().splitlines()[-1] == (
         "ems_lightning: error: pipeline/roots=density needs a checkpoint: give ckpt.rootfinder=PATH"
     )
     assert not (tmp_path / "cache").exists() and not (tmp_path / "outputs").exists()
@@ -486,6 +486,9 @@ def test_roots_panel_draws_extracted_roots_red_over_ground_truth_green():
 
 def test_validation_logs_orientation_density_and_roots_grid(batch, monkeypatch, one_thread, logged_images):
     logged = logged_images(RootFinderModule)
+    # Seeded: with the generator state earlier tests leave, an untrained U-Net can predict ~2000 roots per
+    # view, and placing them (K-Means on the x2 grid) took 100 s of this test instead of 0.1 s.
+    torch.manual_seed(0)
     module = RootFinderModule(base_channels=4, depth=2).eval()
     monkeypatch.setattr(module, "log", lambda *a, **k: None)
     with torch.no_grad():

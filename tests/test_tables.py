@@ -342,7 +342,7 @@ def test_evaluate_in_a_training_run_folder_or_beside_foreign_logs_stops_and_touc
     assert (train_run / ".hydra/config.yaml").read_text().startswith("task_name: train")
 
 
-def test_checkpoint_of_another_module_stops_before_any_work(tiny_dataset, isolated_env, tmp_path):
+def test_checkpoint_of_another_module_stops_before_any_work(tiny_dataset, isolated_env, tmp_path, cli_check):
     fake = tmp_path / "rootfinder.ckpt"
     torch.save({"state_dict": {}, "ems_module_type": "rootfinder"}, fake)
     res = run_cli(["evaluate", "stage=orientation", f"data.root={tiny_dataset}", f"ckpt.oripredictor={fake}"],
@@ -353,9 +353,9 @@ def test_checkpoint_of_another_module_stops_before_any_work(tiny_dataset, isolat
         "module type rootfinder"
     )
     assert not (tmp_path / "outputs").exists()
-    nope = run_cli(["evaluate", "row=length_nope", f"data.root={tiny_dataset}", f"ckpt.oripredictor={fake}",
-                    f"ckpt.fiberender_nope={fake}"], env=isolated_env, cwd=tmp_path)
-    assert nope.returncode == 2 and "needs a checkpoint of module type oripredictor" in nope.stderr
+    code, stderr = cli_check(["evaluate", "row=length_nope", f"data.root={tiny_dataset}",
+                              f"ckpt.oripredictor={fake}", f"ckpt.fiberender_nope={fake}"])
+    assert code == 2 and "needs a checkpoint of module type oripredictor" in stderr
 
 
 def test_every_row_of_a_table_sweep_is_checked_before_any_row_runs(tmp_path, monkeypatch, capsys):
