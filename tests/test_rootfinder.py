@@ -240,6 +240,21 @@ def test_density_count_resamples_twice_finer_by_default_and_the_paper_rule_does_
     assert ROOTS.get("density_count")(module=torch.nn.Identity(), supersample=1).supersample == 1
 
 
+def test_the_mask_gate_default_is_the_configs():
+    """The strategies' and the validation panel's default gate (MASK_DILATE_PX) is the one the configs set."""
+    from omegaconf import OmegaConf
+
+    from conftest import REPO
+    from ems_lightning.strategies.roots import MASK_DILATE_PX
+
+    conf = REPO / "conf" / "pipeline" / "roots"
+    for name in ("density", "random"):
+        assert OmegaConf.load(conf / f"{name}.yaml").params.mask_dilate_px == MASK_DILATE_PX
+    for name in ("density", "density_count"):
+        assert ROOTS.get(name)(module=torch.nn.Identity()).mask_dilate_px == MASK_DILATE_PX
+    assert ROOTS.get("random")().mask_dilate_px == MASK_DILATE_PX
+
+
 def test_negative_weight_power_is_an_error():
     with pytest.raises(ValueError, match="weight_power"):
         extract_roots_2d(np.full((10, 10), 0.5), count="integral", weight_power=-1.0)
@@ -482,6 +497,12 @@ def test_roots_panel_draws_extracted_roots_red_over_ground_truth_green():
     assert image[2].max() == pytest.approx(0.25) and image[2, 0, 0] == 0  # blue: only the grey mask
     empty = roots_panel(mask, torch.zeros(40, 80), torch.as_tensor(gt))  # no density: green only
     assert (empty[0] == 1).sum() == 0 and (empty[1] == 1).sum() == 2
+    # as density_count: a root's worth of density beyond the mask's 2-px dilation places no root there
+    outside = dens + density_map(np.array([[75.0, 2.0]]), 40, 80, sigma_min=1.0, sigma_max=1.0)
+    gated = roots_panel(mask, torch.as_tensor(outside), torch.as_tensor(gt))
+    assert torch.equal(gated, image)
+    ungated = roots_panel(mask, torch.as_tensor(outside), torch.as_tensor(gt), mask_dilate_px=-1)
+    assert (ungated[0] == 1).sum() == 3 and ungated[0, 2, 75] == 1
 
 
 def test_validation_logs_orientation_density_and_roots_grid(batch, monkeypatch, one_thread, logged_images):

@@ -153,26 +153,32 @@ class RootFinderModule(pl.LightningModule):
 
 
 def roots_panel(mask: torch.Tensor, density: torch.Tensor, gt_uv: torch.Tensor,
-                supersample: int | None = None) -> torch.Tensor:
+                supersample: int | None = None, mask_dilate_px: int | None = None) -> torch.Tensor:
     """An RGB image ``(3, H, W)`` in [0, 1] of the roots extracted from ``density``.
 
     ``mask (H, W)`` is drawn dark grey, the ground-truth 2D roots ``gt_uv (n, 2)`` (pixels, u right,
-    v down) green, and the roots that the ``density_count`` rule with its default settings (integral
-    count, K-Means on the map resampled ``supersample`` times finer,
-    :func:`~ems_lightning.strategies.root_extraction.extract_roots_2d`) places on the count-preserving
-    ``density (H, W)`` red; a pixel holding both is yellow. ``supersample``: None is ``density_count``'s.
+    v down) green, and the roots that the ``density_count`` rule with its default settings places on
+    the count-preserving ``density (H, W)`` red: the density outside ``mask`` dilated by
+    ``mask_dilate_px`` is dropped (:func:`~ems_lightning.strategies.roots.mask_gate`), then the
+    integral count and K-Means on the map resampled ``supersample`` times finer
+    (:func:`~ems_lightning.strategies.root_extraction.extract_roots_2d`). A pixel holding both is
+    yellow. ``supersample`` / ``mask_dilate_px``: None is ``density_count``'s.
     """
     from ..strategies.root_extraction import extract_roots_2d
-    from ..strategies.roots import DENSITY_COUNT_SUPERSAMPLE
+    from ..strategies.roots import DENSITY_COUNT_SUPERSAMPLE, MASK_DILATE_PX, mask_gate
 
     if supersample is None:
         supersample = DENSITY_COUNT_SUPERSAMPLE
+    if mask_dilate_px is None:
+        mask_dilate_px = MASK_DILATE_PX
 
     h, w = density.shape
-    image = (mask.detach().float().cpu() > 0.5).float().mul(0.25).expand(3, h, w).reshape(3, h * w).clone()
+    inside = mask.detach().float().cpu() > 0.5
+    image = inside.float().mul(0.25).expand(3, h, w).reshape(3, h * w).clone()
+    gated = mask_gate(density.detach().double().cpu().numpy(), inside.numpy(), mask_dilate_px)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", RuntimeWarning)  # an empty map simply draws no red roots
-        uv, _ = extract_roots_2d(density.detach().double().cpu().numpy(), count="integral", supersample=supersample)
+        uv, _ = extract_roots_2d(gated, count="integral", supersample=supersample)
     for channel, points in ((1, gt_uv.detach().cpu()), (0, torch.as_tensor(uv))):
         image[channel, nearest_pixels(points.double(), w, h)[0]] = 1.0
     return image.view(3, h, w)

@@ -161,6 +161,11 @@ def mask_gate(density: np.ndarray, mask: np.ndarray, dilate_px: int) -> np.ndarr
     return density * keep
 
 
+MASK_DILATE_PX = 2
+"""The default ``mask_dilate_px`` of the RootFinder strategies and of ``random``'s density count
+(``conf/pipeline/roots/density.yaml`` and ``random.yaml`` set the same; a test checks)."""
+
+
 def view_rng(seed: int, mask: np.ndarray) -> np.random.Generator:
     """A generator that depends only on ``seed`` and the pixels of ``mask`` (H, W, bool).
 
@@ -194,7 +199,7 @@ class DensityRoots(_Lifting):
     count = "dbscan"
 
     def __init__(self, checkpoint: str | None = None, threshold: float = 0.01, eps: float = 1.5,
-                 min_samples: int = 2, mask_dilate_px: int = 2, weight_power: float = 2.0,
+                 min_samples: int = 2, mask_dilate_px: int = MASK_DILATE_PX, weight_power: float = 2.0,
                  lift_samples: int = 50_000, seed: int = 0, module=None, device: str | None = None,
                  supersample: int = 1) -> None:
         super().__init__(lift_samples, seed)
@@ -255,7 +260,7 @@ class RandomRoots(_Lifting):
         return params.get("count_source", "gt") == "density"
 
     def __init__(self, count_source: str = "gt", fixed_count: int = 1000, checkpoint: str | None = None,
-                 mask_dilate_px: int = 2, lift_samples: int = 50_000, seed: int = 0,
+                 mask_dilate_px: int = MASK_DILATE_PX, lift_samples: int = 50_000, seed: int = 0,
                  device: str | None = None, module=None) -> None:
         super().__init__(lift_samples, seed)
         if count_source not in ("gt", "density", "fixed"):
