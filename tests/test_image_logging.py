@@ -24,11 +24,11 @@ class _Module(RootFinderModule):
         return self.test_logger
 
 
-def _make(experiment, is_global_zero=None):
+def _make(experiment, is_global_zero=None, sanity_checking=False):
     module = _Module(base_channels=4, depth=2)
     module.test_logger = None if experiment is None else SimpleNamespace(experiment=experiment)
     if is_global_zero is not None:
-        module._trainer = SimpleNamespace(is_global_zero=is_global_zero)
+        module._trainer = SimpleNamespace(is_global_zero=is_global_zero, sanity_checking=sanity_checking)
     return module
 
 
@@ -43,6 +43,12 @@ def test_other_ranks_build_no_image_though_their_dummy_experiment_answers_add_im
     assert hasattr(dummy, "add_images")  # why the rank check is needed
     assert image_experiment(_make(dummy, is_global_zero=False)) is None
     assert image_experiment(_make(_Images(), is_global_zero=False)) is None
+
+
+def test_the_sanity_check_builds_no_image():
+    """Lightning logs no scalar in its sanity check; the images of the untrained network are skipped too."""
+    assert image_experiment(_make(_Images(), is_global_zero=True, sanity_checking=True)) is None
+    assert image_experiment(_make(_Images(), is_global_zero=True, sanity_checking=False)) is not None
 
 
 def test_no_logger_or_one_without_images_gets_none():
