@@ -296,7 +296,7 @@ def test_last_checkpoint_is_the_last_epoch_even_when_the_best_is_earlier(isolate
     assert torch.load(run / "checkpoints/best-000.ckpt", weights_only=True)["epoch"] == 0
 
 
-def test_resume_continues_from_the_checkpoint_epoch(isolated_env, tmp_path, tiny_dataset):
+def test_resume_continues_from_the_checkpoint_epoch(isolated_env, tmp_path, tiny_dataset, cli_check):
     """``ckpt_path=last.ckpt`` of a 1-epoch run with ``max_epochs=2`` trains one more epoch (epoch 1), reading the
     checkpoint weights-only; ``test_after_fit`` then tests the best checkpoint."""
     common = ["train", "module=rootfinder", "module.params.base_channels=4", "module.params.depth=2",
@@ -319,14 +319,14 @@ def test_resume_continues_from_the_checkpoint_epoch(isolated_env, tmp_path, tiny
     assert rates and float(rates[0]) == pytest.approx(1e-3 * 0.1 ** 0.5), rates
     assert "test/loss" in json.loads((run2 / "metrics.json").read_text())
     # the same checkpoint with another architecture, and exported weights, are refused before any folder
-    wider = run_cli([*common, "module.params.base_channels=8", f"ckpt_path={last}"], env=isolated_env, cwd=tmp_path)
-    assert wider.returncode == 2 and wider.stderr.strip().splitlines()[-1].startswith(
+    code, stderr = cli_check([*common, "module.params.base_channels=8", f"ckpt_path={last}"])
+    assert code == 2 and stderr.strip().splitlines()[-1].startswith(
         f"ems_lightning: error: ckpt_path: {last}: its weights do not fit module.params (size mismatch for net.")
     weights = tmp_path / "weights.ckpt"
     state = torch.load(last, weights_only=True)
     torch.save({k: state[k] for k in ("state_dict", "hyper_parameters", "ems_module_type", "epoch")}, weights)
-    exported = run_cli([*common, f"ckpt_path={weights}"], env=isolated_env, cwd=tmp_path)
-    assert exported.returncode == 2 and exported.stderr.strip().splitlines() == [
+    code, stderr = cli_check([*common, f"ckpt_path={weights}"])
+    assert code == 2 and stderr.strip().splitlines() == [
         f"ems_lightning: error: ckpt_path: {weights} holds weights only (no pytorch-lightning_version, "
         "optimizer_states, loops), so training cannot resume from it"]
     assert len(list((tmp_path / "outputs/train/runs").iterdir())) == 2

@@ -54,3 +54,23 @@ def test_the_sanity_check_builds_no_image():
 def test_no_logger_or_one_without_images_gets_none():
     assert image_experiment(_make(None)) is None
     assert image_experiment(_make(SimpleNamespace())) is None  # e.g. the CSV logger's writer
+
+
+def test_a_real_training_run_logs_its_grid_at_the_epochs_validation_not_in_the_sanity_check(tiny_dataset, tmp_path,
+                                                                                           one_thread):
+    import lightning.pytorch as pl
+    from lightning.pytorch.loggers import TensorBoardLogger
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    from ems_lightning.data.datamodule import EyebrowDataModule
+
+    pl.seed_everything(0)
+    dm = EyebrowDataModule(root=str(tiny_dataset), batch_size=1, augment={"enabled": False})
+    trainer = pl.Trainer(max_epochs=1, limit_train_batches=1, limit_val_batches=1, num_sanity_val_steps=1,
+                         logger=TensorBoardLogger(tmp_path, name="tb"), enable_checkpointing=False,
+                         enable_progress_bar=False, enable_model_summary=False, accelerator="cpu")
+    trainer.fit(RootFinderModule(base_channels=4, depth=2, max_epochs=1), datamodule=dm)
+    (events,) = tmp_path.rglob("events.out.tfevents*")
+    accumulator = EventAccumulator(str(events), size_guidance={"images": 0})
+    accumulator.Reload()
+    assert [e.step for e in accumulator.Images("val/orientation_pred_gt_roots")] == [1]  # the sanity check's 0 is not
