@@ -67,7 +67,7 @@ def test_a_real_training_run_logs_its_grid_at_the_epochs_validation_not_in_the_s
     pl.seed_everything(0)
     dm = EyebrowDataModule(root=str(tiny_dataset), batch_size=1, augment={"enabled": False})
     trainer = pl.Trainer(max_epochs=1, limit_train_batches=1, limit_val_batches=1, num_sanity_val_steps=1,
-                         logger=TensorBoardLogger(tmp_path, name="tb"), enable_checkpointing=False,
+                         log_every_n_steps=1, logger=TensorBoardLogger(tmp_path, name="tb"), enable_checkpointing=False,
                          enable_progress_bar=False, enable_model_summary=False, accelerator="cpu")
     trainer.fit(RootFinderModule(base_channels=4, depth=2, max_epochs=1), datamodule=dm)
     (events,) = tmp_path.rglob("events.out.tfevents*")
