@@ -226,32 +226,23 @@ def test_supersampling_keeps_the_count_and_frees_the_centres_from_the_pixel_grid
         extract_roots_2d(dens, count="integral", supersample=0)
 
 
-def test_density_count_resamples_twice_finer_by_default_and_the_paper_rule_does_not():
+def test_strategy_defaults_match_the_configs():
     """The class defaults match conf/pipeline/roots/*.yaml, so strategies built without a config (the
-    training callback's) place roots the way `evaluate` does."""
-    from omegaconf import OmegaConf
-
-    from conftest import REPO
-
-    conf = REPO / "conf" / "pipeline" / "roots"
-    for name, factor in (("density", 1), ("density_count", 2)):
-        assert OmegaConf.load(conf / f"{name}.yaml").params.supersample == factor
-        assert ROOTS.get(name)(module=torch.nn.Identity()).supersample == factor
-    assert ROOTS.get("density_count")(module=torch.nn.Identity(), supersample=1).supersample == 1
-
-
-def test_the_mask_gate_default_is_the_configs():
-    """The strategies' and the validation panel's default gate (MASK_DILATE_PX) is the one the configs set."""
+    training callback's) and the validation panel place roots the way `evaluate` does: density_count
+    resamples twice finer and the paper's rule does not; every gate is MASK_DILATE_PX."""
     from omegaconf import OmegaConf
 
     from conftest import REPO
     from ems_lightning.strategies.roots import MASK_DILATE_PX
 
     conf = REPO / "conf" / "pipeline" / "roots"
+    for name, factor in (("density", 1), ("density_count", 2)):
+        assert OmegaConf.load(conf / f"{name}.yaml").params.supersample == factor
+        strategy = ROOTS.get(name)(module=torch.nn.Identity())
+        assert strategy.supersample == factor and strategy.mask_dilate_px == MASK_DILATE_PX
+    assert ROOTS.get("density_count")(module=torch.nn.Identity(), supersample=1).supersample == 1
     for name in ("density", "random"):
         assert OmegaConf.load(conf / f"{name}.yaml").params.mask_dilate_px == MASK_DILATE_PX
-    for name in ("density", "density_count"):
-        assert ROOTS.get(name)(module=torch.nn.Identity()).mask_dilate_px == MASK_DILATE_PX
     assert ROOTS.get("random")().mask_dilate_px == MASK_DILATE_PX
 
 

@@ -99,11 +99,11 @@ class Camera:
     @classmethod
     def from_json(cls, data: dict, source: str = "camera.json") -> Camera:
         try:
-            size = [data[key] for key in ("width", "height")]
-            for key, value in zip(("width", "height"), size, strict=True):
+            size = {key: data[key] for key in ("width", "height")}
+            for key, value in size.items():
                 if isinstance(value, bool) or not isinstance(value, int):  # 383.7, true, Infinity, "384"
                     raise DataError(f"camera: {key} must be a whole number of pixels, got {value!r}")
-            return cls(np.asarray(data["P"], dtype=np.float64), *size)
+            return cls(np.asarray(data["P"], dtype=np.float64), size["width"], size["height"])
         except DataError as err:
             raise DataError(f"{source}: {str(err).removeprefix('camera: ')}") from None
         except (KeyError, TypeError, ValueError) as err:

@@ -52,7 +52,7 @@ def validate_train(cfg) -> None:
     module = build_module(cfg)  # the module's own parameter checks (cheap: no checkpoint is read)
     for name, c in (cfg.module.get("callbacks") or {}).items():  # e.g. RootFinder's root_metrics: its names
         if c:
-            build_callback(f"module.callbacks.{name}", c)
+            _instantiate(f"module.callbacks.{name}", c)
     if callable(getattr(module, "check_training", None)):  # settings only fitting reads (RootFinder's schedule)
         module.check_training()
     if cfg.get("ckpt_path") is not None:  # resuming: a training checkpoint of this module, weights that fit
@@ -111,11 +111,6 @@ def _check_numeric_params(cls, params: dict) -> None:
             raise ConfigError(f"module.params.{name} must be a number (its default is {default!r}), got {value!r}")
 
 
-def build_callback(key: str, node):
-    """``instantiate(node)`` as one config error naming ``key`` (:func:`_instantiate`)."""
-    return _instantiate(key, node)
-
-
 def build_trainer(cfg, loggers: list, callbacks: list):
     """The Lightning Trainer of ``cfg.trainer``; a setting Lightning refuses becomes one ConfigError.
 
@@ -161,7 +156,7 @@ def run_train(cfg) -> dict:
     for name, c in {**(cfg.get("callbacks") or {}), **own}.items():
         if not c or (name == "lr_monitor" and not loggers) or (name == "progress_bar" and no_bar):
             continue
-        callbacks.append(build_callback(f"module.callbacks.{name}" if name in own else f"callbacks.{name}", c))
+        callbacks.append(_instantiate(f"module.callbacks.{name}" if name in own else f"callbacks.{name}", c))
     trainer = build_trainer(cfg, loggers, callbacks)
     # resuming (and the test loop's best checkpoint) reads tensors and plain containers only: no code runs
     from lightning.fabric.utilities.exceptions import MisconfigurationException
