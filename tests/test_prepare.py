@@ -241,6 +241,35 @@ def test_temple_strands_are_elongated_tilted_components_beside_both_eyes():
         DarknessBrowMasker(max_lateral_tilt_deg=120.0)
 
 
+def test_forehead_strands_are_components_centred_high_above_the_eyes():
+    """The rule measures a component's centroid rise above the eyes' mean height in eye distances:
+    a brow (0.2-0.35) is kept, fringe hair hanging onto the forehead (0.5) is dropped."""
+    eyes = np.array([[110.0, 120.0], [260.0, 120.0]])  # eye distance 150 px
+    centroids = np.array([[0.0, 0.0],      # the background's row: never a strand
+                          [110.0, 80.0],   # a brow: 40 px = 0.27 eye distances up
+                          [185.0, 45.0],   # the astronaut's fringe: 75 px = 0.5 up
+                          [185.0, 53.0],   # 67 px = 0.447 up: just under 0.45
+                          [300.0, 130.0]]) # below the eyes
+    strands = DarknessBrowMasker(max_rise_iod=0.45).forehead_strands(centroids, eyes)
+    assert strands.tolist() == [False, False, True, False, False]
+    assert DarknessBrowMasker(max_rise_iod=0.25).forehead_strands(centroids, eyes).tolist() == [
+        False, True, True, True, False]
+    with pytest.raises(ConfigError, match="max_rise_iod must be null or > 0"):
+        DarknessBrowMasker(max_rise_iod=0.0)
+
+
+def test_astronaut_fringe_is_dropped_by_the_forehead_rule(prepared):
+    """A lock of the astronaut's fringe hangs between the brows onto the forehead, 0.53 eye distances
+    above the eyes (measured): without the rule it is a third mask component."""
+
+    def components(masker):
+        mask = masker(prepared.crop, "astronaut", eyes=prepared.region.eyes_crop).mask
+        return cv2.connectedComponentsWithStats(mask.astype(np.uint8), connectivity=8)[0] - 1
+
+    assert components(DarknessBrowMasker(max_rise_iod=None)) == 3
+    assert components(DarknessBrowMasker()) == 2
+
+
 def test_astronaut_mask_is_two_brows_above_the_eyes(prepared):
     mask = prepared.mask
     assert mask.shape == (160, 384) and mask.dtype == bool

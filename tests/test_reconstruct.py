@@ -53,8 +53,8 @@ def test_astronaut_reconstructs_fibers_inside_the_brow_region(astronaut_run):
     assert res.returncode == 0, res.stderr[-3000:]
     info = json.loads((out / "info.json").read_text())
     assert info["pipeline"] == {"roots": "density_count", "orienter": "learned", "ender": "rnn"}
-    # the bundled RootFinder's density integral on this photo: 279 roots (README), within 10 %
-    assert 251 <= info["num_fibers"] <= 307, info["num_fibers"]
+    # the bundled RootFinder's density integral on this photo: 260 roots (README), within 10 %
+    assert 234 <= info["num_fibers"] <= 286, info["num_fibers"]
     assert all(str(weights_dir()) in p for p in info["checkpoints"].values())  # the bundled weights
     # the photo networks: OriPredictor and FiberEnder trained on Gabor maps, the reproduction's RootFinder
     assert {k: Path(p).name for k, p in info["checkpoints"].items()} == {
@@ -78,14 +78,15 @@ def test_astronaut_reconstructs_fibers_inside_the_brow_region(astronaut_run):
     dist = np.array([cv2.pointPolygonTest(polygon, (float(x), float(y)), True) for x, y in in_photo[::25]])
     assert (dist >= -0.5).all()
     # The crop is the brow region by construction, so also hold the roots to hand-drawn boxes around the
-    # astronaut's two eyebrows (photo pixels, drawn on the 512x512 image). 93.5 % of them lie there with the
-    # bundled weights; the rest sit in the hair fringe above the glabella, which the brow mask keeps.
+    # astronaut's two eyebrows (photo pixels, drawn on the 512x512 image). All of them lie there with the
+    # bundled weights (49 % left, 51 % right); before the mask's forehead rule 6.5 % grew from a lock of the
+    # hair fringe above the glabella.
     roots_uv, _ = project(points[:, 0].astype(np.float64), camera.P)
     roots_photo = roots_uv @ to_photo[:, :2].T + to_photo[:, 2]
     x, y = roots_photo.T
     left = (x >= 184) & (x <= 218) & (y >= 81) & (y <= 97)
     right = (x >= 234) & (x <= 268) & (y >= 84) & (y <= 101)
-    assert (left | right).mean() >= 0.9 and left.mean() >= 0.35 and right.mean() >= 0.35
+    assert (left | right).mean() >= 0.99 and left.mean() >= 0.4 and right.mean() >= 0.4
 
 
 def test_astronaut_fibers_stay_out_of_the_head(astronaut_run):

@@ -47,6 +47,7 @@ mask:                           # brow_maskers: fiber mask of the crop (pixel si
     eye_exclusion: [0.32, 0.14] # ellipse semi-axes around each eye / eye distance (null: off)
     drop_border_components: true
     max_lateral_tilt_deg: 45.0  # drop elongated components beside both eyes tilted more than this: temple hair (null: off)
+    max_rise_iod: 0.45          # drop components centred more than this many eye distances above the eyes: forehead hair (null: off)
     min_area_fraction: 0.003    # below: "no eyebrow fibers visible in the brow region of X"
 
 orientation:                    # orientation_filters: theta of the crop -> [m, cos2t*m, sin2t*m]

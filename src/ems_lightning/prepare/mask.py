@@ -15,7 +15,8 @@
    only the **plausible brow band** is kept: the box ``band_u x band_v`` (fractions of the crop
    width / height) minus an ellipse around each eye (semi-axes ``eye_exclusion`` x the eye
    distance; the eyes are at the template eyes' pixels in a canonical crop); components smaller
-   than ``min_area_px`` are dropped.
+   than ``min_area_px`` are dropped; so are strands of hair at the temples (``max_lateral_tilt_deg``)
+   and on the forehead (``max_rise_iod``).
 
 Pixel sizes are given for a 384 px wide crop and scale with the crop width (areas with its
 square). Defaults were tuned on the train split of the default synthetic dataset
@@ -82,6 +83,11 @@ class DarknessBrowMasker:
             eyes' u span) whose major axis is tilted more than this from horizontal, and which is
             elongated (axis ratio >= 2), is a strand of hair at the temple, not a brow: dropped.
             ``null`` keeps every component. Needs ``eyes``.
+        max_rise_iod: a component whose centroid lies more than this many eye distances above the
+            eyes' mean height is hair of the fringe hanging onto the forehead, not a brow: dropped.
+            Brows sit lower: over the default dataset's 720 views (train and test), the brow
+            components' centroids rise 0.21-0.33 eye distances above the eyes. ``null`` keeps every
+            component. Needs ``eyes``.
         min_area_fraction: raise when the mask covers less than this fraction of the crop.
     """
 
@@ -98,6 +104,7 @@ class DarknessBrowMasker:
         eye_exclusion: tuple[float, float] | list[float] | None = (0.32, 0.14),
         drop_border_components: bool = True,
         max_lateral_tilt_deg: float | None = 45.0,
+        max_rise_iod: float | None = 0.45,
         min_area_fraction: float = 0.003,
     ) -> None:
         def need(ok: bool, key: str, rule: str, value) -> None:
@@ -123,6 +130,8 @@ class DarknessBrowMasker:
         if max_lateral_tilt_deg is not None:
             need(0.0 <= float(max_lateral_tilt_deg) <= 90.0, "max_lateral_tilt_deg", "null or in [0, 90]",
                  max_lateral_tilt_deg)
+        if max_rise_iod is not None:
+            need(float(max_rise_iod) > 0.0, "max_rise_iod", "null or > 0", max_rise_iod)
         self.skin_close_px = float(skin_close_px)
         self.skin_blur_px = float(skin_blur_px)
         self.threshold = threshold
@@ -134,6 +143,7 @@ class DarknessBrowMasker:
         self.eye_exclusion = None if eye_exclusion is None else tuple(float(e) for e in eye_exclusion)
         self.drop_border_components = bool(drop_border_components)
         self.max_lateral_tilt_deg = None if max_lateral_tilt_deg is None else float(max_lateral_tilt_deg)
+        self.max_rise_iod = None if max_rise_iod is None else float(max_rise_iod)
         self.min_area_fraction = float(min_area_fraction)
 
     # ------------------------------------------------------------------ steps
@@ -189,6 +199,15 @@ class DarknessBrowMasker:
         strands[0] = False  # the background
         return strands
 
+    def forehead_strands(self, centroids: np.ndarray, eyes: np.ndarray) -> np.ndarray:
+        """``(n,)`` bool: which components, by their centroids ``(n, 2)`` (u, v crop pixels, row 0 the
+        background), are hair on the forehead (see ``max_rise_iod``). Eyes ``(2, 2)`` in crop pixels."""
+        iod = float(np.linalg.norm(eyes[1] - eyes[0]))
+        rise = (eyes[:, 1].mean() - centroids[:, 1]) / max(iod, 1e-9)  # v points down: up is positive
+        strands = rise > self.max_rise_iod
+        strands[0] = False  # the background
+        return strands
+
     def __call__(self, crop: np.ndarray, source: str = "image", eyes: np.ndarray | None = None) -> BrowMask:
         """Segment the brow fibers of a canonical crop.
 
@@ -227,11 +246,15 @@ class DarknessBrowMasker:
             edge[0] = False
             raw[edge[lab]] = 0
         raw &= band.astype(np.uint8)
-        n, lab, stats, _ = cv2.connectedComponentsWithStats(raw, connectivity=8)
+        n, lab, stats, centroids = cv2.connectedComponentsWithStats(raw, connectivity=8)
         keep = stats[:, cv2.CC_STAT_AREA] >= self.min_area_px * scale * scale
         keep[0] = False
-        if self.max_lateral_tilt_deg is not None and eyes is not None:
-            keep &= ~self.temple_strands(lab, n, np.asarray(eyes, dtype=np.float64).reshape(2, 2))
+        if eyes is not None:
+            eyes = np.asarray(eyes, dtype=np.float64).reshape(2, 2)
+            if self.max_lateral_tilt_deg is not None:
+                keep &= ~self.temple_strands(lab, n, eyes)
+            if self.max_rise_iod is not None:
+                keep &= ~self.forehead_strands(centroids, eyes)
         mask = keep[lab]
         area = float(mask.mean())
         if area < self.min_area_fraction:
