@@ -37,6 +37,31 @@ def test_viewpoints_draw_every_drawable_fiber_and_skip_the_rest():
     assert (empty == 255).all()
 
 
+def _ink_ends(view: np.ndarray) -> tuple[int, int]:
+    cols = np.flatnonzero(_ink(view).any(0))
+    return int(cols.min()), int(cols.max())
+
+
+def test_viewpoints_keep_lopsided_and_wide_fibers_on_the_canvas():
+    """A dense brow on the left and one fiber far right (a photo's sparse brow, or a stray lock): the mean
+    point sits near the dense side and would put the lone fiber 1.45 right of the view's axis, beyond
+    the canvas' 0.91; the bounding box's centre keeps both, at the fixed focal. Fibers wider than the
+    canvas can show at that focal are zoomed out until they fit, in all three views."""
+    lopsided = torch.stack([_line(-0.6 + 0.005 * i, 20) for i in range(30)] + [_line(0.9, 20)])
+    wide = torch.stack([_line(-1.3, 20), _line(1.3, 20)])
+    for fibers in (lopsided, wide):
+        sheet = render_viewpoints(PaddedFibers(fibers, torch.full((len(fibers),), 20)))
+        for view in np.split(sheet, 3):
+            first, last = _ink_ends(view)
+            assert 5 <= first < 200 and 280 < last <= 474, (first, last)  # both ends drawn, off the edges
+    # the lopsided pair needs no zoom: the front view keeps the fixed focal's scale (1.5 apart = 396 px)
+    first, last = _ink_ends(render_viewpoints(PaddedFibers(lopsided, torch.full((31,), 20)))[:200])
+    assert abs((last - first) - 1.5 * 2.2 * 480 / 4.0) < 6
+    # the wide pair is zoomed out: 2.6 apart would be 686 px at the fixed focal, and spans < 480 here
+    first, last = _ink_ends(render_viewpoints(PaddedFibers(wide, torch.full((2,), 20)))[:200])
+    assert last - first < 460
+
+
 def test_long_fibers_are_darker_and_short_ones_drawn_on_top():
     short, long = _line(-0.3, 20, length=0.06), _line(0.3, 4)
     img = render_viewpoints(PaddedFibers(torch.stack([short, long]), torch.tensor([20, 4])))[:200]

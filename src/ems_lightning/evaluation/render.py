@@ -5,6 +5,12 @@ short, dark = the longest fiber; a comparison sheet shares one scale between its
 look at the brow centre from the front and from 35° to either side (azimuth about the world y axis,
 radius 4, focal scaled to the canvas), so a wrong depth shows in the side views. Each row:
 reconstruction | ground truth; one row per viewpoint.
+
+A comparison sheet aims at the ground truth's mean point with the fixed focal, so its scale is the same
+from view to view. The three viewpoints of one reconstruction (``render_viewpoints``, ``reconstruct``'s
+preview) aim at the centre of the fibers' bounding box and shrink the focal, for all three views alike,
+just enough to keep every point on the canvas: a photo's fibers can be lopsided (one sparse brow, a
+stray lock of hair beside the eyes), and the mean point would then push a brow off the canvas.
 """
 
 from __future__ import annotations
@@ -22,20 +28,53 @@ from ..utils.atomic import atomic_path
 AZIMUTHS_DEG = (0.0, -35.0, 35.0)
 
 
-def _cameras(target: np.ndarray, width: int, height: int) -> list[Camera]:
+FOCAL_PER_WIDTH = 2.2
+"""The viewpoints' focal length in canvas widths (at radius 4 the canvas spans 1.8 world units)."""
+
+FIT_MARGIN = 0.05
+"""Share of the half-canvas kept free around the fibers when the framing shrinks the focal."""
+
+
+def _cameras(target: np.ndarray, width: int, height: int, zoom: float = 1.0) -> list[Camera]:
+    """The three viewpoints at radius 4 around ``target (3,)``, focal ``zoom × FOCAL_PER_WIDTH × width``."""
     cams = []
     for az in AZIMUTHS_DEG:
         a = math.radians(az)
         eye = target + 4.0 * np.array([math.sin(a), 0.0, math.cos(a)])
-        cams.append(Camera.from_look_at(eye, target, 2.2 * width, width, height))
+        cams.append(Camera.from_look_at(eye, target, zoom * FOCAL_PER_WIDTH * width, width, height))
     return cams
 
 
-def _centre(fibers: PaddedFibers) -> np.ndarray:
-    """``(3,)`` mean of the finite valid points, the viewpoints' target (the origin when there are none)."""
+def _finite_points(fibers: PaddedFibers) -> np.ndarray:
+    """``(m, 3)`` float64: the finite valid points of ``fibers``."""
     pts = fibers.points.detach().cpu().double().numpy()
-    use = fibers.valid.cpu().numpy() & np.isfinite(pts).all(-1)
-    return pts[use].mean(0) if use.any() else np.zeros(3)
+    return pts[fibers.valid.cpu().numpy() & np.isfinite(pts).all(-1)]
+
+
+def _centre(fibers: PaddedFibers) -> np.ndarray:
+    """``(3,)`` mean of the finite valid points, the comparison's target (the origin when there are none)."""
+    pts = _finite_points(fibers)
+    return pts.mean(0) if len(pts) else np.zeros(3)
+
+
+def _framed_cameras(fibers: PaddedFibers, width: int, height: int) -> list[Camera]:
+    """The three viewpoints aimed at the centre of the finite valid points' bounding box, with one zoom
+    ``<= 1`` for all three: the largest that keeps every point in front of a camera within the canvas,
+    ``FIT_MARGIN`` of the half-canvas inside its edges (pixel offsets from the principal point scale with
+    the focal). Points behind a camera are left to the drawing, which skips their fibers."""
+    pts = _finite_points(fibers)
+    if not len(pts):
+        return _cameras(np.zeros(3), width, height)
+    target = (pts.min(0) + pts.max(0)) / 2
+    half = np.array([width, height], np.float64) / 2
+    reach = 0.0  # the largest offset from the principal point, in half-canvases, at zoom 1
+    for cam in _cameras(target, width, height):
+        uv, depth = project(pts, cam.P)
+        ahead = depth > 0
+        if ahead.any():
+            reach = max(reach, float(np.abs((uv[ahead] + 0.5 - half) / half).max()))
+    zoom = min(1.0, (1.0 - FIT_MARGIN) / reach) if reach > 0 else 1.0
+    return _cameras(target, width, height, zoom)
 
 
 def _polylines(fibers: PaddedFibers, camera: Camera) -> tuple[list[np.ndarray], np.ndarray]:
@@ -90,9 +129,10 @@ def _draw(fibers: PaddedFibers, camera: Camera, longest: float) -> np.ndarray:
 
 
 def render_viewpoints(fibers: PaddedFibers, width: int = 480, height: int = 200) -> np.ndarray:
-    """RGB ``(3·height, width, 3)``: ``fibers`` from the three viewpoints (front, 35° to either side)."""
+    """RGB ``(3·height, width, 3)``: ``fibers`` from the three viewpoints (front, 35° to either side),
+    framed to keep every fiber on the canvas (see the module docstring)."""
     longest = _longest(fibers)
-    return np.concatenate([_draw(fibers, cam, longest) for cam in _cameras(_centre(fibers), width, height)], 0)
+    return np.concatenate([_draw(fibers, cam, longest) for cam in _framed_cameras(fibers, width, height)], 0)
 
 
 def overlay_fibers(fibers: PaddedFibers, camera: Camera, image: np.ndarray) -> np.ndarray:
