@@ -85,9 +85,9 @@ class DarknessBrowMasker:
             ``null`` keeps every component. Needs ``eyes``.
         max_rise_iod: a component whose centroid lies more than this many eye distances above the
             eyes' mean height is hair of the fringe hanging onto the forehead, not a brow: dropped.
-            Brows sit lower: over the default dataset's 720 views (train and test), the brow
-            components' centroids rise 0.21-0.33 eye distances above the eyes. ``null`` keeps every
-            component. Needs ``eyes``.
+            Brows sit lower: over the 360 views of the default dataset, the rendered masks' brow
+            components rise 0.21-0.33 eye distances above the eyes (centroids), this masker's own
+            components on the views' photos at most 0.31. ``null`` keeps every component. Needs ``eyes``.
         min_area_fraction: raise when the mask covers less than this fraction of the crop.
     """
 
