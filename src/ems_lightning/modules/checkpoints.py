@@ -184,6 +184,46 @@ def check_resume_checkpoint(path, module, module_type: str) -> None:
     except (KeyError, RuntimeError, TypeError, AttributeError) as err:
         detail = _load_failure_detail(err)
         raise ConfigError(f"{key}: {path}: its weights do not fit module.params ({detail})") from None
+    _check_optimizer_states(key, path, module, states, schedulers)
+
+
+def _configured(conf, kind: type) -> list:
+    """The instances of ``kind`` in a ``configure_optimizers`` result, in order: an optimiser (or scheduler), a
+    list or tuple of them, a dict with ``"optimizer"`` / ``"lr_scheduler"`` (itself a scheduler or a dict with
+    ``"scheduler"``), or a list of such dicts — the forms Lightning accepts."""
+    if isinstance(conf, kind):
+        return [conf]
+    if isinstance(conf, dict):
+        return [x for value in conf.values() for x in _configured(value, kind)]
+    if isinstance(conf, list | tuple):
+        return [x for item in conf for x in _configured(item, kind)]
+    return []
+
+
+def _check_optimizer_states(key: str, path, module, states: list, schedulers: list) -> None:
+    """The checkpoint's optimiser and scheduler states must load into the ones ``module`` configures (the same
+    number of each; per optimiser the same parameter groups and sizes). Lightning restores them only once fit
+    has started, where a mismatch (another optimiser layout, a hand-edited file) fails with a traceback.
+    The trial optimisers are throwaway: the module's own are built again by the Trainer.
+
+    Raises:
+        ConfigError: ``"<key>: <path>: ..."`` naming what does not fit.
+    """
+    conf = module.configure_optimizers()
+    optimizers = _configured(conf, torch.optim.Optimizer)
+    configured_schedulers = _configured(conf, torch.optim.lr_scheduler.LRScheduler)
+    if len(states) != len(optimizers):
+        raise ConfigError(f"{key}: {path}: holds {len(states)} optimiser states, the module configures "
+                          f"{len(optimizers)} optimisers")
+    for index, (optimizer, state) in enumerate(zip(optimizers, states, strict=True)):
+        try:
+            optimizer.load_state_dict(state)
+        except (KeyError, ValueError, TypeError, RuntimeError) as err:
+            raise ConfigError(f"{key}: {path}: its optimiser state {index} does not fit the module's "
+                              f"{type(optimizer).__name__} ({' '.join(str(err).split())})") from None
+    if len(schedulers) != len(configured_schedulers):
+        raise ConfigError(f"{key}: {path}: holds {len(schedulers)} learning-rate scheduler states, the module "
+                          f"configures {len(configured_schedulers)} schedulers")
 
 
 def _check_weights_fit_hyper_parameters(path, kind: str, hparams: dict, state_dict) -> None:
