@@ -210,6 +210,28 @@ def test_missing_files_name_the_file(broken):
         EyebrowViews(root / "nowhere", "train")
 
 
+def test_a_deleted_view_is_refused(broken):
+    """A view folder removed from a generated dataset (``views_per_model`` in dataset.json) is an error, not
+    a silently smaller split; a hand-made dataset without ``views_per_model`` may number its views freely."""
+    root, mdir = broken
+    before = len(EyebrowViews(root, "train"))
+    shutil.rmtree(mdir / "views/1")
+    with pytest.raises(DataError, match=re.escape(f"{mdir / 'views'}: view 1 is missing, but dataset.json has "
+                                                  "views_per_model 3 (views 0..2)")):
+        EyebrowViews(root, "train")
+    shutil.copytree(mdir / "views/0", mdir / "views/1")
+    shutil.copytree(mdir / "views/0", mdir / "views/3")
+    with pytest.raises(DataError, match=re.escape("holds views [0, 1, 2, 3], but dataset.json has views_per_model 3")):
+        EyebrowViews(root, "train")
+    shutil.rmtree(mdir / "views/1")
+    index = json.loads((root / "dataset.json").read_text())
+    (root / "dataset.json").write_text(json.dumps({k: v for k, v in index.items() if k != "views_per_model"}))
+    assert len(EyebrowViews(root, "train")) == before  # views 0, 2, 3 of a hand-made dataset
+    (root / "dataset.json").write_text(json.dumps({**index, "views_per_model": "3"}))
+    with pytest.raises(DataError, match="dataset.json: views_per_model must be a positive integer, got '3'"):
+        EyebrowViews(root, "train")
+
+
 @pytest.mark.parametrize(
     "kwargs,match",
     [({"orientation_source": "video"}, "data.orientation_source"), ({"batch_size": 0}, "data.batch_size"),

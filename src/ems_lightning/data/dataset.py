@@ -66,6 +66,11 @@ class EyebrowViews(Dataset):
         self.load_photo = load_photo
         self.density = density or DensityParams()
         self.items: list[tuple[str, int]] = []
+        # generated datasets record their views per model; a hand-made one may leave it out (any view numbers)
+        per_model = index.get("views_per_model")
+        if per_model is not None and (isinstance(per_model, bool) or not isinstance(per_model, int) or per_model < 1):
+            raise DataError(f"{self.root / 'dataset.json'}: views_per_model must be a positive integer, "
+                            f"got {per_model!r}")
         for model in index["splits"][split]:
             views = self.root / "models" / model / "views"
             if not views.is_dir():
@@ -73,6 +78,11 @@ class EyebrowViews(Dataset):
             ks = sorted(int(p.name) for p in views.iterdir() if p.is_dir() and p.name.isdigit())
             if not ks:
                 raise DataError(f"{views}: no views")
+            if per_model is not None and ks != list(range(per_model)):  # a view deleted or half-copied
+                missing = sorted(set(range(per_model)) - set(ks))
+                what = f"view {missing[0]} is missing" if missing else f"holds views {ks}"
+                raise DataError(f"{views}: {what}, but dataset.json has views_per_model {per_model} "
+                                f"(views 0..{per_model - 1})")
             self.items += [(model, k) for k in ks]
 
     def __len__(self) -> int:
