@@ -251,6 +251,11 @@ def test_tables_null_and_nan_metrics_are_missing_and_other_types_are_errors(tmp_
     run.write_text('{"table": "ablation", "table_row": "full", "num_views": "36"}')
     with pytest.raises(DataError, match=rf"{run}: num_views must be an integer >= 0 or null, got '36'"):
         collect_runs([runs_dir])
+    run.write_text("[1, 2, 3]")  # valid JSON but not a run's metrics: the row must not silently vanish
+    with pytest.raises(DataError, match=rf"{run}: unreadable metrics \(a JSON list, not an object\)"):
+        collect_runs([runs_dir])
+    run.write_text('{"epoch": 3}')  # an object without a table (a training run's metrics.json) is skipped
+    assert ("ablation", "full") not in collect_runs([runs_dir])[0]
 
 
 def _evaluate_args(tiny_dataset, run_dir, *extra):

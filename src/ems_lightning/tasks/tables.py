@@ -72,7 +72,9 @@ def collect_runs(dirs: list[Path]) -> tuple[dict[tuple[str, str], RowRun], list[
                 metrics = json.loads(path.read_text())
             except (OSError, ValueError) as err:
                 raise DataError(f"{path}: unreadable metrics ({err})") from None
-            if not isinstance(metrics, dict) or not metrics.get("table"):
+            if not isinstance(metrics, dict):  # every metrics.json this project writes is an object
+                raise DataError(f"{path}: unreadable metrics (a JSON {type(metrics).__name__}, not an object)")
+            if not metrics.get("table"):  # e.g. a training run's metrics.json: not a table row
                 continue
             for count in ("num_views", "views_without_roots"):
                 _check_count(metrics, count, path)
