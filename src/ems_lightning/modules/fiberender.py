@@ -108,6 +108,7 @@ from ..utils.checks import config_float, config_int
 from .checkpoints import MODULE_TYPE_KEY, load_module_checkpoint
 from .fiber_pairs import FiberPairs, extend_straight, fibers_at_levels, first_stop, length_error_image, make_pairs
 from .image_logging import image_experiment
+from .param_keys import params_named
 from .schedules import (
     RunMultiStepLR,
     check_optimizer_settings,
@@ -243,13 +244,16 @@ class FiberEnderModule(pl.LightningModule):
         multistep_milestones(self.hparams)  # validate now
         check_optimizer_settings(self.hparams, "lr_gamma")
         self.pe_dim = pe_dim
-        self.encoder = StackedHourglass(
-            in_channels=3, num_stacks=num_stacks, depth=depth, width=width, out_channels=out_channels,
-            num_groups=num_groups, stem_stride=stem_stride, upsample=upsample,
-        )
+        with params_named():
+            self.encoder = StackedHourglass(
+                in_channels=3, num_stacks=num_stacks, depth=depth, width=width, out_channels=out_channels,
+                num_groups=num_groups, stem_stride=stem_stride, upsample=upsample,
+            )
         self.feature_dim = int(out_channels) + pe_dim  # size of G(p)
-        self.rnn = StackedGRU(self.feature_dim, int(gru_hidden), int(gru_layers)) if self.RECURRENT else None
-        self.decoder = PointMLP(mlp_channels, activation=mlp_activation, norm="none")
+        with params_named(hidden_size="gru_hidden", num_layers="gru_layers"):
+            self.rnn = StackedGRU(self.feature_dim, int(gru_hidden), int(gru_layers)) if self.RECURRENT else None
+        with params_named(channels="mlp_channels", activation="mlp_activation"):
+            self.decoder = PointMLP(mlp_channels, activation=mlp_activation, norm="none")
         self._pseudo: list = []  # the pseudo-label OriPredictor (a list: not a submodule, not saved)
         self._initialised = False
         self.init_report: dict[str, int] = {}

@@ -57,6 +57,7 @@ from ..registry import MODULES
 from ..utils.checks import config_float, config_int
 from .checkpoints import MODULE_TYPE_KEY
 from .image_logging import image_experiment
+from .param_keys import params_named
 from .schedules import (
     RunMultiStepLR,
     check_optimizer_settings,
@@ -226,14 +227,16 @@ class OriPredictorModule(pl.LightningModule):
         config_float(point_jitter, "module.params.point_jitter", minimum=0.0)
         multistep_milestones(self.hparams)  # validate now
         check_optimizer_settings(self.hparams, "lr_gamma")
-        self.encoder = StackedHourglass(
-            in_channels=3, num_stacks=num_stacks, depth=depth, width=width, out_channels=out_channels,
-            num_groups=num_groups, stem_stride=stem_stride, upsample=upsample,
-        )
-        self.decoder = PointMLP(
-            mlp_channels, refeed_input=refeed_input, activation=mlp_activation, norm=mlp_norm,
-            num_groups=num_groups, final_activation="normalize",
-        )
+        with params_named():
+            self.encoder = StackedHourglass(
+                in_channels=3, num_stacks=num_stacks, depth=depth, width=width, out_channels=out_channels,
+                num_groups=num_groups, stem_stride=stem_stride, upsample=upsample,
+            )
+        with params_named(channels="mlp_channels", activation="mlp_activation", norm="mlp_norm"):
+            self.decoder = PointMLP(
+                mlp_channels, refeed_input=refeed_input, activation=mlp_activation, norm=mlp_norm,
+                num_groups=num_groups, final_activation="normalize",
+            )
         self.val_ori_l2 = MeanMetric()
         self.test_ori_l2 = MeanMetric()
 

@@ -36,6 +36,7 @@ from ..utils.checks import config_float, config_int
 from .checkpoints import MODULE_TYPE_KEY
 from .density_loss import cell_count_mse, check_cell_sizes
 from .image_logging import image_experiment
+from .param_keys import params_named
 from .schedules import RunExponentialLR, check_optimizer_settings
 
 
@@ -74,10 +75,9 @@ class RootFinderModule(pl.LightningModule):
         self.save_hyperparameters()
         check_optimizer_settings(self.hparams, "lr_decay")
         config_float(density_scale, "module.params.density_scale", positive=True)  # divides every prediction
-        config_int(base_channels, "module.params.base_channels", minimum=1)  # the U-Net's checks name no config
-        config_int(depth, "module.params.depth", minimum=0)
         config_int(image_log_every, "module.params.image_log_every", minimum=0)
-        self.net = UNet(in_channels=3, out_channels=1, base_channels=base_channels, depth=depth, norm=norm)
+        with params_named():
+            self.net = UNet(in_channels=3, out_channels=1, base_channels=base_channels, depth=depth, norm=norm)
 
     def forward(self, orientation: torch.Tensor) -> torch.Tensor:
         """Scaled density ``(B, 1, H, W)`` (divide by ``density_scale`` for counts)."""

@@ -94,7 +94,9 @@ class PointMLP(nn.Module):
         num_groups = positive_int(num_groups, "num_groups")
         if isinstance(eps, bool) or not isinstance(eps, (int, float)) or not eps > 0:
             raise ConfigError(f"eps must be a number > 0, got {eps!r}")
-        self.refeed_input = bool(refeed_input)
+        if not isinstance(refeed_input, bool):  # bool("no") is True
+            raise ConfigError(f"refeed_input must be true or false, got {refeed_input!r}")
+        self.refeed_input = refeed_input
         self.activation, self.norm, self.final_activation, self.eps = activation, norm, final, float(eps)
 
         c = self.channels
