@@ -187,6 +187,12 @@ def test_synth_into_a_file_is_a_one_line_error_before_any_work(cli_check, tmp_pa
         (["module=fiberender", "module.params.fiber_chunk=abc"], "module.params.fiber_chunk must be an integer >= 1"),
         (["module=rootfinder", "module.params.depth=abc"], "module.params.depth must be an integer >= 0, got 'abc'"),
         (["module=oripredictor", "module.params.point_jitter=abc"], "module.params.point_jitter must be a finite"),
+        # the networks' own checks, under the module.params key the user set (the decoder's norm is mlp_norm)
+        (["module=rootfinder", "module.params.norm=batchh"], "module.params.norm must be one of batch, group, none"),
+        (["module=oripredictor", "module.params.mlp_norm=batch"], "module.params.mlp_norm must be one of none, group"),
+        (["module=oripredictor", "module.params.refeed_input=x"], "module.params.refeed_input must be true or false"),
+        (["module=fiberender", "module.params.gru_layers=0"], "module.params.gru_layers must be an integer >= 1, got 0"),
+        (["module=fiberender", "module.params.stem_stride=3"], "module.params.stem_stride must be one of 1, 2, 4"),
         (["module=rootfinder", "+module.params.no_such=1"], "module.params: "),
         (["module=rootfinder", "trainer.max_epochs=null"], "module.params.max_epochs (trainer.max_epochs: lr decays"),
         (["module=rootfinder", "trainer.max_epochs=-1", "+trainer.max_steps=5"],
@@ -245,6 +251,26 @@ def test_a_failed_run_keeps_the_existing_folder_it_was_given(isolated_env, tmp_p
                    f"hydra.run.dir={given}"], env=isolated_env, cwd=tmp_path)
     assert res.returncode == 2, res.stderr[-2000:]
     assert (given / "notes.log").read_text() == "my notes"
+
+
+def test_a_file_system_error_while_hydra_sets_the_run_up_is_one_line(isolated_env, tmp_path, tiny_dataset):
+    """What Hydra writes before the task starts (its ``.hydra/`` record, the log) can fail too: a full disk,
+    or a file in the way. That is one line naming the path, exit 2, and the run folder Hydra made removed
+    (a folder the user gave is kept)."""
+    (tmp_path / "blocker").write_text("")
+    common = ["evaluate", "stage=roots", "pipeline/roots=random", "max_views=1", f"data.root={tiny_dataset}"]
+    res = run_cli([*common, f"hydra.run.dir={tmp_path / 'run'}", "hydra.output_subdir=../blocker"],
+                  env=isolated_env, cwd=tmp_path)
+    assert res.returncode == 2, res.stderr[-2000:]
+    assert res.stderr.strip().splitlines() == [f"ems_lightning: error: {tmp_path / 'run'}/../blocker: File exists"]
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["blocker"]  # no run folder left
+    given = tmp_path / "given"
+    given.mkdir()
+    (given / ".hydra").write_text("")  # Hydra cannot make its .hydra/ folder there
+    res = run_cli([*common, f"hydra.run.dir={given}"], env=isolated_env, cwd=tmp_path)
+    assert res.returncode == 2, res.stderr[-2000:]
+    assert res.stderr.strip().splitlines() == [f"ems_lightning: error: {given / '.hydra'}: File exists"]
+    assert (given / ".hydra").is_file()
 
 
 def test_task_of_run_folder_reads_hydras_record_without_resolving_it(tmp_path):
@@ -338,7 +364,13 @@ def test_resume_continues_from_the_checkpoint_epoch(isolated_env, tmp_path, tiny
     check_resume_checkpoint(last, module, "rootfinder")  # the real one passes
     for key, value, reason in (("optimizer_states", "garbage", "its optimizer_states are not a list of optimiser"),
                                ("loops", {"fit_loop": "x"}, "its loops are not a mapping of loop states"),
-                               ("lr_schedulers", [1], "its lr_schedulers are not a list of scheduler state")):
+                               ("lr_schedulers", [1], "its lr_schedulers are not a list of scheduler state"),
+                               ("optimizer_states", [{"state": {}, "param_groups": []}],
+                                "its optimiser state 0 does not fit the module's Adam (loaded state dict has a "
+                                "different number of parameter groups)"),
+                               ("optimizer_states", [], "holds 0 optimiser states, the module configures 1"),
+                               ("lr_schedulers", [], "holds 0 learning-rate scheduler states, the module "
+                                "configures 1")):
         forged = tmp_path / f"forged_{key}.ckpt"
         torch.save({**state, key: value}, forged)
         with pytest.raises(ConfigError, match=re.escape(f"ckpt_path: {forged}: {reason}")):

@@ -195,7 +195,7 @@ def check_run_folder(cfg, folder_check=None) -> None:
     from .utils.checks import folder_problem, nearest_existing
     from .utils.run_folders import task_of_run_folder
 
-    global _folder_before_run
+    global _folder_before_run, _planned_run_folder
     multirun = OmegaConf.select(cfg, "hydra.mode", default=None)
     key = "hydra.sweep.dir" if str(multirun).endswith("MULTIRUN") else "hydra.run.dir"
     folder = OmegaConf.select(cfg, key, default=None)
@@ -205,6 +205,7 @@ def check_run_folder(cfg, folder_check=None) -> None:
     if folder is not None and key == "hydra.run.dir":
         _folder_before_run = nearest_existing(folder).resolve()
         run_dir = Path(str(folder)).absolute()
+        _planned_run_folder = run_dir.resolve()
         writes_config = OmegaConf.select(cfg, "hydra.output_subdir", default=None) is not None  # hydra=quiet: no
         other = task_of_run_folder(run_dir) if writes_config else None
         this = OmegaConf.select(cfg, "task_name", default=None)
@@ -219,6 +220,8 @@ def check_run_folder(cfg, folder_check=None) -> None:
 # folder's own name holds the time, so only its ancestors are known in advance): the folders below it are
 # this run's own, and are removed with the run folder when the task stops on a user error
 _folder_before_run: Path | None = None
+# the run folder of a single run (set by check_run_folder), for an error raised while Hydra sets it up
+_planned_run_folder: Path | None = None
 
 
 def _remove_fresh_run_folder(out_dir: Path) -> None:
@@ -392,14 +395,7 @@ def _run_with_hydra(spec: TaskSpec, args: list[str], original_argv: list[str]) -
     def entry(cfg):
         sys.argv = original_argv  # keep the task name for Lightning's DDP relaunch
         out_dir = Path(HydraConfig.get().runtime.output_dir).resolve()
-        # a run folder that Hydra just made holds only its .hydra/ and log: remove it on a user
-        # error (not in a DDP child, whose folder belongs to rank 0)
-        fresh = (
-            out_dir != Path.cwd().resolve()
-            and out_dir != _folder_before_run  # a folder the user gave that existed before is theirs to keep
-            and "LOCAL_RANK" not in os.environ
-            and all(p.name == ".hydra" or p.suffix == ".log" for p in out_dir.iterdir())
-        )
+        fresh = _is_fresh_run_folder(out_dir)
         silence_tensorboard_writer_tracebacks()  # their error is raised again here, and reported once
         try:
             return task_fn(cfg)
@@ -417,10 +413,46 @@ def _run_with_hydra(spec: TaskSpec, args: list[str], original_argv: list[str]) -
             fail(message)
 
     sys.argv = [original_argv[0], *args]
+    user_full_error = os.environ.get("HYDRA_FULL_ERROR")
+    # Hydra prints a traceback for an error of its own and exits 1; with this set it raises it instead, so
+    # that a file-system error in what Hydra writes before the task (its .hydra/ config, the log file: a full
+    # disk, a file in the way) becomes one line here. A task's own errors never reach Hydra (`entry`).
+    os.environ["HYDRA_FULL_ERROR"] = "1"
     try:
         hydra.main(version_base="1.3", config_path=str(config_dir()), config_name=spec.config)(entry)()
+    except OSError as err:
+        _fail_in_hydra_setup(err)
     finally:
         sys.argv = original_argv
+        if user_full_error is None:
+            os.environ.pop("HYDRA_FULL_ERROR", None)
+        else:
+            os.environ["HYDRA_FULL_ERROR"] = user_full_error
+
+
+def _is_fresh_run_folder(out_dir: Path) -> bool:
+    """Whether ``out_dir`` is a run folder that Hydra just made and that holds only its ``.hydra/`` and log,
+    so that it is removed when the run stops on an error: not the working folder, not a folder that existed
+    before (the user's to keep), not a DDP child's (it belongs to rank 0)."""
+    return (
+        out_dir.is_dir()
+        and out_dir != Path.cwd().resolve()
+        and out_dir != _folder_before_run
+        and "LOCAL_RANK" not in os.environ
+        and all(p.name == ".hydra" or p.suffix == ".log" for p in out_dir.iterdir())
+    )
+
+
+def _fail_in_hydra_setup(err: OSError) -> None:
+    """One line for a file-system error raised while Hydra set the run up, and the half-made run folder
+    removed."""
+    out_dir = _planned_run_folder
+    message = os_error_message(err)
+    if err.filename is None and out_dir is not None:  # a failed write names no file: name the run folder
+        message = f"{out_dir}: {err.strerror or type(err).__name__} (writing Hydra's record of this run)"
+    if out_dir is not None and _is_fresh_run_folder(out_dir):
+        _remove_fresh_run_folder(out_dir)
+    fail(message)
 
 
 def main(argv: list[str] | None = None) -> int:
