@@ -37,6 +37,7 @@ def test_help_lists_every_task(isolated_env):
         (["synth", "data.image_width=0"], "data.image_width must be >= 16, got 0"),
         (["synth", "data.camera_radius=inf"], "data.camera_radius must be a finite number, got inf"),
         (["synth", "data.num_identities=abc"], "data.num_identities must be of type int"),
+        (["synth", "seed=-1"], "seed must be an integer in [0, 4294967295], got -1"),  # not data.seed: ${seed}
         (["train", "module=custom", "module.name=nope"], "unknown modules 'nope'"),
         (["train", "module=custom", "module.name=x", "data.orientation_source=video"], "data.orientation_source"),
         (["train", "module=custom", "module.name=x", "data.augment.rotation_deg=-2"], "data.augment.rotation_deg"),

@@ -11,7 +11,7 @@ from ..data.format import read_dataset_index
 from ..data.generate import check_dataset_destination, generate_dataset, synth_dataset, synth_dataset_path
 from ..data.synth_config import SynthConfig
 from ..plugins import load_config_plugins
-from ..utils.checks import check_output_folder, config_int, config_path_key
+from ..utils.checks import check_output_folder, config_int, config_path_key, config_seed
 
 
 def _check_synth_paths(cfg) -> str | None:
@@ -23,6 +23,8 @@ def _check_synth_paths(cfg) -> str | None:
 
 
 def validate_synth(cfg) -> None:
+    if "seed" in cfg:  # data.seed follows it (${seed}): name the key the user set
+        config_seed(cfg.seed)
     SynthConfig.from_cfg(cfg.data, prefix="data")
     out = _check_synth_paths(cfg)
     if out is not None:
