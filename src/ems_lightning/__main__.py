@@ -196,6 +196,7 @@ def check_run_folder(cfg, folder_check=None) -> None:
     from .utils.run_folders import task_of_run_folder
 
     global _folder_before_run, _planned_run_folder
+    _folder_before_run = _planned_run_folder = None  # nothing left from an earlier command of this process
     multirun = OmegaConf.select(cfg, "hydra.mode", default=None)
     key = "hydra.sweep.dir" if str(multirun).endswith("MULTIRUN") else "hydra.run.dir"
     folder = OmegaConf.select(cfg, key, default=None)

@@ -204,12 +204,16 @@ def _check_optimizer_states(key: str, path, module, states: list, schedulers: li
     """The checkpoint's optimiser and scheduler states must load into the ones ``module`` configures (the same
     number of each; per optimiser the same parameter groups and sizes). Lightning restores them only once fit
     has started, where a mismatch (another optimiser layout, a hand-edited file) fails with a traceback.
-    The trial optimisers are throwaway: the module's own are built again by the Trainer.
+    The trial optimisers are throwaway: the module's own are built again by the Trainer. A module whose
+    ``configure_optimizers`` needs its Trainer (``self.trainer.estimated_stepping_batches``) is not checked.
 
     Raises:
         ConfigError: ``"<key>: <path>: ..."`` naming what does not fit.
     """
-    conf = module.configure_optimizers()
+    try:
+        conf = module.configure_optimizers()
+    except (RuntimeError, AttributeError):  # a plugin's that reads self.trainer: left to Lightning's restore
+        return
     optimizers = _configured(conf, torch.optim.Optimizer)
     configured_schedulers = _configured(conf, torch.optim.lr_scheduler.LRScheduler)
     if len(states) != len(optimizers):
