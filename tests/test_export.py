@@ -211,6 +211,7 @@ def test_ply_reloads_in_trimesh_as_a_path_of_per_fiber_edges(tmp_path, binary):
     assert all(fiber[a] == fiber[b] for a, b in edges)  # no edge joins two fibers
     for line in loaded.entities:  # every polyline stays inside one fiber
         assert len(set(fiber[line.points].tolist())) == 1
+    assert len(loaded.entities) == int((fibers.counts > 1).sum())  # fiber 1 has one point: a loose vertex
 
 
 def test_obj_reloads_in_trimesh_and_its_polylines_follow_the_fibers(tmp_path):

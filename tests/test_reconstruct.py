@@ -62,7 +62,7 @@ def test_astronaut_reconstructs_fibers_inside_the_brow_region(astronaut_run):
         "fiberender": "fiberender_photo.ckpt",
     }
     points, counts, _ = read_npz(out / "eyebrow.npz")
-    assert len(counts) == info["num_fibers"]
+    assert len(counts) == info["num_fibers"] and counts.sum() == info["num_points"]
     valid = np.arange(points.shape[1])[None] < counts[:, None]
     prepared = json.loads((out / "prepared/prepared.json").read_text())
     camera = Camera.from_json(prepared["camera"])

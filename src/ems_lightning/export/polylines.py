@@ -8,6 +8,8 @@ conversion; in Blender's importers pick Up = Y, Forward = -Z to stand the brow u
   vertex2`` (0-based), one edge per pair of consecutive points of a fiber, so no edge joins two
   fibers; binary little-endian by default, ASCII on request. Blender imports the edges as a
   wire mesh; ``trimesh.load`` returns a ``trimesh.path.Path3D`` whose ``Line`` entities follow them.
+  A single-point fiber has no edge: its root is a loose vertex, so such a file has fewer ``Line``
+  entities than fibers (the other formats keep every fiber).
 * OBJ: one ``v x y z`` line per point, then one ``l i1 i2 ... ik`` polyline per fiber (1-based
   indices); a single-point fiber, which a line element cannot hold, is a ``p i`` point element.
   ``trimesh.load`` ignores ``l`` and ``p`` elements and returns a ``trimesh.PointCloud`` of the vertices.

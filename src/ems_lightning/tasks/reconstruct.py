@@ -171,6 +171,7 @@ def reconstruct_one(path: Path, dest: Path, prep, pipe, cfg, formats) -> dict:
         info = {
             "source": str(path),
             "num_fibers": len(eyebrow.fibers),
+            "num_points": int(eyebrow.fibers.counts.sum()),  # over all fibers, roots included
             "inside_region_fraction": inside_fraction(eyebrow.fibers.points, eyebrow.fibers.counts, prepared.camera),
             "pipeline": {k: eyebrow.info[f"{k}_strategy"] for k in ("roots", "orienter", "ender")},
             "checkpoints": {k: v for k, v in cfg.ckpt.items() if v is not None},
