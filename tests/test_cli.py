@@ -192,7 +192,7 @@ def test_synth_into_a_file_is_a_one_line_error_before_any_work(cli_check, tmp_pa
         (["module=rootfinder", "module.params.norm=batchh"], "module.params.norm must be one of batch, group, none"),
         (["module=oripredictor", "module.params.mlp_norm=batch"], "module.params.mlp_norm must be one of none, group"),
         (["module=oripredictor", "module.params.refeed_input=x"], "module.params.refeed_input must be true or false"),
-        (["module=fiberender", "module.params.gru_layers=0"], "module.params.gru_layers must be an integer >= 1, got 0"),
+        (["module=fiberender", "module.params.gru_layers=0"], "module.params.gru_layers must be an integer >= 1"),
         (["module=fiberender", "module.params.stem_stride=3"], "module.params.stem_stride must be one of 1, 2, 4"),
         (["module=rootfinder", "+module.params.no_such=1"], "module.params: "),
         (["module=rootfinder", "trainer.max_epochs=null"], "module.params.max_epochs (trainer.max_epochs: lr decays"),

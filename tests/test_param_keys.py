@@ -1,4 +1,5 @@
 import pytest
+
 from ems_lightning.errors import ConfigError
 from ems_lightning.modules.param_keys import params_named
 from ems_lightning.nets.mlp import PointMLP
