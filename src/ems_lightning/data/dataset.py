@@ -68,9 +68,6 @@ class EyebrowViews(Dataset):
         self.items: list[tuple[str, int]] = []
         # generated datasets record their views per model; a hand-made one may leave it out (any view numbers)
         per_model = index.get("views_per_model")
-        if per_model is not None and (isinstance(per_model, bool) or not isinstance(per_model, int) or per_model < 1):
-            raise DataError(f"{self.root / 'dataset.json'}: views_per_model must be a positive integer, "
-                            f"got {per_model!r}")
         for model in index["splits"][split]:
             views = self.root / "models" / model / "views"
             if not views.is_dir():

@@ -100,7 +100,7 @@ def _is_folder_name(name) -> bool:
 
 
 def read_dataset_index(root: Path) -> dict:
-    """``dataset.json`` of ``root``, checked for format and splits."""
+    """``dataset.json`` of ``root``, checked for format, splits and (when present) views_per_model."""
     root = Path(root)
     if not root.is_dir():
         raise DataError(f"{root}: dataset folder not found")
@@ -112,6 +112,9 @@ def read_dataset_index(root: Path) -> dict:
         isinstance(models, list) and all(map(_is_folder_name, models)) for models in splits.values()
     ):
         raise DataError(f"{root / 'dataset.json'}: 'splits' must map split names to lists of model folder names")
+    per_model = index.get("views_per_model")  # optional: hand-made datasets may number their views freely
+    if per_model is not None and (isinstance(per_model, bool) or not isinstance(per_model, int) or per_model < 1):
+        raise DataError(f"{root / 'dataset.json'}: views_per_model must be a positive integer, got {per_model!r}")
     version = index.get("format_version", FORMAT_VERSION)  # hand-made datasets may leave it out
     if version != FORMAT_VERSION:
         raise DataError(f"{root / 'dataset.json'}: format_version {version!r}; this version of ems_lightning reads "
