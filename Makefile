@@ -34,7 +34,7 @@ demo: venv
 test: venv
 	$(PY) -m pytest -q $(PYTEST_ARGS)
 
-## reproduce: train the three networks and rerun every table of the paper (cpu preset) -> docs/results.md
+## reproduce: train the three networks (and two FiberEnder ablations) and rerun every table of the paper (cpu preset) -> docs/results.md
 reproduce: venv
 	PYTHON=$(PY) tools/reproduce.sh cpu
 
