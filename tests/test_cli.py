@@ -2,6 +2,7 @@
 
 import csv
 import json
+import os
 import re
 import shutil
 
@@ -406,6 +407,45 @@ def test_ctrl_c_is_one_line_and_exit_130(monkeypatch, capsys):
     monkeypatch.setattr(cli, "main", interrupted)
     assert cli.run_main() == 130
     assert capsys.readouterr().err == "ems_lightning: interrupted\n"
+
+
+SIGNAL_SELF_CALLBACK = """
+import os
+
+import lightning.pytorch as pl
+
+
+class SignalSelf(pl.Callback):
+    def __init__(self, signum):
+        self.signum = signum
+
+    def on_train_batch_end(self, trainer, pl_module, outputs, batch, batch_idx):
+        if trainer.current_epoch == 1:
+            os.kill(os.getpid(), self.signum)
+"""
+
+
+@pytest.mark.parametrize(("signum", "code", "line"), [(2, 130, "ems_lightning: interrupted"),
+                                                      (15, 143, "ems_lightning: terminated")])
+def test_train_stopped_by_a_signal_exits_like_every_task(isolated_env, tmp_path, tiny_dataset, signum, code, line):
+    """Ctrl-C (SIGINT) and SIGTERM in the middle of ``fit``: Lightning stops training itself (Ctrl-C then
+    calls ``sys.exit(1)``; SIGTERM raises a SystemExit that would exit 0, as if training had finished).
+    ``train`` exits 130 / 143 with one line like every task, keeps the epoch-0 checkpoints, and writes no
+    ``metrics.json``. The callback sends the signal to its own process during epoch 1."""
+    (tmp_path / "signal_self.py").write_text(SIGNAL_SELF_CALLBACK)
+    env = {**isolated_env, "PYTHONPATH": os.pathsep.join([str(tmp_path), isolated_env["PYTHONPATH"]])}
+    run = tmp_path / "run"
+    res = run_cli(["train", "module=rootfinder", "module.params.base_channels=4", "module.params.depth=2",
+                   f"data.root={tiny_dataset}", "trainer.limit_train_batches=2", "trainer.limit_val_batches=1",
+                   "trainer.max_epochs=3", "logger=csv", "trainer.enable_progress_bar=false",
+                   "module.callbacks.root_metrics.num_views=1", f"hydra.run.dir={run}",
+                   "+callbacks.signal_self._target_=signal_self.SignalSelf", f"+callbacks.signal_self.signum={signum}"],
+                  env=env, cwd=tmp_path)
+    assert res.returncode == code, res.stderr[-2000:]
+    assert res.stderr.strip().splitlines()[-1] == line
+    assert "ems_lightning: error" not in res.stderr
+    assert not (run / "metrics.json").exists()
+    assert torch.load(run / "checkpoints/last.ckpt", weights_only=True)["epoch"] == 0
 
 
 def test_sigterm_cleans_up_like_ctrl_c_and_exits_143(monkeypatch, capsys, tmp_path):

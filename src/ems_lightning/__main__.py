@@ -19,7 +19,7 @@ import shutil
 import sys
 from pathlib import Path
 
-from .errors import EMSUserError, did_you_mean, user_error_cause
+from .errors import EMSUserError, Terminated, did_you_mean, user_error_cause
 from .tasks import TASKS, TaskSpec
 
 # Hydra command-line flags that take a value, and flags that disable pre-validation.
@@ -470,8 +470,7 @@ def main(argv: list[str] | None = None) -> int:
         fail(f"task '{name}' is not available yet: {spec.pending}")
     if name != "train":
         # SIGTERM as Ctrl-C. Not for train: Lightning's own handler (a graceful stop at the end of a batch,
-        # SLURM requeue, in step across DDP ranks) would call this one, and a KeyboardInterrupt inside fit
-        # is Lightning's cue for exit code 1
+        # in step across DDP ranks) would call this one; run_train turns the stop into Terminated
         import signal
 
         signal.signal(signal.SIGTERM, _raise_terminated)
@@ -489,12 +488,6 @@ def main(argv: list[str] | None = None) -> int:
     os.environ.setdefault("HYDRA_FULL_ERROR", "0")
     _run_with_hydra(spec, [*flags, *overrides], original_argv)
     return 0
-
-
-class Terminated(KeyboardInterrupt):
-    """SIGTERM (``kill``, SLURM's time limit, ``docker stop``), raised in the main thread like Ctrl-C so that
-    the same clean-up runs: atomic writes and staging folders are removed on the way out. Every task but
-    ``train``, which leaves SIGTERM to Lightning."""
 
 
 def _raise_terminated(signum, frame) -> None:

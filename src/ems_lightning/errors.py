@@ -48,3 +48,10 @@ class RegistryError(EMSUserError, KeyError):
 
     def __str__(self) -> str:  # KeyError would quote the message
         return str(self.args[0]) if self.args else ""
+
+
+class Terminated(KeyboardInterrupt):
+    """SIGTERM (``kill``, SLURM's time limit, ``docker stop``), raised in the main thread like Ctrl-C so that
+    the same clean-up runs: atomic writes and staging folders are removed on the way out. The CLI prints
+    one line and exits with code 143 (128 + 15). ``train`` leaves SIGTERM itself to Lightning, which stops
+    at the end of a batch, and raises this once Lightning has shut down."""

@@ -13,9 +13,10 @@ from __future__ import annotations
 
 import os
 import warnings
+from contextlib import contextmanager
 from pathlib import Path
 
-from ..errors import ConfigError, EMSUserError, user_error_cause
+from ..errors import ConfigError, EMSUserError, Terminated, user_error_cause
 from ..plugins import load_config_plugins
 from ..registry import MODULES
 from ..utils.atomic import write_json_atomic
@@ -137,6 +138,27 @@ def _instantiate(key: str, node, **kwargs):
         raise ConfigError(f"{key}: {' '.join(str(err.__cause__ or err).split())}") from None
 
 
+@contextmanager
+def _interrupts_as_the_cli_reports_them(trainer):
+    """Ctrl-C and SIGTERM inside ``fit`` / ``test`` end ``train`` like every task: one line, exit code 130
+    or 143, and no ``metrics.json``. The checkpoints written so far stay.
+
+    Lightning handles both itself. Ctrl-C: a graceful shutdown, then ``sys.exit(1)``. SIGTERM: a stop at
+    the end of the batch with ``SIGTERMException``, a ``SystemExit`` whose code is None, i.e. exit 0 as if
+    training had finished. Re-raise them as ``KeyboardInterrupt`` / :class:`~ems_lightning.errors.Terminated`.
+    """
+    from lightning.pytorch.utilities.exceptions import SIGTERMException
+
+    try:
+        yield
+    except SIGTERMException:
+        raise Terminated from None
+    except SystemExit:
+        if trainer.interrupted:
+            raise KeyboardInterrupt from None
+        raise
+
+
 def run_train(cfg) -> dict:
     import lightning.pytorch as pl
     from hydra.core.hydra_config import HydraConfig
@@ -162,13 +184,16 @@ def run_train(cfg) -> dict:
     from lightning.fabric.utilities.exceptions import MisconfigurationException
 
     try:
-        trainer.fit(module, datamodule=datamodule, ckpt_path=cfg.get("ckpt_path"), weights_only=True)
+        with _interrupts_as_the_cli_reports_them(trainer):
+            trainer.fit(module, datamodule=datamodule, ckpt_path=cfg.get("ckpt_path"), weights_only=True)
     except MisconfigurationException as err:  # e.g. callbacks.model_checkpoint.monitor naming a key never logged
         raise ConfigError(f"trainer: {' '.join(str(err).split())}") from None
     metrics = {k: float(v) for k, v in trainer.callback_metrics.items() if v.numel() == 1}
     if cfg.get("test_after_fit"):
         ckpt = "best" if trainer.checkpoint_callback and trainer.checkpoint_callback.best_model_path else None
-        for row in trainer.test(module, datamodule=datamodule, ckpt_path=ckpt, weights_only=True):
+        with _interrupts_as_the_cli_reports_them(trainer):
+            rows = trainer.test(module, datamodule=datamodule, ckpt_path=ckpt, weights_only=True)
+        for row in rows:
             metrics.update({k: float(v) for k, v in row.items()})
     if trainer.is_global_zero:
         out = Path(HydraConfig.get().runtime.output_dir)
