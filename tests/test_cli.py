@@ -347,9 +347,17 @@ def test_resume_continues_from_the_checkpoint_epoch(isolated_env, tmp_path, tiny
     assert rates and float(rates[0]) == pytest.approx(1e-3 * 0.1 ** 0.5), rates
     assert "test/loss" in json.loads((run2 / "metrics.json").read_text())
     # the same checkpoint with another architecture, and exported weights, are refused before any folder
-    code, stderr = cli_check([*common, "module.params.base_channels=8", f"ckpt_path={last}"])
-    assert code == 2 and stderr.strip().splitlines()[-1].startswith(
+    # (the message names the settings that differ; torch's list of every missing tensor is cut to its count)
+    code, stderr = cli_check([*common, "module.params.base_channels=8", "trainer.max_epochs=1", f"ckpt_path={last}"])
+    (line,) = stderr.strip().splitlines()
+    assert code == 2 and line.startswith(
         f"ems_lightning: error: ckpt_path: {last}: its weights do not fit module.params (size mismatch for net.")
+    assert line.endswith("; the settings that differ: base_channels 4 in the checkpoint, 8 in module.params")
+    code, stderr = cli_check([*common, "module.params.depth=3", "trainer.max_epochs=2", f"ckpt_path={last}"])
+    assert code == 2 and stderr.strip().splitlines() == [
+        f"ems_lightning: error: ckpt_path: {last}: its weights do not fit module.params (20 missing tensors, first "
+        "net.downs.2.0.weight); the settings that differ: depth 2 in the checkpoint, 3 in module.params; "
+        "max_epochs 1 in the checkpoint, 2 in module.params"]
     weights = tmp_path / "weights.ckpt"
     state = torch.load(last, weights_only=True)
     torch.save({k: state[k] for k in ("state_dict", "hyper_parameters", "ems_module_type", "epoch")}, weights)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import functools
+import re
 import zipfile
 from pathlib import Path
 
@@ -65,9 +66,24 @@ def _first_bad_zip_entry(path: str, size: int, mtime_ns: int) -> str | None:
 
 def _load_failure_detail(err: Exception) -> str:
     """torch's ``load_state_dict`` error without its heading line ("Error(s) in loading state_dict ..."):
-    the line that names the missing, unexpected or mis-shaped key."""
+    the line that names the missing, unexpected or mis-shaped key. A list of missing or unexpected keys,
+    which torch gives in full (hundreds for another depth), is cut to its count and first key."""
     lines = [line.strip() for line in str(err).strip().splitlines() if line.strip()]
-    return lines[1] if len(lines) > 1 else (lines[0] if lines else type(err).__name__)
+    line = lines[1] if len(lines) > 1 else (lines[0] if lines else type(err).__name__)
+    listed = re.match(r"(Missing|Unexpected) key\(s\) in state_dict: (.*)", line)
+    if listed:
+        keys = re.findall(r'"([^"]+)"', listed.group(2))
+        if keys:
+            return f"{len(keys)} {listed.group(1).lower()} tensors, first {keys[0]}"
+    return line
+
+
+def _differing_params(stored: dict, configured) -> str:
+    """``"depth 4 in the checkpoint, 3 in module.params; ..."``: the hyper-parameters that the checkpoint and
+    the configured module both have but set differently (the first five), or ``""``."""
+    differ = [f"{name} {stored[name]!r} in the checkpoint, {configured[name]!r} in module.params"
+              for name in sorted(set(stored) & set(configured)) if stored[name] != configured[name]]
+    return "; ".join(differ[:5]) + ("; ..." if len(differ) > 5 else "")
 
 
 def _file_kind(path: Path) -> str | None:
@@ -183,7 +199,10 @@ def check_resume_checkpoint(path, module, module_type: str) -> None:
         module.load_state_dict(ckpt["state_dict"])
     except (KeyError, RuntimeError, TypeError, AttributeError) as err:
         detail = _load_failure_detail(err)
-        raise ConfigError(f"{key}: {path}: its weights do not fit module.params ({detail})") from None
+        stored = ckpt.get("hyper_parameters")
+        differ = _differing_params(stored, dict(module.hparams)) if isinstance(stored, dict) else ""
+        raise ConfigError(f"{key}: {path}: its weights do not fit module.params ({detail})"
+                          + (f"; the settings that differ: {differ}" if differ else "")) from None
     _check_optimizer_states(key, path, module, states, schedulers)
 
 
