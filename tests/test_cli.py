@@ -438,8 +438,9 @@ class SignalSelf(pl.Callback):
 def test_train_stopped_by_a_signal_exits_like_every_task(isolated_env, tmp_path, tiny_dataset, signum, code, line):
     """Ctrl-C (SIGINT) and SIGTERM in the middle of ``fit``: Lightning stops training itself (Ctrl-C then
     calls ``sys.exit(1)``; SIGTERM raises a SystemExit that would exit 0, as if training had finished).
-    ``train`` exits 130 / 143 with one line like every task, keeps the epoch-0 checkpoints, and writes no
-    ``metrics.json``. The callback sends the signal to its own process during epoch 1."""
+    ``train`` exits 130 / 143 with one line like every task, which says where to resume from, keeps the
+    epoch-0 checkpoints, and writes no ``metrics.json``. The callback sends the signal to its own process
+    during epoch 1."""
     (tmp_path / "signal_self.py").write_text(SIGNAL_SELF_CALLBACK)
     env = {**isolated_env, "PYTHONPATH": os.pathsep.join([str(tmp_path), isolated_env["PYTHONPATH"]])}
     run = tmp_path / "run"
@@ -450,10 +451,27 @@ def test_train_stopped_by_a_signal_exits_like_every_task(isolated_env, tmp_path,
                    "+callbacks.signal_self._target_=signal_self.SignalSelf", f"+callbacks.signal_self.signum={signum}"],
                   env=env, cwd=tmp_path)
     assert res.returncode == code, res.stderr[-2000:]
-    assert res.stderr.strip().splitlines()[-1] == line
+    assert res.stderr.strip().splitlines()[-1] == f"{line} (resume with ckpt_path={run / 'checkpoints/last.ckpt'})"
     assert "ems_lightning: error" not in res.stderr
     assert not (run / "metrics.json").exists()
     assert torch.load(run / "checkpoints/last.ckpt", weights_only=True)["epoch"] == 0
+
+
+def test_the_interrupt_line_says_what_the_run_left(tmp_path):
+    """After Ctrl-C / SIGTERM: ``train`` points at the ``last.ckpt`` to resume from, ``evaluate`` at its run
+    folder when it holds no ``metrics.json``; nothing is added when nothing is left to point at."""
+    from ems_lightning.__main__ import _what_an_interrupt_left
+
+    assert _what_an_interrupt_left("train", tmp_path) == ""  # stopped before its first checkpoint
+    last = tmp_path / "checkpoints" / "last.ckpt"
+    last.parent.mkdir()
+    last.write_bytes(b"")
+    assert _what_an_interrupt_left("train", tmp_path) == f" (resume with ckpt_path={last})"
+    assert _what_an_interrupt_left("evaluate", tmp_path) == f" ({tmp_path} is unfinished: no metrics.json)"
+    (tmp_path / "metrics.json").write_text("{}")
+    assert _what_an_interrupt_left("evaluate", tmp_path) == ""
+    assert _what_an_interrupt_left("evaluate", tmp_path / "gone") == ""
+    assert _what_an_interrupt_left("synth", tmp_path) == ""  # its dataset folder is staged and removed
 
 
 def test_sigterm_cleans_up_like_ctrl_c_and_exits_143(monkeypatch, capsys, tmp_path):

@@ -400,6 +400,10 @@ def _run_with_hydra(spec: TaskSpec, args: list[str], original_argv: list[str]) -
         silence_tensorboard_writer_tracebacks()  # their error is raised again here, and reported once
         try:
             return task_fn(cfg)
+        except KeyboardInterrupt:  # Ctrl-C or SIGTERM: run_main prints the line, with what is left where
+            global _interrupted_note
+            _interrupted_note = _what_an_interrupt_left(spec.name, out_dir)
+            raise
         except (EMSUserError, OSError, MemoryError) as err:  # OSError: a file or folder it could not read or write
             if isinstance(err, MemoryError):  # e.g. numpy's "Unable to allocate 74.5 GiB for an array ..."
                 message = f"out of memory: {' '.join(str(err).split()) or 'an allocation failed'}"
@@ -429,6 +433,22 @@ def _run_with_hydra(spec: TaskSpec, args: list[str], original_argv: list[str]) -
             os.environ.pop("HYDRA_FULL_ERROR", None)
         else:
             os.environ["HYDRA_FULL_ERROR"] = user_full_error
+
+
+# what an interrupted task left, for run_main's line (set by _run_with_hydra's entry): "" when nothing
+_interrupted_note = ""
+
+
+def _what_an_interrupt_left(task: str, out_dir: Path) -> str:
+    """The end of the line for a task stopped by Ctrl-C or SIGTERM: where ``train`` can resume from, or the
+    ``evaluate`` run folder that holds no ``metrics.json`` (a rerun into it recomputes the run); ``""`` when
+    nothing of the run is left to point at."""
+    last = out_dir / "checkpoints" / "last.ckpt"
+    if task == "train" and last.is_file():
+        return f" (resume with ckpt_path={last})"
+    if task == "evaluate" and out_dir.is_dir() and not (out_dir / "metrics.json").exists():
+        return f" ({out_dir} is unfinished: no metrics.json)"
+    return ""
 
 
 def _is_fresh_run_folder(out_dir: Path) -> bool:
@@ -497,13 +517,15 @@ def _raise_terminated(signum, frame) -> None:
 def run_main() -> int:
     """``main`` with Ctrl-C as one line and exit code 130, SIGTERM as one line and 143 (128 + 15); writes are
     atomic, so nothing half-written stays."""
+    global _interrupted_note
+    _interrupted_note = ""
     try:
         return main()
     except Terminated:
-        print("ems_lightning: terminated", file=sys.stderr)
+        print(f"ems_lightning: terminated{_interrupted_note}", file=sys.stderr)
         return 143
     except KeyboardInterrupt:
-        print("ems_lightning: interrupted", file=sys.stderr)
+        print(f"ems_lightning: interrupted{_interrupted_note}", file=sys.stderr)
         return 130
 
 
