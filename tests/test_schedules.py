@@ -31,6 +31,15 @@ def test_a_fresh_run_gets_torchs_rates_bit_for_bit(ours, torchs):
     assert _rates(ours, 10) == _rates(torchs, 10)
 
 
+@pytest.mark.parametrize("scheduler_of", [lambda o: RunExponentialLR(o, gamma=0.1 ** 0.1),
+                                          lambda o: RunMultiStepLR(o, [3, 6, 6], 0.1)])
+def test_the_closed_form_that_a_resume_uses_is_the_chained_schedule(scheduler_of):
+    """``lr_at_epoch(e)`` (what a resume with other settings sets) equals the rate torch's chained steps reach
+    at epoch ``e``; a milestone listed twice decays twice, as in torch."""
+    sched = scheduler_of(_optimizer())
+    assert [sched.lr_at_epoch(e)[0] for e in range(1, 11)] == pytest.approx(_rates(scheduler_of, 10), rel=1e-12)
+
+
 def _resume(scheduler_of_old, scheduler_of_new, epochs_done: int, lr_new: float = 1e-3):
     """Train ``epochs_done`` epochs under the old scheduler, then restore both states as Lightning does
     (the optimizer first, then the scheduler) into a run built with the new settings."""

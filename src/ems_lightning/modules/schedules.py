@@ -86,10 +86,14 @@ class _FollowsTheRunOnResume:
         if all(getattr(self, key) == value for key, value in built.items()):
             return
         self.__dict__.update(built)
-        for group, base, lr in zip(self.optimizer.param_groups, self.base_lrs, self._get_closed_form_lr(),
+        for group, base, lr in zip(self.optimizer.param_groups, self.base_lrs, self.lr_at_epoch(self.last_epoch),
                                    strict=True):
             group["initial_lr"], group["lr"] = base, lr
         self._last_lr = [group["lr"] for group in self.optimizer.param_groups]
+
+    def lr_at_epoch(self, epoch: int) -> list[float]:
+        """The learning rate of each parameter group at ``epoch`` (0-based), in closed form."""
+        raise NotImplementedError
 
 
 class RunExponentialLR(_FollowsTheRunOnResume, torch.optim.lr_scheduler.ExponentialLR):
@@ -97,8 +101,15 @@ class RunExponentialLR(_FollowsTheRunOnResume, torch.optim.lr_scheduler.Exponent
 
     SCHEDULE_KEYS = ("gamma",)
 
+    def lr_at_epoch(self, epoch: int) -> list[float]:
+        return [base * self.gamma ** epoch for base in self.base_lrs]
+
 
 class RunMultiStepLR(_FollowsTheRunOnResume, torch.optim.lr_scheduler.MultiStepLR):
     """``MultiStepLR`` whose milestones, ``gamma`` and base rates on resume are the run's."""
 
     SCHEDULE_KEYS = ("milestones", "gamma")
+
+    def lr_at_epoch(self, epoch: int) -> list[float]:
+        passed = sum(count for milestone, count in self.milestones.items() if milestone <= epoch)
+        return [base * self.gamma ** passed for base in self.base_lrs]
