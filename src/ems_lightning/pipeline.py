@@ -30,7 +30,7 @@ from .modules.checkpoints import check_stage_checkpoint
 from .registry import ENDERS, ORIENTERS, ROOTS
 from .strategies.orienters import OrientationView
 from .strategies.roots import RootView, find_roots
-from .synthesis import grow, skin_clearance_setting, synthesis_settings
+from .synthesis import ContractError, grow, skin_clearance_setting, synthesis_settings
 from .utils.checks import config_mapping
 
 
@@ -103,6 +103,11 @@ def check_stage_checkpoints(pipeline_cfg, keys=tuple(STAGE_REGISTRIES)) -> None:
         check_stage_checkpoint(STAGE_REGISTRIES[key].get(name), label, params)
 
 
+_CONTRACTS = {"orienter": "ems_lightning.strategies.orienters: bind(view) returns a field, points (m, 3) -> "
+                          "directions (m, 3)",
+              "ender": "ems_lightning.strategies.enders.Ender"}
+
+
 class EyebrowPipeline:
     """Roots + orienter + ender, each a registry name plus parameters (see the module docstring).
 
@@ -121,6 +126,11 @@ class EyebrowPipeline:
         specs = {"roots": roots, "orienter": orienter, "ender": ender}
         self.names = {key: _stage(spec, key)[0] for key, spec in specs.items()}
         self.roots, self.orienter, self.ender = (build_stage(key, spec) for key, spec in specs.items())
+        for key, methods in (("orienter", ("bind",)), ("ender", ("start", "should_stop"))):
+            lacking = [m for m in methods if not callable(getattr(getattr(self, key), m, None))]
+            if lacking:
+                raise ConfigError(f"pipeline/{key}={self.names[key]}: {type(getattr(self, key)).__name__} has no "
+                                  f"{' or '.join(f'{m}()' for m in lacking)} (see {_CONTRACTS[key]})")
         self.synthesis = {"step_length": float(step_length), "theta_deg": float(theta_deg), "max_steps": int(max_steps)}
 
     @classmethod
@@ -166,12 +176,20 @@ class EyebrowPipeline:
         seconds["roots"] = time.perf_counter() - start
         start = time.perf_counter()
         field_ = self.orienter.bind(OrientationView(orientation, camera, head, gt_fibers=gt_fibers))
+        if not callable(field_):
+            raise ConfigError(f"pipeline/orienter={self.names['orienter']}: bind(view) returned a "
+                              f"{type(field_).__name__}, not a field (see {_CONTRACTS['orienter']})")
         context = {"orientation": orientation, "camera": camera, "head": head, "gt_fibers": gt_fibers, "gt_steps": None}
         constrain = None if self.skin_clearance is None else AboveSkin(head, self.skin_clearance)
-        fibers = grow(
-            torch.as_tensor(roots.points, dtype=torch.float64), field_, self.ender, context=context,
-            constrain=constrain, **self.synthesis,
-        )
+        try:
+            fibers = grow(
+                torch.as_tensor(roots.points, dtype=torch.float64), field_, self.ender, context=context,
+                constrain=constrain, **self.synthesis,
+            )
+        except ContractError as err:  # a plugin's orienter or ender: name the configured strategy
+            if err.stage not in self.names:
+                raise
+            raise ConfigError(f"pipeline/{err.stage}={self.names[err.stage]}: {err}") from None
         seconds["grow"] = time.perf_counter() - start
         nonfinite = fibers.meta.get("stopped_nonfinite", torch.zeros(len(fibers), dtype=torch.bool))
         uv = np.asarray(roots.uv)

@@ -70,6 +70,16 @@ __all__ = ["grow", "grow_reference", "skin_clearance_setting", "synthesis_settin
 Orienter = Callable[[torch.Tensor], torch.Tensor]
 Constraint = Callable[[torch.Tensor, torch.Tensor], torch.Tensor]
 
+
+class ContractError(ValueError):
+    """A strategy broke its calling contract during the growth: an orienter's directions, an ender's
+    decisions or a constraint's points of the wrong shape or type. ``stage`` is ``"orienter"``, ``"ender"``
+    or ``"constrain"``; the pipeline names the configured strategy (``pipeline/<stage>=<name>``)."""
+
+    def __init__(self, stage: str, message: str) -> None:
+        super().__init__(message)
+        self.stage = stage
+
 _EPS = 1e-12
 
 
@@ -163,7 +173,8 @@ def _orient(orienter: Orienter, points: torch.Tensor) -> torch.Tensor:
     d = orienter(points)
     if not isinstance(d, torch.Tensor) or d.shape != points.shape:
         got = tuple(d.shape) if isinstance(d, torch.Tensor) else type(d).__name__
-        raise ValueError(f"orienter must return directions of shape {tuple(points.shape)}, got {got}")
+        raise ContractError("orienter", f"the orienter's field must return a tensor of directions of shape "
+                            f"{tuple(points.shape)}, got {got}")
     return _unit(d.to(device=points.device, dtype=points.dtype))
 
 
@@ -175,19 +186,22 @@ def _constrained(constrain: Constraint | None, p: torch.Tensor, d: torch.Tensor,
         moved = constrain(p, p + step_length * d)
         if not isinstance(moved, torch.Tensor) or moved.shape != p.shape:
             got = tuple(moved.shape) if isinstance(moved, torch.Tensor) else type(moved).__name__
-            raise ValueError(f"constrain must return points of shape {tuple(p.shape)}, got {got}")
+            raise ContractError("constrain", f"constrain must return points of shape {tuple(p.shape)}, got {got}")
         d = _unit(moved.to(device=p.device, dtype=p.dtype) - p)
     return d
 
 
 def _ask(ender: Any, tips: torch.Tensor, dirs: torch.Tensor, step: int, active: torch.Tensor) -> torch.Tensor:
     stop = ender.should_stop(tips, dirs, step, active)
-    stop = torch.as_tensor(stop, device=active.device)
-    if stop.shape != active.shape:
-        raise ValueError(
-            f"{type(ender).__name__}.should_stop must return a ({len(active)},) bool tensor, got {tuple(stop.shape)}"
-        )
-    return stop.to(torch.bool)
+    try:
+        stop = torch.as_tensor(stop, device=active.device)
+    except (TypeError, ValueError, RuntimeError):
+        stop = None
+    if stop is None or stop.shape != active.shape or stop.dtype != torch.bool:
+        got = "an object torch cannot read" if stop is None else f"{stop.dtype} {tuple(stop.shape)}"
+        raise ContractError("ender", f"{type(ender).__name__}.should_stop must return a ({len(active)},) bool tensor, "
+                            f"got {got}")
+    return stop
 
 
 def _empty(roots: torch.Tensor) -> PaddedFibers:

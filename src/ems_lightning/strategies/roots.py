@@ -80,10 +80,22 @@ def find_roots(strategy, view: RootView, name: str | None = None) -> RootResult:
             ``uv`` and ``info`` would fail far from the cause.
     """
     result = strategy(view)
+    name = name or type(strategy).__name__
     if not isinstance(result, RootResult):
-        name = name or type(strategy).__name__
         raise ConfigError(f"pipeline/roots={name} returned a {type(result).__name__}, not a RootResult "
                           "(points (n, 3), uv (n, 2), info): see ems_lightning.strategies.roots.RootResult")
+    points, uv = (np.asarray(a) if isinstance(a, np.ndarray | torch.Tensor | list | tuple) else a
+                  for a in (result.points, result.uv))
+    shape = getattr(points, "shape", None)
+    if shape is None or len(shape) != 2 or shape[1] != 3 or points.dtype.kind not in "fiu":
+        got = f"{points.dtype} {shape}" if shape is not None else type(result.points).__name__
+        raise ConfigError(f"pipeline/roots={name} returned points of {got}, not (n, 3) numbers")
+    if getattr(uv, "shape", None) != (shape[0], 2):
+        got = uv.shape if hasattr(uv, "shape") else type(result.uv).__name__
+        raise ConfigError(f"pipeline/roots={name} returned uv of shape {got} for its {shape[0]} points, "
+                          f"not ({shape[0]}, 2)")
+    if not isinstance(result.info, dict):
+        raise ConfigError(f"pipeline/roots={name} returned info of type {type(result.info).__name__}, not a dict")
     return result
 
 
