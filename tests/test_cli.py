@@ -80,6 +80,12 @@ def test_help_lists_every_task(isolated_env):
          "hydra.run.dir (paths.log_dir): cannot make /dev/null/run: /dev/null is a file"),
         (["evaluate", "-m", "experiment=table_ablation", "--cfg", "job"], "--multirun and --cfg cannot be combined"),
         (["evaluate", "--info", "-m", "-m"], "--info and --multirun cannot be combined"),
+        # the CLI's checks compose from the project's configs: another config source would be checked wrongly
+        (["evaluate", "--config-dir", "/tmp", "stage=roots"], "--config-dir is not supported: add a folder of your "
+         "own configs with hydra.searchpath=[file:///absolute/dir] instead"),
+        (["evaluate", "-cd=/tmp"], "--config-dir is not supported"),
+        (["train", "--config-name", "x"], "--config-name is not supported: each task has its own config"),
+        (["train", "-cp", "/tmp"], "--config-path is not supported"),
         (["train", "module=rootfinder", "experiment=table_roots"],
          "experiment=table_roots is not an experiment of the train task: it sets 'row'"),
         (["evaluate", "experiment=paper_rootfinder"], "experiment=paper_rootfinder is not an experiment of the"),

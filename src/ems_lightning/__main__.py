@@ -32,6 +32,18 @@ _MODE_FLAGS = {"--run": "--run", "-r": "--run", "--multirun": "--multirun", "-m"
                "-sc": "--shell-completion"}
 
 
+# Hydra's flags that change where the configs come from: the CLI's own checks compose the task's config from
+# the project's config folder, so these would make the checks and the run disagree
+_SEARCHPATH_HINT = "add a folder of your own configs with hydra.searchpath=[file:///absolute/dir] instead"
+_CONFIG_SOURCE_FLAGS = {
+    **dict.fromkeys(("--config-dir", "-cd"), f"--config-dir is not supported: {_SEARCHPATH_HINT}"),
+    **dict.fromkeys(("--config-path", "-cp"), "--config-path is not supported: the configs are the project's "
+                    f"conf/ (or EMS_LIGHTNING_CONFIG_DIR, a full copy of it); {_SEARCHPATH_HINT}"),
+    **dict.fromkeys(("--config-name", "-cn"), "--config-name is not supported: each task has its own config; "
+                    f"{_SEARCHPATH_HINT} and select your options by group"),
+}
+
+
 def _usage() -> str:
     width = max(len(n) for n in TASKS)
     lines = [
@@ -89,6 +101,9 @@ def _split_flags(args: list[str]) -> tuple[list[str], list[str], bool, bool]:
     """
     overrides, flags, info, takes_value, modes = [], [], False, False, []
     for arg in args:
+        flag = arg.split("=", 1)[0]
+        if flag in _CONFIG_SOURCE_FLAGS:
+            fail(_CONFIG_SOURCE_FLAGS[flag])
         if takes_value:
             flags.append(arg)
             takes_value = False
