@@ -23,11 +23,18 @@ def test_register_get_and_origin():
     assert reg.entry("alpha").module == __name__
 
 
-def test_duplicate_name_is_an_error():
+def test_duplicate_name_is_an_error_naming_both_registrations():
+    """With several plugins loaded, the message says which one tried to take the name."""
     reg = Registry("things")
-    reg.register("alpha", object())
-    with pytest.raises(RegistryError, match="already registered"):
-        reg.register("alpha", object())
+
+    class Alpha:
+        pass
+
+    reg.register("alpha", Alpha)
+    with registration_origin("config plugins: my_pkg"), pytest.raises(RegistryError) as err:
+        reg.register("alpha", lambda: 1)
+    assert str(err.value) == (f"registry 'things': {__name__} (config plugins: my_pkg) registers the name 'alpha', "
+                              f"which is already registered by {__name__} (builtin)")
 
 
 def test_unknown_name_lists_known_and_closest():

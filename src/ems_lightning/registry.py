@@ -85,13 +85,13 @@ class Registry:
             key = name or getattr(target, "__name__", None)
             if not key:
                 raise RegistryError(f"registry '{self.name}': an entry needs a name")
+            module = getattr(target, "__module__", None) or type(target).__module__
             if key in self._entries:
                 prev = self._entries[key]
                 raise RegistryError(
-                    f"registry '{self.name}': name '{key}' is already registered by {prev.module} "
-                    f"({prev.origin})"
+                    f"registry '{self.name}': {module} ({_ORIGIN.get()}) registers the name '{key}', which is "
+                    f"already registered by {prev.module} ({prev.origin})"
                 )
-            module = getattr(target, "__module__", None) or type(target).__module__
             self._entries[key] = Entry(key, target, module, _ORIGIN.get())
             return target
 
