@@ -185,3 +185,51 @@ def test_data_error_during_a_run_leaves_no_run_folder(tmp_path, isolated_env, ti
     assert "Traceback" not in res.stderr
     runs = tmp_path / "outputs" / "train" / "runs"
     assert not runs.exists() or not any(runs.iterdir())
+
+
+def _readme_command(kind: str) -> list[list[str]]:
+    """The README block's commands as argument lists, ``python -m ems_lightning`` dropped."""
+    import shlex
+
+    commands = []
+    for line in _readme_block(kind).replace("\\\n", " ").splitlines():
+        if line.strip():
+            words = shlex.split(line)
+            assert words[:3] == ["python", "-m", "ems_lightning"], line
+            commands.append(words[3:])
+    return commands
+
+
+def test_readme_strategy_plugins_run_in_the_pipeline_and_in_a_table(tmp_path, isolated_env, tiny_dataset):
+    """The README's root strategy, orienter and ender, selected on the command line as it shows, and its own
+    table row (a config folder on Hydra's search path) swept beside a built-in row and printed by ``tables``."""
+    site = tmp_path / "site"
+    (site / "my_strategies").mkdir(parents=True)
+    (site / "my_strategies" / "__init__.py").write_text(_readme_block("strategies"))
+    env = _env(isolated_env, site)
+    (command,) = _readme_command("strategies-shell")
+    run = tmp_path / "run"
+    res = run_cli([*command, f"data.root={tiny_dataset}", f"hydra.run.dir={run}"], env=env, cwd=tmp_path)
+    assert res.returncode == 0, res.stderr[-3000:]
+    metrics = json.loads((run / "metrics.json").read_text())
+    assert (metrics["roots"], metrics["orienter"], metrics["ender"]) == ("mask_grid", "lateral", "fixed_steps")
+    assert metrics["num_views"] == 2 and metrics["num_fibers"] > 0 and 0 <= metrics["iou"] <= 1
+
+    conf = tmp_path / "my_conf"
+    (conf / "pipeline" / "roots").mkdir(parents=True)
+    (conf / "pipeline" / "roots" / "mask_grid.yaml").write_text("name: mask_grid\nparams: {spacing: 3}\n")
+    (conf / "row").mkdir()
+    (conf / "row" / "comparison_grid.yaml").write_text(_readme_block("row"))
+    sweep, tables = _readme_command("row-shell")
+    weights = {key: str(REPO / "weights" / f"{key.split('.')[1]}.ckpt")
+               for key in ("ckpt.rootfinder", "ckpt.oripredictor", "ckpt.fiberender")}
+    sweep = [f"hydra.searchpath=[file://{conf}]" if a.startswith("hydra.searchpath=")
+             else f"{a.split('=')[0]}={weights[a.split('=')[0]]}" if a.startswith("ckpt.") else a for a in sweep]
+    res = run_cli([*sweep, f"data.root={tiny_dataset}"], env=env, cwd=tmp_path)
+    assert res.returncode == 0, res.stderr[-3000:]
+    assert json.loads((tmp_path / "outputs/tables/default/comparison/grid/metrics.json").read_text())[
+        "roots"] == "mask_grid"
+    res = run_cli([*tables, '+tables.comparison.rows.grid={label:"Grid roots"}'], env=env, cwd=tmp_path)
+    assert res.returncode == 0, res.stderr[-3000:]
+    rows = [line.split("|")[1].strip() for line in res.stdout.splitlines() if line.startswith("| ")]
+    assert "Grid roots" in rows and "Rule-based (paper: Rotger et al. 2019)" in rows, res.stdout
