@@ -72,6 +72,9 @@ def test_help_lists_every_task(isolated_env):
         (["evaluate", "+max_view=2"], "+max_view: no such config key (+ adds a key that nothing reads"),
         (["synth", "+data.foo=1"], "+data.foo: no such config key"),
         (["evaluate", "max_view=2"], "max_view: no such config key for this task"),
+        (["evaluate", "pipeline.roots={name:random,params:{spacing:3}}"],  # a mapping with a key the node lacks
+         "pipeline.roots: no such config key for this task: pipeline.roots.params.spacing (to replace the whole "
+         "node, drop it first: '~pipeline.roots' +pipeline.roots=...)"),
         (["synth", "out=x", "overwrite=no"], "overwrite must be true or false, got 'no'"),
         (["synth", "out=x", "preview=off"], "preview must be true or false, got 'off'"),
         (["evaluate", "resume=maybe"], "resume must be true or false, got 'maybe'"),

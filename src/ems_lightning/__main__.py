@@ -272,7 +272,12 @@ def _one_line_hydra_error(err: Exception) -> str:
     text = str(err).split("\nConfig search path")[0]
     unknown = re.match(r"Could not override '([^']+)'\.\s+To append to your config use \+", text)
     if unknown:  # Hydra's advice to add the key with + would make it a key that nothing reads
-        return f"{unknown.group(1)}: no such config key for this task"
+        nested = re.search(r"full_key: (\S+)", str(err.__cause__ or ""))
+        key = unknown.group(1)
+        if nested and nested.group(1) != key:  # a mapping given for an existing node, with a key it lacks
+            return (f"{key}: no such config key for this task: {nested.group(1)} (to replace the whole node, "
+                    f"drop it first: '~{key}' +{key}=...)")
+        return f"{key}: no such config key for this task"
     return " ".join(text.replace("\t", " ").split())
 
 
