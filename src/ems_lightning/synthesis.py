@@ -80,6 +80,7 @@ class ContractError(ValueError):
         super().__init__(message)
         self.stage = stage
 
+
 _EPS = 1e-12
 
 
