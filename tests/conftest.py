@@ -19,6 +19,15 @@ REPO = Path(__file__).resolve().parents[1]
 TINY = SynthConfig(seed=7, num_identities=3, val_identities=1, test_identities=1, head_samples=20_000)
 
 
+@pytest.fixture(scope="session", autouse=True)
+def config_resolvers() -> None:
+    """The ``${ems_...:}`` resolvers, registered as the CLI does before it composes: tests that compose a
+    task's config with Hydra's API pass when run alone, not only after a test that ran the CLI in-process."""
+    from ems_lightning.utils.resolvers import register_resolvers
+
+    register_resolvers()
+
+
 @pytest.fixture(scope="session")
 def tiny_config() -> SynthConfig:
     return TINY

@@ -605,3 +605,32 @@ def test_the_dataset_identity_is_its_bytes_as_they_are_now(tiny_dataset, tmp_pat
     with_outside = dataset_identity(copy)
     outside.write_bytes(outside.read_bytes() + b"\n")
     assert dataset_identity(copy) != with_outside
+
+
+def test_run_identity_counts_a_plugin_strategys_source(tmp_path, monkeypatch):
+    """A plugin's strategy edited in place (same name, same settings) is another run: its source file is part
+    of the identity. The project's own strategies are not hashed (METRICS_FORMAT versions them)."""
+    import importlib
+
+    from ems_lightning.tasks.evaluate import config_sha256, plugin_sources
+
+    source = tmp_path / "identity_plugin.py"
+    source.write_text("from ems_lightning.registry import ENDERS\nfrom ems_lightning.strategies.enders import "
+                      "MaxStepsEnder\n\n\n@ENDERS.register('identity_plugin_ender')\nclass Mine(MaxStepsEnder):\n"
+                      "    pass\n")
+    monkeypatch.syspath_prepend(str(tmp_path))
+    importlib.import_module("identity_plugin")
+
+    def digest():
+        with initialize_config_dir(config_dir=str(config_dir()), version_base=None):
+            cfg = compose("evaluate", overrides=["stage=length", "~pipeline/ender",
+                                                 "+pipeline.ender.name=identity_plugin_ender",
+                                                 f"paths.log_dir={tmp_path}"])
+        return config_sha256(cfg)
+
+    first = digest()
+    assert digest() == first
+    source.write_text(source.read_text() + "\n# a fix\n")
+    assert digest() != first
+    assert plugin_sources({"ender": {"name": "identity_plugin_ender"}}).keys() == {"ender"}
+    assert plugin_sources({"ender": {"name": "max_steps"}, "roots": {"name": "density_count"}}) == {}

@@ -204,7 +204,34 @@ def config_sha256(cfg, dataset: str | None = None) -> str:
         data.pop("threads", None)
     identity = {"config": data, "checkpoint_sha256": input_files(data), "dataset": dataset,
                 "metrics_format": METRICS_FORMAT}
+    plugins = plugin_sources(data.get("pipeline"))
+    if plugins:  # only then, so that the identity of a run of built-in strategies stays what it was
+        identity["plugin_sources"] = plugins
     return hashlib.sha256(json.dumps(identity, sort_keys=True, default=str).encode()).hexdigest()
+
+
+def plugin_sources(pipeline) -> dict[str, str]:
+    """``{"<stage>": SHA-256 of its source file}`` for each pipeline stage whose strategy is defined outside
+    ``ems_lightning`` (a plugin's): a plugin's strategy edited in place then counts as another run. Only the
+    file of the module that defines the registered object is hashed, not the modules it imports; the project's
+    own strategies are covered by :data:`METRICS_FORMAT` instead. A module without a source file is skipped."""
+    import sys
+
+    from ..errors import RegistryError
+    from ..pipeline import STAGE_REGISTRIES
+
+    sources = {}
+    for key, stage in (pipeline or {}).items():
+        if key not in STAGE_REGISTRIES or not isinstance(stage, dict):
+            continue
+        try:
+            entry = STAGE_REGISTRIES[key].entry(stage.get("name"))
+        except RegistryError:
+            continue
+        source = getattr(sys.modules.get(entry.module), "__file__", None)
+        if entry.module.split(".")[0] != "ems_lightning" and source and Path(source).is_file():
+            sources[key] = sha256_file(source)
+    return sources
 
 
 def _drop_unread_checkpoint(key: str, stage) -> None:
