@@ -84,16 +84,13 @@ def find_roots(strategy, view: RootView, name: str | None = None) -> RootResult:
     if not isinstance(result, RootResult):
         raise ConfigError(f"pipeline/roots={name} returned a {type(result).__name__}, not a RootResult "
                           "(points (n, 3), uv (n, 2), info): see ems_lightning.strategies.roots.RootResult")
-    points, uv = (np.asarray(a) if isinstance(a, np.ndarray | torch.Tensor | list | tuple) else a
-                  for a in (result.points, result.uv))
-    shape = getattr(points, "shape", None)
-    if shape is None or len(shape) != 2 or shape[1] != 3 or points.dtype.kind not in "fiu":
-        got = f"{points.dtype} {shape}" if shape is not None else type(result.points).__name__
-        raise ConfigError(f"pipeline/roots={name} returned points of {got}, not (n, 3) numbers")
-    if getattr(uv, "shape", None) != (shape[0], 2):
-        got = uv.shape if hasattr(uv, "shape") else type(result.uv).__name__
-        raise ConfigError(f"pipeline/roots={name} returned uv of shape {got} for its {shape[0]} points, "
-                          f"not ({shape[0]}, 2)")
+    points, uv = np.asarray(result.points), np.asarray(result.uv)  # anything else: an object array
+    if points.ndim != 2 or points.shape[1] != 3 or points.dtype.kind not in "fiu":
+        raise ConfigError(f"pipeline/roots={name} returned points of {points.dtype} {points.shape}, not (n, 3) "
+                          "numbers")
+    if uv.shape != (len(points), 2):
+        raise ConfigError(f"pipeline/roots={name} returned uv of shape {uv.shape} for its {len(points)} points, "
+                          f"not ({len(points)}, 2)")
     if not isinstance(result.info, dict):
         raise ConfigError(f"pipeline/roots={name} returned info of type {type(result.info).__name__}, not a dict")
     return result
