@@ -141,25 +141,25 @@ def test_incremental_steps_equal_a_full_run_over_every_prefix(cls, batch, one_th
     image, P, pts, counts, _ = _view(batch, n=40)
     size = tuple(image.shape[-2:])
     with torch.no_grad():
-        feats = module.encode(image)
-        prefix = module.prefix_logits(feats, P, pts, counts, size)
-        state = module.initial_state(len(pts))
+        feats = module.net.encode(image)
+        prefix = module.net.prefix_logits(feats, P, pts, counts, size)
+        state = module.net.initial_state(len(pts))
         for j in range(pts.shape[1]):
             live = (counts > j).nonzero(as_tuple=True)[0]
             sub = None if state is None else state[:, live]
-            step_logits, new = module.step(feats, P, pts[live, j], sub, size)
+            step_logits, new = module.net.step(feats, P, pts[live, j], sub, size)
             if new is not None:
                 state[:, live] = new
-            full = module.fiber_logits(feats, P, pts[live], torch.full((len(live),), j + 1), size)
+            full = module.net.fiber_logits(feats, P, pts[live], torch.full((len(live),), j + 1), size)
             assert torch.allclose(step_logits, full, atol=1e-5), j
             assert torch.allclose(step_logits, prefix[live, j], atol=1e-5), j
 
 
 def test_the_variants_drop_pe_or_the_gru(batch, one_thread):
     full, nope, norec = (cls(**TINY) for cls in VARIANTS)
-    assert full.feature_dim == 16 + 21 and full.decoder.in_channels == 16 + 21 and full.rnn.input_size == 37
-    assert nope.feature_dim == 16 and nope.decoder.in_channels == 16 and nope.rnn.input_size == 16
-    assert norec.rnn is None and norec.decoder.in_channels == 37
+    assert full.feature_dim == 16 + 21 and full.net.decoder.in_channels == 16 + 21 and full.net.rnn.input_size == 37
+    assert nope.feature_dim == 16 and nope.net.decoder.in_channels == 16 and nope.net.rnn.input_size == 16
+    assert norec.net.rnn is None and norec.net.decoder.in_channels == 37
     # no PE: moving a point while keeping its projection (along the camera ray) keeps the answer
     image, P, pts, counts, _ = _view(batch, n=10)
     cam = torch.linalg.inv(P[0][:, :3]) @ -P[0][:, 3]  # camera centre
@@ -167,8 +167,8 @@ def test_the_variants_drop_pe_or_the_gru(batch, one_thread):
     size = tuple(image.shape[-2:])
     with torch.no_grad():
         for module, same in ((nope, True), (full, False)):
-            f = module.encode(image)
-            a, b = module.fiber_logits(f, P, pts, counts, size), module.fiber_logits(f, P, moved, counts, size)
+            f = module.net.encode(image)
+            a, b = module.net.fiber_logits(f, P, pts, counts, size), module.net.fiber_logits(f, P, moved, counts, size)
             assert torch.allclose(a, b, atol=1e-4) == same
     with pytest.raises(ConfigError, match="must start with gru_hidden = 16"):
         FiberEnderNoPEModule(**TINY, mlp_channels=[37, 8, 1])
@@ -184,7 +184,7 @@ def test_chunking_gives_the_loss_and_gradients_of_the_unchunked_batch(batch, one
     results = []
     for chunk in (100_000, 37):
         module.zero_grad()
-        feats = module.encode(image)
+        feats = module.net.encode(image)
         logits = module.pair_logits(feats, P, pts, counts, pairs, tuple(image.shape[-2:]), chunk=chunk)
         loss = bce(logits, pairs.label)
         loss.backward()
@@ -207,7 +207,7 @@ def test_a_tiny_model_overfits_one_view(batch, one_thread):
     opt = torch.optim.Adam(module.parameters(), lr=1e-2)
     history = []
     for _ in range(40):
-        loss = bce(module.pair_logits(module.encode(image), P, pts, counts, pairs, size), pairs.label)
+        loss = bce(module.pair_logits(module.net.encode(image), P, pts, counts, pairs, size), pairs.label)
         opt.zero_grad()
         loss.backward()
         opt.step()
@@ -223,14 +223,14 @@ def test_one_point_fibers_do_not_crash(batch, one_thread):
     pairs = make_pairs(counts)
     assert len(pairs) == 6 + 2
     with torch.no_grad():
-        feats = module.encode(image)
+        feats = module.net.encode(image)
         logits = module.pair_logits(feats, P, pts, counts, pairs, size)
         assert torch.isfinite(logits).all() and logits.shape == pairs.label.shape
         levels = module.predicted_levels(feats, P, pts, counts, size)
         assert ((levels >= 0) & (levels < counts)).all()
         for cls in VARIANTS[1:]:
             m = cls(**TINY).eval()
-            assert torch.isfinite(m.pair_logits(m.encode(image), P, pts, counts, pairs, size, chunk=2)).all()
+            assert torch.isfinite(m.pair_logits(m.net.encode(image), P, pts, counts, pairs, size, chunk=2)).all()
     # an ender that stops every fiber at its root
     ender = RNNEnder(module=module, threshold=1 - 1e-7)
     ctx = {"orientation": image[0], "camera": Camera(P[0].double().numpy(), size[1], size[0])}
@@ -267,7 +267,7 @@ def _briefly_trained(cls, batch, steps=25):
     opt = torch.optim.Adam(module.parameters(), lr=1e-2)
     for i in range(steps):
         pairs = make_pairs(counts, torch.Generator().manual_seed(i))
-        loss = bce(module.pair_logits(module.encode(image), P, pts, counts, pairs, size), pairs.label)
+        loss = bce(module.pair_logits(module.net.encode(image), P, pts, counts, pairs, size), pairs.label)
         opt.zero_grad()
         loss.backward()
         opt.step()
@@ -287,13 +287,13 @@ def test_rnn_ender_decisions_equal_a_full_rerun_over_each_prefix(cls, batch, one
     assert len(set(grown.counts.tolist())) >= 2, grown.counts.tolist()  # fibers stop at different steps
     assert [c[0] for c in rec.calls] == list(range(len(rec.calls)))
     with torch.no_grad():
-        feats = module.encode(image)
+        feats = module.net.encode(image)
         for step, active, prob in rec.calls:
             idx = active.nonzero(as_tuple=True)[0]
-            full = module.fiber_logits(feats, P, grown.points[idx], torch.full((len(idx),), step + 1), size)
+            full = module.net.fiber_logits(feats, P, grown.points[idx], torch.full((len(idx),), step + 1), size)
             assert torch.allclose(prob[idx], torch.sigmoid(full), atol=1e-5), step
         # the decisions: each fiber stopped at the first step whose full-run probability fell below 0.5
-        prob_all = torch.sigmoid(module.prefix_logits(feats, P, grown.points, grown.counts, size))
+        prob_all = torch.sigmoid(module.net.prefix_logits(feats, P, grown.points, grown.counts, size))
         assert torch.equal(first_stop(prob_all, grown.counts, 0.5), grown.counts - 1)  # no earlier stop
         capped = grown.counts == 13
         assert (prob_all[capped, :12] >= 0.5).all()  # asked at steps 0..11, then capped
@@ -338,9 +338,9 @@ def ori_checkpoint(tmp_path):
 def test_encoder_init_copies_the_oripredictors_stem_and_first_stack(ori_checkpoint, tmp_path):
     path, ori = ori_checkpoint
     module = FiberEnderModule(**TINY, init_from=str(path))
-    before = {k: v.clone() for k, v in module.encoder.state_dict().items()}
+    before = {k: v.clone() for k, v in module.net.encoder.state_dict().items()}
     module.setup("fit")
-    src, dst = ori.encoder.state_dict(), module.encoder.state_dict()
+    src, dst = ori.net.encoder.state_dict(), module.net.encoder.state_dict()
     assert set(dst) <= set(src)  # one stack: a subset of the names of two
     for k, v in dst.items():
         assert torch.equal(v, src[k]), k
@@ -352,7 +352,7 @@ def test_encoder_init_copies_the_oripredictors_stem_and_first_stack(ori_checkpoi
     saved = _save(module, tmp_path / "fe.ckpt")
     path.unlink()
     loaded = load_module_checkpoint(saved, "fiberender")
-    assert torch.equal(loaded.encoder.stem[0].weight, src["stem.0.weight"])
+    assert torch.equal(loaded.net.encoder.stem[0].weight, src["stem.0.weight"])
     with pytest.raises(DataError, match="not found"):
         FiberEnderModule(**TINY, init_from=str(path)).setup("fit")
 

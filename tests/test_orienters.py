@@ -171,12 +171,12 @@ def test_learned_orienter_matches_the_module_and_encodes_once_per_view(scene, ti
     path, module = tiny_checkpoint
     orienter = ORIENTERS.get("learned")(checkpoint=str(path))
     calls = []
-    orienter.module.encoder.register_forward_hook(lambda *args: calls.append(1))
+    orienter.module.net.encoder.register_forward_hook(lambda *args: calls.append(1))
     field = orienter.bind(view)
     d1, d2 = field(q), field(q[:10])
     assert len(calls) == 1
     P = torch.as_tensor(view.camera.P, dtype=torch.float32)[None]
-    ref = module.predict_directions(view.orientation[None], P, q)
+    ref = module.net.predict_directions(view.orientation[None], P, q)
     assert torch.allclose(d1, ref, atol=1e-5) and torch.allclose(d2, ref[:10], atol=1e-5)
     small_chunks = ORIENTERS.get("learned")(checkpoint=str(path), chunk=7).bind(view)
     assert torch.allclose(small_chunks(q), d1, atol=1e-5)

@@ -139,13 +139,13 @@ def test_loss_is_the_mean_of_every_stack_and_every_stack_gets_gradient(batch, on
     expected = sum(F.l1_loss(mid_pred[s][mid_ok], mid_dirs[mid_ok]) for s in range(3)) / 3
     assert torch.allclose(step_loss, expected)
     losses.mean().backward()
-    for head in module.encoder.heads:
+    for head in module.net.encoder.heads:
         assert head.weight.grad is not None and head.weight.grad.abs().sum() > 0
     # the first stack's head is trained by its own loss too (intermediate supervision)
     module.zero_grad()
     module.stack_losses(module(batch["orientation"], batch["P"], pts), target, valid)[0].backward()
-    assert module.encoder.heads[0].weight.grad.abs().sum() > 0
-    assert module.encoder.heads[-1].weight.grad is None or module.encoder.heads[-1].weight.grad.abs().sum() == 0
+    assert module.net.encoder.heads[0].weight.grad.abs().sum() > 0
+    assert module.net.encoder.heads[-1].weight.grad is None or module.net.encoder.heads[-1].weight.grad.abs().sum() == 0
 
 
 def test_a_tiny_model_overfits_one_batch(batch, one_thread):
@@ -167,7 +167,7 @@ def test_a_tiny_model_overfits_one_batch(batch, one_thread):
 def test_predict_directions_is_the_last_stack_in_eval_mode(batch, one_thread):
     module = OriPredictorModule(**TINY).train()
     pts = batch["fibers"][0, :50, 3]
-    d = module.predict_directions(batch["orientation"][:1], batch["P"][:1], pts)
+    d = module.net.predict_directions(batch["orientation"][:1], batch["P"][:1], pts)
     assert d.shape == (50, 3) and d.dtype == torch.float32 and not d.requires_grad and module.training
     with torch.no_grad():
         ref = module(batch["orientation"][:1], batch["P"][:1], pts[None])[-1, 0]
@@ -261,7 +261,7 @@ def test_checkpoint_round_trip(checkpoint, batch, one_thread):
     assert isinstance(loaded, OriPredictorModule) and loaded.hparams.mlp_channels == [37, 64, 3]
     pts = batch["fibers"][0, :20, 5]
     args = (batch["orientation"][:1], batch["P"][:1], pts)
-    assert torch.allclose(loaded.predict_directions(*args), module.predict_directions(*args), atol=1e-6)
+    assert torch.allclose(loaded.net.predict_directions(*args), module.net.predict_directions(*args), atol=1e-6)
 
 
 def test_oripredictor_checkpoint_is_not_a_rootfinder(checkpoint):
@@ -286,5 +286,5 @@ def test_points_out_of_view_get_the_zero_feature_and_finite_directions():
     assert torch.isfinite(out).all()
     assert (out[0, :, 0] >= 1).all() and (out[0, :, 1:] == 0).all()
     module = OriPredictorModule(num_stacks=1, depth=2, width=16, out_channels=16, mlp_channels=[37, 16, 3]).eval()
-    d = module.predict_directions(torch.rand(1, 3, 48, 64), P, points[0, :4])
+    d = module.net.predict_directions(torch.rand(1, 3, 48, 64), P, points[0, :4])
     assert torch.isfinite(d).all() and torch.allclose(d.norm(dim=-1), torch.ones(4), atol=1e-5)

@@ -7,7 +7,7 @@ them), for the CPU default model (``module=fiberender``) and the paper's size (`
 * ``incremental``: :class:`~ems_lightning.strategies.rnn_ender.RNNEnder` — ``start`` (encodes the image once,
   timed separately as ``encode``) then one ``should_stop`` per step for all fibers (one GRU step each);
 * ``full re-run``: at every step ``j`` the module is run from ``h_0`` over the whole prefix
-  ``p_0 … p_j`` of every fiber (:meth:`FiberEnderModule.fiber_logits`), i.e. what an ender without state
+  ``p_0 … p_j`` of every fiber (:meth:`FiberEnder.fiber_logits`), i.e. what an ender without state
   would do — O(j) per fiber and step, O(steps²) in all.
 
 Prints both totals (ms, excluding the encoder), their ratio and the largest probability difference.
@@ -93,7 +93,7 @@ def bench_speed(size: str, n: int, steps: int, height: int, width: int, repeats:
         with torch.no_grad():
             for j in range(steps):
                 lengths = torch.full((n,), j + 1)
-                full.append(torch.sigmoid(module.fiber_logits(ender.features, ender.P, fibers[:, : j + 1], lengths,
+                full.append(torch.sigmoid(module.net.fiber_logits(ender.features, ender.P, fibers[:, : j + 1], lengths,
                                                               ender.image_size)))
         t3 = time.perf_counter()
         best_enc, best_inc, best_full = min(best_enc, t1 - t0), min(best_inc, t2 - t1), min(best_full, t3 - t2)

@@ -78,8 +78,8 @@ def main() -> None:
     with torch.no_grad():
         for name, module, (w, h) in (("cpu default", cpu, (384, 160)), ("paper", paper, (1500, 600))):
             x = torch.rand(1, 3, h, w)
-            module.encode(x)  # warm-up
-            t = _median_s(lambda module=module, x=x: module.encode(x), args.repeats)
+            module.net.encode(x)  # warm-up
+            t = _median_s(lambda module=module, x=x: module.net.encode(x), args.repeats)
             print(f"encoder [{name}, {w}x{h}]: {1000 * t:.1f} ms")
 
     view, P = _view(1500, 600)

@@ -1,18 +1,15 @@
 """FiberEnder (paper §5.4): a pixel-aligned stacked-GRU classifier of "continue / stop" per growing step.
 
-The ending function of a growing fiber ``S = {p_0 … p_{q-1}}`` is
-``L(S) = C(G(p_0), …, G(p_{q-1}))`` with the per-point growing feature ``G(p) = [F(π(p)), Φ(p)]``:
+The network — ``L(S) = C(G(p_0), …, G(p_{q-1}))`` with the pixel-aligned growing feature
+``G(p) = [F(π(p)), Φ(p)]``, a stacked GRU and an MLP decoder — is the plain ``nn.Module``
+:class:`~ems_lightning.nets.fiberender.FiberEnder`; this module builds it from ``module.params``
+(``self.net``), makes its training pairs, trains it and logs its metrics. Sizes:
 
-* **Encoder** ``F`` — a :class:`~ems_lightning.nets.hourglass.StackedHourglass` on the orientation map
-  ``orientation (B, 3, H, W)``; the supplementary uses one stack ("only one stack of feature lists"), the
-  default here; with more stacks only the **last** stack's map is used (no intermediate supervision).
-  Points are projected with the view's ``P (B, 3, 4)`` and sampled pixel-aligned with
-  :func:`~ems_lightning.nets.pixel_aligned.sample_in_view` (a point behind the camera or off the image gets
-  the zero image feature). ``Φ(p)`` is :func:`~ems_lightning.geometry.encoding.positional_encoding`
-  (21 dims for ``num_freqs = 3``).
-* **Recurrent encoder** — a :class:`~ems_lightning.nets.stacked_gru.StackedGRU` from the zero code ``h_0``
-  over ``G(p_0) … G(p_{q-1})`` gives ``h_q`` (the paper: hidden size 256; its layer count is not stated,
-  2 here — ``gru_layers``).
+* **Encoder** ``F`` — a :class:`~ems_lightning.nets.hourglass.StackedHourglass`; the supplementary uses one
+  stack ("only one stack of feature lists"), the default here; with more stacks only the **last** stack's map
+  is used (no intermediate supervision). ``Φ(p)`` has 21 dims for ``num_freqs = 3``.
+* **Recurrent encoder** — a :class:`~ems_lightning.nets.stacked_gru.StackedGRU` (the paper: hidden size 256;
+  its layer count is not stated, 2 here — ``gru_layers``).
 * **Decoder** — a :class:`~ems_lightning.nets.mlp.PointMLP` on ``[h_q, Φ(p_{q-1})]`` (the paper's
   277-1024-512-256-128-1: 256 + 21 = 277) → one logit; ``sigmoid`` of it is the probability that the fiber
   **continues** past its tip ``p_{q-1}``. Hidden layers have no norm (a GroupNorm would mix the fibers of a
@@ -92,16 +89,14 @@ import lightning.pytorch as pl
 import torch
 import torch.nn.functional as F
 from lightning.pytorch.utilities import rank_zero_info
-from torch.utils.checkpoint import checkpoint as activation_checkpoint
 from torchmetrics import MeanMetric, Metric
 
 from ..errors import ConfigError
-from ..geometry.camera import project
-from ..geometry.encoding import positional_encoding, positional_encoding_dim
+from ..geometry.encoding import positional_encoding_dim
 from ..geometry.fibers import STEP_LENGTH
+from ..nets.fiberender import FiberEnder
 from ..nets.hourglass import StackedHourglass
 from ..nets.mlp import PointMLP
-from ..nets.pixel_aligned import sample_in_view
 from ..nets.stacked_gru import StackedGRU
 from ..registry import MODULES
 from ..utils.checks import config_float, config_int
@@ -245,15 +240,16 @@ class FiberEnderModule(pl.LightningModule):
         check_optimizer_settings(self.hparams, "lr_gamma")
         self.pe_dim = pe_dim
         with params_named():
-            self.encoder = StackedHourglass(
+            encoder = StackedHourglass(
                 in_channels=3, num_stacks=num_stacks, depth=depth, width=width, out_channels=out_channels,
                 num_groups=num_groups, stem_stride=stem_stride, upsample=upsample,
             )
         self.feature_dim = int(out_channels) + pe_dim  # size of G(p)
         with params_named(hidden_size="gru_hidden", num_layers="gru_layers"):
-            self.rnn = StackedGRU(self.feature_dim, int(gru_hidden), int(gru_layers)) if self.RECURRENT else None
+            rnn = StackedGRU(self.feature_dim, int(gru_hidden), int(gru_layers)) if self.RECURRENT else None
         with params_named(channels="mlp_channels", activation="mlp_activation"):
-            self.decoder = PointMLP(mlp_channels, activation=mlp_activation, norm="none")
+            decoder = PointMLP(mlp_channels, activation=mlp_activation, norm="none")
+        self.net = FiberEnder(encoder, rnn, decoder, num_freqs, use_pe=self.USE_PE)
         self._pseudo: list = []  # the pseudo-label OriPredictor (a list: not a submodule, not saved)
         self._initialised = False
         self.init_report: dict[str, int] = {}
@@ -265,128 +261,21 @@ class FiberEnderModule(pl.LightningModule):
         self.register_buffer("calibrated_threshold", torch.tensor(float("nan")))
 
     # ------------------------------------------------------------------ network
-    def encode(self, orientation: torch.Tensor) -> torch.Tensor:
-        """Image features of the last stack: ``orientation (B, 3, H, W) -> (B, C, ceil(H/s), ceil(W/s))``."""
-        return self.encoder(orientation)[-1]
-
-    def point_features(
-        self, features: torch.Tensor, P: torch.Tensor, points: torch.Tensor, image_size: tuple[int, int]
-    ) -> torch.Tensor:
-        """Growing features ``G(p)`` ``(B, M, D)`` at ``points (B, M, 3)`` (``D = C + 21``, or ``C`` without PE).
-
-        Args:
-            features: ``(B, C, h, w)`` from :meth:`encode`; P: ``(B, 3, 4)``; image_size: ``(H, W)``.
-        """
-        uv, depth = project(points, P.to(points.dtype))
-        g = sample_in_view(features, uv, depth, self.encoder.stride, image_size).transpose(1, 2)  # (B, M, C)
-        if self.USE_PE:
-            g = torch.cat([g, positional_encoding(points, self.hparams.num_freqs).to(g.dtype)], -1)
-        return g
-
-    def _view_features(self, features, P, points, image_size) -> torch.Tensor:
-        """``G`` of one view's fibers ``points (n, L, 3) -> (n, L, D)``; features ``(1, C, h, w)``, P ``(1, 3, 4)``."""
-        n, L, _ = points.shape
-        P = P.reshape(1, 3, 4)
-        return self.point_features(features, P, points.reshape(1, n * L, 3), image_size).view(n, L, -1)
-
-    def decode(self, code: torch.Tensor, points: torch.Tensor) -> torch.Tensor:
-        """Logits ``(N,)`` of "continue" from per-sequence codes ``code (N, ·)`` and tips ``points (N, 3)``.
-
-        ``code`` is ``h_q`` (recurrent variants; ``[h_q, Φ(p_{q-1})]`` is decoded when PE is on) or
-        ``G(p_{q-1})`` (``fiberender_norecurrent``, which already holds ``Φ``).
-        """
-        if self.RECURRENT and self.USE_PE:
-            code = torch.cat([code, positional_encoding(points, self.hparams.num_freqs).to(code.dtype)], -1)
-        if code.shape[0] == 0:
-            return code.new_zeros(0)
-        return self.decoder(code.T[None])[0, 0]
-
-    def prefix_logits(
-        self, features: torch.Tensor, P: torch.Tensor, points: torch.Tensor, counts: torch.Tensor,
-        image_size: tuple[int, int],
-    ) -> torch.Tensor:
-        """Logits after every prefix of one view's fibers: ``(n, L)``, entry ``j`` for ``p_0 … p_j``.
-
-        One causal pass (what the incremental ender computes step by step); entries ``j ≥ counts`` are
-        meaningless. Args as :meth:`fiber_logits`.
-        """
-        n, L, _ = points.shape
-        g = self._view_features(features, P, points, image_size)
-        code = self.rnn.outputs(g, counts) if self.RECURRENT else g
-        return self.decode(code.reshape(n * L, -1), points.reshape(n * L, 3)).view(n, L)
-
-    def fiber_logits(
-        self, features: torch.Tensor, P: torch.Tensor, points: torch.Tensor, lengths: torch.Tensor,
-        image_size: tuple[int, int],
-    ) -> torch.Tensor:
-        """``L(S)`` logits ``(n,)`` of the prefixes ``p_0 … p_{lengths−1}`` of one view's fibers (a full run each).
-
-        Args:
-            features: ``(1, C, h, w)``; P: ``(1, 3, 4)`` or ``(3, 4)``; points: ``(n, L, 3)`` padded fibers;
-            lengths: ``(n,)`` prefix lengths in points, in ``[1, L]``; image_size: ``(H, W)``.
-        """
-        n = points.shape[0]
-        rows = torch.arange(n, device=points.device)
-        tips = points[rows, lengths - 1]
-        if not self.RECURRENT:
-            return self.decode(self._view_features(features, P, tips[:, None], image_size)[:, 0], tips)
-        g = self._view_features(features, P, points, image_size)
-        return self.decode(self.rnn(g, lengths), tips)
-
-    def initial_state(self, n: int, device=None) -> torch.Tensor | None:
-        """The zero recurrent state of ``n`` fibers ``(layers, n, H)`` (``None`` without a GRU)."""
-        return self.rnn.initial_state(n, device) if self.RECURRENT else None
-
-    def step(
-        self, features: torch.Tensor, P: torch.Tensor, points: torch.Tensor, state: torch.Tensor | None,
-        image_size: tuple[int, int],
-    ) -> tuple[torch.Tensor, torch.Tensor | None]:
-        """One incremental step: feed ``G(p_j)`` of ``points (m, 3)`` → ``(logits (m,), new_state)``.
-
-        ``state (layers, m, H)`` is the fibers' GRU state after ``p_0 … p_{j−1}`` (``None`` = ``h_0``).
-        """
-        g = self._view_features(features, P, points[:, None], image_size)[:, 0]
-        if not self.RECURRENT:
-            return self.decode(g, points), None
-        h, new_state = self.rnn.step(g, state)
-        return self.decode(h, points), new_state
-
-    def _chunk_logits(self, features, P, points, counts, fiber, length, image_size) -> torch.Tensor:
-        """Logits of the pairs ``(fiber, length)`` of a chunk of fibers ``points (c, L, 3)``."""
-        if not self.RECURRENT:
-            tips = points[fiber, length - 1]
-            return self.decode(self._view_features(features, P, tips[:, None], image_size)[:, 0], tips)
-        g = self._view_features(features, P, points, image_size)
-        out = self.rnn.outputs(g, counts)  # (c, L, H)
-        return self.decode(out[fiber, length - 1], points[fiber, length - 1])
+    def forward(self, orientation: torch.Tensor) -> torch.Tensor:
+        """Image features of the last stack ``(B, C, ceil(H/s), ceil(W/s))`` (see ``FiberEnder.encode``)."""
+        return self.net.encode(orientation)
 
     def pair_logits(
         self, features: torch.Tensor, P: torch.Tensor, points: torch.Tensor, counts: torch.Tensor,
         pairs: FiberPairs, image_size: tuple[int, int], chunk: int | None = None,
     ) -> torch.Tensor:
-        """Logits ``(P,)`` of one view's pairs (in the pairs' order), ``fiber_chunk`` fibers at a time.
+        """Logits ``(K,)`` of one view's ``K`` pairs (in the pairs' order), ``fiber_chunk`` fibers at a time.
 
-        With more than one chunk and gradients on, every chunk is activation-checkpointed.
+        See ``FiberEnder.pair_logits``: with more than one chunk and gradients on, every chunk is
+        activation-checkpointed.
         """
         chunk = int(chunk or self.hparams.fiber_chunk)
-        n = points.shape[0]
-        if n <= chunk:
-            return self._chunk_logits(features, P, points, counts, pairs.fiber, pairs.length, image_size)
-        logits, order = [], []
-        which = pairs.fiber // chunk
-        for c, start in enumerate(range(0, n, chunk)):
-            sel = (which == c).nonzero(as_tuple=True)[0]
-            if sel.numel() == 0:
-                continue
-            c_counts = counts[start : start + chunk]
-            c_points = points[start : start + chunk, : int(c_counts.max())]
-            args = (features, P, c_points, c_counts, pairs.fiber[sel] - start, pairs.length[sel], image_size)
-            if torch.is_grad_enabled():
-                logits.append(activation_checkpoint(self._chunk_logits, *args, use_reentrant=False))
-            else:
-                logits.append(self._chunk_logits(*args))
-            order.append(sel)
-        return torch.cat(logits)[torch.argsort(torch.cat(order))]
+        return self.net.pair_logits(features, P, points, counts, pairs.fiber, pairs.length, image_size, chunk)
 
     @torch.no_grad()
     def predicted_levels(
@@ -403,7 +292,7 @@ class FiberEnderModule(pl.LightningModule):
         for start in range(0, points.shape[0], chunk):
             c_counts = counts[start : start + chunk]
             c_points = points[start : start + chunk, : int(c_counts.max())]
-            prob = torch.sigmoid(self.prefix_logits(features, P, c_points, c_counts, image_size))
+            prob = torch.sigmoid(self.net.prefix_logits(features, P, c_points, c_counts, image_size))
             out.append(torch.stack([first_stop(prob, c_counts, t) for t in grid]))
         levels = torch.cat(out, 1) if out else counts.new_zeros(len(grid), 0)
         return levels[0] if thresholds is None else levels
@@ -464,7 +353,7 @@ class FiberEnderModule(pl.LightningModule):
     def _step(self, batch: dict, batch_idx: int, stage: str):
         orientation = batch["orientation"]
         size = tuple(orientation.shape[-2:])
-        feats = self.encode(orientation)
+        feats = self.net.encode(orientation)
         generator = None if stage == "train" else torch.Generator().manual_seed(int(batch_idx))
         logits, labels, views = [], [], []
         for b in range(orientation.shape[0]):
@@ -564,8 +453,8 @@ class FiberEnderModule(pl.LightningModule):
         Raises:
             ConfigError: none match, naming ``module.params.init_from`` and the file.
         """
-        source = load_module_checkpoint(path, "oripredictor").encoder.state_dict()
-        target = self.encoder.state_dict()
+        source = load_module_checkpoint(path, "oripredictor").net.encoder.state_dict()
+        target = self.net.encoder.state_dict()
         matching = {k: v for k, v in source.items() if k in target and target[k].shape == v.shape}
         if not matching:
             raise ConfigError(
@@ -588,8 +477,8 @@ class FiberEnderModule(pl.LightningModule):
     def init_encoder_from(self, path: str) -> dict[str, int]:
         """Copy an OriPredictor checkpoint's encoder tensors whose names and shapes match (see the module docs)."""
         copied, num_source = self._matching_encoder_tensors(path)
-        target = self.encoder.state_dict()
-        self.encoder.load_state_dict(copied, strict=False)
+        target = self.net.encoder.state_dict()
+        self.net.encoder.load_state_dict(copied, strict=False)
         self.init_report = {"copied": len(copied), "skipped": len(target) - len(copied),
                             "source_unused": num_source - len(copied)}
         rank_zero_info(f"FiberEnder encoder initialised from {path}: {self.init_report}")

@@ -1,19 +1,8 @@
-"""OriPredictor (paper §5.3): a pixel-aligned implicit 3D orientation field ``D(F(π(p)), Φ(p)) = d``.
+"""OriPredictor (paper §5.3) training: the LightningModule of the orientation field ``D(F(π(p)), Φ(p)) = d``.
 
-Network (NeuralHDHair / PIFu style):
-
-* **Encoder** — a :class:`~ems_lightning.nets.hourglass.StackedHourglass` on the orientation map
-  ``orientation (B, 3, H, W)`` = [mask, cos 2θ, sin 2θ]; one feature map per stack,
-  ``(B, C, ceil(H/s), ceil(W/s))``.
-* **Query** — a 3D point ``p`` is projected with the view's camera ``P (B, 3, 4)``
-  (:func:`~ems_lightning.geometry.camera.project`, so augmentation that composes ``P`` stays
-  consistent) and every stack's map is sampled pixel-aligned at ``π(p)``
-  (:func:`~ems_lightning.nets.pixel_aligned.sample_in_view`: a point behind the camera or
-  projecting outside the image gets the all-zero image feature, never NaN); the positional encoding
-  ``Φ(p)`` (21 dims, :func:`~ems_lightning.geometry.encoding.positional_encoding`, world units)
-  is concatenated.
-* **Decoder** — one :class:`~ems_lightning.nets.mlp.PointMLP` shared by all stacks (as PIFu's
-  ``surface_classifier``), 3 outputs normalised to a unit direction.
+The network itself (stacked Hourglass encoder, pixel-aligned query with ``Φ(p)``, MLP decoder) is the plain
+``nn.Module`` :class:`~ems_lightning.nets.oripredictor.OriPredictor`; this module builds it from
+``module.params`` (``self.net``), trains it and logs it.
 
 Loss: the paper's L1 between the predicted unit direction ``d`` and the ground-truth direction
 ``d*``, i.e. the mean absolute component error over the query points, computed for **every**
@@ -49,10 +38,10 @@ from torchmetrics import MeanMetric
 
 from ..errors import ConfigError
 from ..geometry.camera import nearest_pixels, project
-from ..geometry.encoding import positional_encoding, positional_encoding_dim
+from ..geometry.encoding import positional_encoding_dim
 from ..nets.hourglass import StackedHourglass
 from ..nets.mlp import PointMLP
-from ..nets.pixel_aligned import sample_in_view
+from ..nets.oripredictor import OriPredictor
 from ..registry import MODULES
 from ..utils.checks import config_float, config_int
 from .checkpoints import MODULE_TYPE_KEY
@@ -228,85 +217,22 @@ class OriPredictorModule(pl.LightningModule):
         multistep_milestones(self.hparams)  # validate now
         check_optimizer_settings(self.hparams, "lr_gamma")
         with params_named():
-            self.encoder = StackedHourglass(
+            encoder = StackedHourglass(
                 in_channels=3, num_stacks=num_stacks, depth=depth, width=width, out_channels=out_channels,
                 num_groups=num_groups, stem_stride=stem_stride, upsample=upsample,
             )
         with params_named(channels="mlp_channels", activation="mlp_activation", norm="mlp_norm"):
-            self.decoder = PointMLP(
+            decoder = PointMLP(
                 mlp_channels, refeed_input=refeed_input, activation=mlp_activation, norm=mlp_norm,
                 num_groups=num_groups, final_activation="normalize",
             )
+        self.net = OriPredictor(encoder, decoder, num_freqs)
         self.val_ori_l2 = MeanMetric()
         self.test_ori_l2 = MeanMetric()
 
-    # ------------------------------------------------------------------ network
-    def encode(self, orientation: torch.Tensor) -> list[torch.Tensor]:
-        """Image features, one ``(B, C, ceil(H/s), ceil(W/s))`` map per stack."""
-        return self.encoder(orientation)
-
-    def decode(
-        self, features: Sequence[torch.Tensor], P: torch.Tensor, points: torch.Tensor, image_size: tuple[int, int]
-    ) -> torch.Tensor:
-        """Unit directions ``(S, B, M, 3)`` at ``points (B, M, 3)`` for each of the ``S`` given feature maps.
-
-        Args:
-            features: ``S`` maps ``(B, C, h, w)`` from :meth:`encode` (all stacks, or e.g. only the last).
-            P: ``(B, 3, 4)`` projections of the views; image_size: ``(H, W)`` of the encoded image.
-        """
-        s, b, m = len(features), points.shape[0], points.shape[1]
-        uv, depth = project(points, P.to(points.dtype))
-        pe = positional_encoding(points, self.hparams.num_freqs).transpose(1, 2)  # (B, 21, M)
-        stride = self.encoder.stride
-        # points behind the camera or outside the image get the zero image feature (never NaN)
-        joint = [torch.cat([sample_in_view(f, uv, depth, stride, image_size), pe], 1) for f in features]
-        d = self.decoder(torch.cat(joint, 0))  # (S·B, 3, M): stacks along the batch, one MLP call
-        return d.view(s, b, 3, m).transpose(2, 3)
-
     def forward(self, orientation: torch.Tensor, P: torch.Tensor, points: torch.Tensor) -> torch.Tensor:
-        """Unit directions of every stack ``(S, B, M, 3)`` at ``points (B, M, 3)``."""
-        return self.decode(self.encode(orientation), P, points, tuple(orientation.shape[-2:]))
-
-    @torch.no_grad()
-    def directions_at(
-        self,
-        features: Sequence[torch.Tensor],
-        P: torch.Tensor,
-        points: torch.Tensor,
-        image_size: tuple[int, int],
-        chunk: int = 65536,
-    ) -> torch.Tensor:
-        """Last-stack unit directions ``(M, 3)`` (float32, on ``points``' device) for one view.
-
-        Args:
-            features: feature maps of one view ``(1, C, h, w)`` (only the last is used).
-            P: ``(1, 3, 4)`` or ``(3, 4)``; points: ``(M, 3)`` world points; chunk: points per MLP call.
-        """
-        dev = features[-1].device
-        P = P.reshape(1, 3, 4).to(device=dev, dtype=torch.float32)
-        pts = points.detach().to(device=dev, dtype=torch.float32)
-        out = [
-            self.decode(features[-1:], P, pts[i : i + chunk][None], image_size)[0, 0]
-            for i in range(0, len(pts), chunk)
-        ]
-        res = torch.cat(out, 0) if out else pts.new_zeros(0, 3)
-        return res.to(points.device)
-
-    @torch.no_grad()
-    def predict_directions(self, orientation: torch.Tensor, P: torch.Tensor, points: torch.Tensor) -> torch.Tensor:
-        """Inference: ``orientation (1, 3, H, W)``, ``P (1, 3, 4)``, ``points (M, 3)`` → unit ``(M, 3)``.
-
-        Runs in eval mode without gradients (the training flag is restored afterwards); uses the last stack.
-        """
-        was_training = self.training
-        self.eval()
-        try:
-            dev = next(self.parameters()).device
-            orientation = orientation.to(device=dev, dtype=torch.float32)
-            feats = self.encode(orientation)[-1:]
-            return self.directions_at(feats, P, points, tuple(orientation.shape[-2:]))
-        finally:
-            self.train(was_training)
+        """Unit directions of every stack ``(S, B, M, 3)`` at ``points (B, M, 3)`` (see ``OriPredictor.forward``)."""
+        return self.net(orientation, P, points)
 
     # ------------------------------------------------------------------ losses
     @staticmethod

@@ -87,7 +87,7 @@ class _LearnedField:
 
     def __call__(self, points: torch.Tensor) -> torch.Tensor:
         _check_points(points)
-        d = self.module.directions_at(self.features, self.P, points, self.image_size, self.chunk)
+        d = self.module.net.directions_at(self.features, self.P, points, self.image_size, self.chunk)
         return _output(F.normalize(d, dim=-1, eps=1e-12), points)
 
 
@@ -125,7 +125,7 @@ class LearnedOrienter:
         try:
             dev = next(module.parameters()).device
             image = view.orientation.to(device=dev, dtype=torch.float32)[None]
-            features = module.encode(image)[-1:]  # inference uses the last stack only
+            features = module.net.encode(image)[-1:]  # inference uses the last stack only
         finally:
             module.train(was_training)
         P = torch.as_tensor(view.camera.P, dtype=torch.float32, device=dev)[None]

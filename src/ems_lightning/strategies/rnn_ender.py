@@ -6,7 +6,7 @@
 (O(1) work per fiber and step, not a re-run over the prefix), keeps the state of all ``n`` fibers aligned to
 the original order (only active rows are updated) and stops where ``p(continue) < threshold``. At step 0 the
 sequence is the root alone. The decisions and probabilities equal those of a full run of the module over
-each prefix ``p_0 … p_j`` (:meth:`~ems_lightning.modules.fiberender.FiberEnderModule.fiber_logits`).
+each prefix ``p_0 … p_j`` (:meth:`~ems_lightning.nets.fiberender.FiberEnder.fiber_logits`).
 
 Context keys read: ``orientation (3, H, W)`` (tensor or array, [mask, cos 2θ, sin 2θ]) and ``camera``
 (a :class:`~ems_lightning.geometry.camera.Camera`, whose ``P`` projects onto that map).
@@ -107,10 +107,10 @@ class RNNEnder(Ender):
             raise ValueError(f"context['orientation'] must be (3, H, W), got {tuple(orientation.shape)}")
         image = orientation.to(device=dev, dtype=torch.float32)[None]
         self.image_size = tuple(image.shape[-2:])
-        self.features = self.module.encode(image)
+        self.features = self.module.net.encode(image)
         self.P = torch.as_tensor(np.asarray(context["camera"].P), dtype=torch.float32, device=dev)[None]
         n = roots.shape[0]
-        self.state = self.module.initial_state(n, dev)
+        self.state = self.module.net.initial_state(n, dev)
         self.probabilities = torch.full((n,), float("nan"), device=roots.device)
 
     @torch.no_grad()
@@ -127,7 +127,7 @@ class RNNEnder(Ender):
         idx_d = idx.to(dev)
         tips = points[idx].to(device=dev, dtype=torch.float32)
         state = None if self.state is None else self.state[:, idx_d]
-        logits, new_state = self.module.step(self.features, self.P, tips, state, self.image_size)
+        logits, new_state = self.module.net.step(self.features, self.P, tips, state, self.image_size)
         if new_state is not None:
             self.state[:, idx_d] = new_state
         prob = torch.sigmoid(logits).to(self.probabilities.device)
