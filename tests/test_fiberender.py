@@ -443,6 +443,38 @@ def test_mean_length_reference_puts_every_fiber_at_mean_level(batch, mean_level,
         FiberEnderModule(**TINY, mean_level=0)
 
 
+def test_the_growing_step_is_a_parameter_of_training_and_the_mle(ori_checkpoint, batch, monkeypatch, one_thread):
+    """module.params.step_length sets the training fibers' spacing and levels, the pseudo fibers' step and the
+    MLE's unit; the rnn ender warns when the synthesis grows with another step."""
+    step = 2 * STEP_LENGTH
+    module = FiberEnderModule(**TINY, step_length=step, image_log_every=0).eval()
+    gt = batch["fibers"][0][batch["root_valid"][0]]
+    fib = module._view_fibers(batch, 0)
+    assert torch.equal(fib["levels"], length_levels(fiber_lengths(gt), step))
+    assert not torch.equal(fib["levels"], length_levels(fiber_lengths(gt)))  # the default step gives others
+    monkeypatch.setattr(module, "log", lambda *a, **k: None)
+    with torch.no_grad():
+        module.validation_step(batch, 0)
+    levels = torch.cat([module._view_fibers(batch, b)["levels"] for b in range(2)]).double()
+    assert math.isclose(module.val_mle_mean.compute().item(), (step * (5 - levels).abs().mean()).item(), rel_tol=1e-5)
+    pseudo = FiberEnderModule(**TINY, labels="pseudo", pseudo_oripredictor=str(ori_checkpoint[0]), step_length=step)
+    grown = pseudo._view_fibers(batch, 0)
+    seg = (grown["points"][:, 1:] - grown["points"][:, :-1]).norm(dim=-1)
+    valid = torch.arange(seg.shape[1])[None] < grown["levels"][:, None]
+    assert torch.allclose(seg[valid], torch.full_like(seg[valid], step), atol=1e-5)
+    for key, value in (("step_length", 0.0), ("theta_deg", 200.0)):
+        with pytest.raises(ConfigError, match=f"module.params.{key} must"):
+            FiberEnderModule(**TINY, **{key: value})
+    with pytest.warns(RuntimeWarning, match=r"step_length=0.014 .* differs from the step 0.028"):
+        RNNEnder(module=module, step_length=STEP_LENGTH)
+    import warnings
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        RNNEnder(module=module, step_length=step)
+        RNNEnder(module=FiberEnderModule(**TINY), step_length=STEP_LENGTH)
+
+
 def test_configs_compose():
     from hydra import compose, initialize_config_dir
 

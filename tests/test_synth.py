@@ -364,3 +364,21 @@ def test_a_cache_folder_without_dataset_json_is_left_and_named(tmp_path):
     with pytest.raises(DataError, match="a cache folder without dataset.json, not a finished dataset; remove it"):
         synth_dataset(cfg, tmp_path)
     assert (folder / "notes.txt").read_text() == "mine"
+
+
+def test_a_damaged_fibers_file_in_the_statistics_is_a_data_error_naming_it(tiny_dataset, tmp_path):
+    """``synth`` on a cached dataset reads every fibers.npy for its statistics: a damaged one names the file."""
+    import shutil
+
+    from ems_lightning.data.format import read_dataset_index
+    from ems_lightning.tasks.synth import dataset_statistics
+
+    root = tmp_path / "copy"
+    shutil.copytree(tiny_dataset, root)
+    index = read_dataset_index(root)
+    assert dataset_statistics(root, index)["num_models"] == 6
+    model = index["splits"]["train"][0]
+    damaged = root / "models" / model / "fibers.npy"
+    damaged.write_bytes(damaged.read_bytes()[:100])
+    with pytest.raises(DataError, match=f"{damaged}: cannot read"):
+        dataset_statistics(root, index)

@@ -31,6 +31,8 @@ params:
   threshold: 0.5               # p(continue) below which a fiber stops (val/acc, val/mle); val/mle_best calibrates
   mle_margin: 8                # val/mle: steps past the GT tip the ender may still grow (the cap)
   mean_level: 5                # val/mle_mean_length: every fiber at this level (the paper's mean length)
+  step_length: 0.014           # s-bar of the training fibers, their levels and the MLE (= synthesis.step_length)
+  theta_deg: 30.0              # labels=pseudo: the synthesis' smoothing threshold when growing training fibers
   # optimisation: Adam, lr x lr_gamma at 50% of the run (the paper: epoch 50 of 100)
   lr: 1.0e-3
   weight_decay: 0.0

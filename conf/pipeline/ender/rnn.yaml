@@ -7,3 +7,4 @@ params:
   max_steps: 64       # upper bound on the steps of any fiber
   device: ${oc.select:device,null}   # the task's `device` (null = CPU, where the checkpoint is loaded; e.g. cuda)
   module_type: null   # accept only this FiberEnder variant (null = any)
+  step_length: ${oc.select:synthesis.step_length,0.014}   # warns if it differs from the step the ender was trained with

@@ -173,6 +173,9 @@ class FiberEnderModule(pl.LightningModule):
         mle_margin: extra straight steps past the tip that ``val/mle`` lets the ender grow.
         mean_level: the constant length level of the ``val/mle_mean_length`` reference (the paper's mean
             length, level 5; set your dataset's mean level for another dataset).
+        step_length: the growing step s̄ (world units) of the training fibers, of their length levels and of
+            the MLE; the synthesis that runs the trained ender should use the same (``synthesis.step_length``).
+        theta_deg: the synthesis' smoothing threshold θ when ``labels=pseudo`` grows the training fibers.
         lr, weight_decay, lr_milestones, lr_milestone_fractions, lr_gamma, max_epochs: Adam + MultiStepLR.
         image_log_every: a TensorBoard length-error image every this many epochs (0 = never).
     """
@@ -204,6 +207,8 @@ class FiberEnderModule(pl.LightningModule):
         threshold: float = 0.5,
         mle_margin: int = 8,
         mean_level: int = MEAN_LEVEL,
+        step_length: float = STEP_LENGTH,
+        theta_deg: float = 30.0,
         lr: float = 1e-3,
         weight_decay: float = 0.0,
         lr_milestones: Sequence[int] | None = None,
@@ -236,6 +241,9 @@ class FiberEnderModule(pl.LightningModule):
             raise ConfigError(f"module.params.threshold must lie in (0, 1), got {threshold!r}")
         config_int(mle_margin, "module.params.mle_margin", minimum=0)
         config_int(mean_level, "module.params.mean_level", minimum=1)
+        config_float(step_length, "module.params.step_length", positive=True)
+        if not 0.0 <= config_float(theta_deg, "module.params.theta_deg") <= 180.0:
+            raise ConfigError(f"module.params.theta_deg must be in [0, 180], got {theta_deg!r}")
         multistep_milestones(self.hparams)  # validate now
         check_optimizer_settings(self.hparams, "lr_gamma")
         self.pe_dim = pe_dim
@@ -333,13 +341,14 @@ class FiberEnderModule(pl.LightningModule):
         camera = Camera(P.detach().to("cpu", torch.float64).numpy(), int(w), int(h))
         field = LearnedOrienter(module=self._pseudo_module()).bind(OrientationView(orientation, camera, None))
         steps = levels.detach().cpu()
-        grown = grow(roots, field, FixedLengthEnder(steps), max_steps=int(steps.max()) if len(steps) else 0)
+        grown = grow(roots, field, FixedLengthEnder(steps), step_length=self.hparams.step_length,
+                     theta_deg=self.hparams.theta_deg, max_steps=int(steps.max()) if len(steps) else 0)
         return grown.points.to(roots.dtype), grown.counts.to(roots.device)
 
     def _view_fibers(self, batch: dict, b: int) -> dict:
         """The view's ground-truth fibers at their levels and the training fibers of the label source."""
         gt = batch["fibers"][b][batch["root_valid"][b]]
-        points, counts, levels = fibers_at_levels(gt)
+        points, counts, levels = fibers_at_levels(gt, step=self.hparams.step_length)
         out = {"gt_points": points, "gt_counts": counts, "levels": levels}
         if self.hparams.labels == "gt":
             out["points"], out["counts"] = points, counts
@@ -385,21 +394,23 @@ class FiberEnderModule(pl.LightningModule):
         # validation: the fixed threshold + the calibration grid; test: the fixed + the calibrated threshold
         extra = list(THRESHOLD_GRID) if val else ([calibrated] if math.isfinite(calibrated) else [])
         size = tuple(batch["orientation"].shape[-2:])
+        step = self.hparams.step_length
         results = []
         for b, fib in enumerate(views):
             if fib["gt_points"].shape[0] == 0:
                 results.append(None)
                 continue
-            pts, cnt = extend_straight(fib["gt_points"], fib["gt_counts"], int(self.hparams.mle_margin))
+            pts, cnt = extend_straight(fib["gt_points"], fib["gt_counts"], int(self.hparams.mle_margin),
+                                       step=self.hparams.step_length)
             pred = self.predicted_levels(feats[b : b + 1], batch["P"][b : b + 1], pts, cnt, size,
                                          thresholds=[self.hparams.threshold, *extra])
             err = (pred[0] - fib["levels"]).to(torch.float32)
-            mle.update(STEP_LENGTH * err.abs())
-            mle_mean.update(STEP_LENGTH * (self.hparams.mean_level - fib["levels"]).abs().to(torch.float32))
+            mle.update(step * err.abs())
+            mle_mean.update(step * (self.hparams.mean_level - fib["levels"]).abs().to(torch.float32))
             if val:
                 self.val_grid.update(pred[1:], fib["levels"])
             elif extra:
-                self.test_mle_calibrated.update(STEP_LENGTH * (pred[1] - fib["levels"]).abs().to(torch.float32))
+                self.test_mle_calibrated.update(step * (pred[1] - fib["levels"]).abs().to(torch.float32))
             results.append(err)
         self.log(f"{stage}/mle", mle, prog_bar=val, on_step=False, on_epoch=True)
         self.log(f"{stage}/mle_mean_length", mle_mean, on_step=False, on_epoch=True)
@@ -413,7 +424,7 @@ class FiberEnderModule(pl.LightningModule):
             errors = self.val_grid.compute()  # mean |l − l*| per threshold (synchronised across ranks)
             if torch.isfinite(errors).all():
                 best = int(errors.argmin())
-                self.log("val/mle_best", STEP_LENGTH * errors[best], prog_bar=True, sync_dist=True)
+                self.log("val/mle_best", self.hparams.step_length * errors[best], prog_bar=True, sync_dist=True)
                 self.log("val/threshold_best", THRESHOLD_GRID[best], sync_dist=True)
                 if not self.trainer.sanity_checking:
                     self.calibrated_threshold.fill_(THRESHOLD_GRID[best])

@@ -15,6 +15,7 @@ Context keys read: ``orientation (3, H, W)`` (tensor or array, [mask, cos 2θ, s
 from __future__ import annotations
 
 import math
+import warnings
 from pathlib import Path
 from typing import Any
 
@@ -22,10 +23,12 @@ import numpy as np
 import torch
 
 from ..errors import ConfigError
+from ..geometry.fibers import STEP_LENGTH
 from ..modules import fiberender as _fiberender  # noqa: F401  (registers modules: fiberender, *_nope, *_norecurrent)
 from ..modules.checkpoints import load_module_checkpoint
 from ..modules.fiberender import FIBERENDER_TYPES, FiberEnderModule
 from ..registry import ENDERS
+from ..utils.checks import config_float
 from .enders import Ender
 
 __all__ = ["RNNEnder", "load_fiberender"]
@@ -50,6 +53,9 @@ class RNNEnder(Ender):
         module: an in-memory FiberEnder module instead of a checkpoint (validation, tests).
         module_type: accept only this variant (``fiberender``, ``fiberender_nope`` or
             ``fiberender_norecurrent``); ``None`` = any (the table rows name theirs).
+        step_length: the growing step of the synthesis this ender runs in (``synthesis.step_length``); a
+            ``RuntimeWarning`` when it differs from the step s̄ the FiberEnder was trained with
+            (``module.params.step_length``), whose stop decisions assume that step. ``None`` = no check.
 
     Attributes:
         probabilities: ``(n,)`` the latest ``p(continue)`` of every fiber (NaN before its first question).
@@ -59,7 +65,7 @@ class RNNEnder(Ender):
 
     def __init__(self, checkpoint: str | None = None, threshold: float | None = None, max_steps: int = 64,
                  device: str | None = None, module: FiberEnderModule | None = None,
-                 module_type: str | None = None) -> None:
+                 module_type: str | None = None, step_length: float | None = None) -> None:
         if module_type is not None and module_type not in FIBERENDER_TYPES:
             raise ConfigError(
                 f"pipeline.ender.params.module_type must be one of {list(FIBERENDER_TYPES)}, got {module_type!r}"
@@ -81,6 +87,15 @@ class RNNEnder(Ender):
             raise ConfigError(f"pipeline.ender.params.threshold must lie in (0, 1), got {threshold!r}")
         if isinstance(max_steps, bool) or not isinstance(max_steps, (int, np.integer)) or max_steps < 0:
             raise ConfigError(f"pipeline.ender.params.max_steps must be an integer >= 0, got {max_steps!r}")
+        if step_length is not None:
+            step_length = config_float(step_length, "pipeline.ender.params.step_length", positive=True)
+            trained = float(module.hparams.get("step_length", STEP_LENGTH))
+            if not math.isclose(step_length, trained, rel_tol=1e-6):
+                warnings.warn(
+                    f"pipeline.ender.params.step_length={step_length:g} (synthesis.step_length) differs from the step "
+                    f"{trained:g} this FiberEnder was trained with (module.params.step_length): its stop decisions "
+                    "assume that step", RuntimeWarning, stacklevel=2,
+                )
         if device is not None:
             module = module.to(device)
         self.module = module.eval()

@@ -65,14 +65,19 @@ def run_synth(cfg) -> dict:
 
 
 def dataset_statistics(root: Path, index: dict) -> dict:
-    """Fiber counts and the length-level distance to the paper's table over all models."""
+    """Fiber counts and the length-level distance to the paper's table over all models.
+
+    Raises:
+        DataError: a model's ``fibers.npy`` is missing or damaged, naming the file.
+    """
+    from ..data.format import read_fibers
     from ..data.lengths import level_histogram, total_variation
     from ..geometry.fibers import fiber_lengths, length_levels
 
     lengths, counts = [], []
     models = [m for split in index["splits"].values() for m in split]
     for model in models:
-        f = np.load(Path(root) / "models" / model / "fibers.npy")
+        f = read_fibers(Path(root) / "models" / model / "fibers.npy")
         lengths.append(fiber_lengths(f))
         counts.append(len(f))
     lengths = np.concatenate(lengths)
