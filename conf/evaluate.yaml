@@ -47,4 +47,10 @@ synthesis:
   theta_deg: 30.0       # smoothing threshold θ
   max_steps: 64
   skin_clearance: null  # full pipeline only; beyond the paper: e.g. 0.0008 lifts points under the skin
+# The IoU of stage=length and stage=full (ems_lightning.metrics.iou: Zhu–Bridson particles on one shared
+# grid, world units; the paper gives none of these sizes).
+iou:
+  grid_spacing: 0.004     # voxel size h
+  kernel_radius: 0.01     # kernel support R
+  particle_radius: 0.004  # particle radius r
 plugins: []

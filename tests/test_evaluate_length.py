@@ -7,7 +7,7 @@ import math
 from conftest import run_cli
 
 
-def _evaluate(tiny_dataset, env, cwd, ender):
+def _evaluate(tiny_dataset, env, cwd, ender, *overrides):
     cwd.mkdir(parents=True, exist_ok=True)
     res = run_cli(
         [
@@ -17,6 +17,7 @@ def _evaluate(tiny_dataset, env, cwd, ender):
             "max_views=1",
             "pipeline/orienter=oracle",
             f"pipeline/ender={ender}",
+            *overrides,
         ],
         env={**env, "OMP_NUM_THREADS": "1"},
         cwd=cwd,
@@ -36,6 +37,20 @@ def test_mean_length_and_mesh_cut(tiny_dataset, isolated_env, tmp_path):
     assert float(mean["mean_level"]).is_integer() and 3 <= mean["mean_level"] <= 8
     # cutting at the ground-truth mesh follows each fiber's own extent: a tighter eyebrow
     assert cut["iou"] > mean["iou"]
+    # the IoU's sizes are the config's `iou` node: a coarser grid and fatter particles, the same fibers
+    coarse = _evaluate(tiny_dataset, isolated_env, tmp_path / "c", "mean_length", "iou.grid_spacing=0.008",
+                       "iou.particle_radius=0.008")
+    assert coarse["mle"] == mean["mle"] and coarse["fdo"] == mean["fdo"] and coarse["iou"] != mean["iou"]
+
+
+def test_iou_settings_are_checked_before_any_work(tiny_dataset, cli_check, tmp_path):
+    base = ["evaluate", "stage=length", f"data.root={tiny_dataset}", "pipeline/orienter=oracle",
+            "pipeline/ender=mean_length"]
+    for override, message in (("iou.grid_spacing=0", "iou.grid_spacing must be a finite number > 0, got 0"),
+                              ("+iou.grid=1", "iou.grid is not a setting of the IoU (one of grid_spacing, ")):
+        code, stderr = cli_check([*base, override])
+        assert code == 2 and message in stderr.strip().splitlines()[-1], stderr
+    assert not (tmp_path / "outputs").exists()
 
 
 def test_rnn_ender_needs_a_checkpoint(tiny_dataset, cli_check, tmp_path):

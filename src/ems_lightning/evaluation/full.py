@@ -28,6 +28,7 @@ from ..modules.oripredictor import fiber_segment_midpoints
 from ..pipeline import EyebrowPipeline
 from ..strategies.orienters import OrientationView
 from . import roots as roots_stage
+from .length import iou_settings
 from .orientation import resampled_fdo
 from .render import render_comparison
 from .views import EvalView
@@ -59,7 +60,7 @@ def evaluate_view(built, view: EvalView, cfg) -> dict:
     if "integral_count" in eyebrow.info:  # the density strategies: the count their map integrates to
         row["integral_count"] = eyebrow.info["integral_count"]
     gt = PaddedFibers.full(fibers)
-    row["iou"] = eyebrow_iou(grown.points, fibers, pred_counts=grown.counts)
+    row["iou"] = eyebrow_iou(grown.points, fibers, pred_counts=grown.counts, **iou_settings(cfg.get("iou")))
     if len(grown):
         row["fdo"] = resampled_fdo(grown.points, grown.counts, fibers)
         row.update(root_metrics(grown.points[:, 0].numpy(), fibers[:, 0].numpy(), [float(r) for r in cfg.radii]))

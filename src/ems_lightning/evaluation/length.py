@@ -23,6 +23,7 @@ import time
 
 import torch
 
+from ..errors import ConfigError
 from ..geometry.fibers import fiber_lengths, length_levels
 from ..metrics import eyebrow_iou, mle, steps_from_counts
 from ..pipeline import build_stage
@@ -30,6 +31,24 @@ from ..strategies.orienters import OrientationView
 from ..synthesis import grow
 from . import orientation
 from .views import EvalView, fit_on_training_split
+
+IOU_KEYS = ("grid_spacing", "kernel_radius", "particle_radius")
+"""The ``iou`` config node: :func:`~ems_lightning.metrics.eyebrow_iou`'s grid and particle sizes (world units)."""
+
+
+def iou_settings(node) -> dict[str, float]:
+    """The evaluate config's ``iou`` node as :func:`~ems_lightning.metrics.eyebrow_iou` kwargs (missing = its defaults).
+
+    Raises:
+        ConfigError: an unknown key or a value that is not a finite number > 0, naming ``iou.<key>``.
+    """
+    from ..utils.checks import config_float
+
+    node = {} if node is None else dict(node)
+    unknown = sorted(set(node) - set(IOU_KEYS))
+    if unknown:
+        raise ConfigError(f"iou.{unknown[0]} is not a setting of the IoU (one of {', '.join(IOU_KEYS)})")
+    return {key: config_float(node[key], f"iou.{key}", positive=True) for key in IOU_KEYS if key in node}
 
 KEYS = ["mle", "iou", "fdo", "mean_level"]
 POOLED_KEYS = {"mle": "num_fibers", "mean_level": "num_fibers"}
@@ -66,7 +85,7 @@ def evaluate_view(built, view: EvalView, cfg) -> dict:
     steps = steps_from_counts(grown.counts)
     return {
         "mle": 100.0 * mle(steps, gt_steps.numpy(), kwargs["step_length"]),
-        "iou": eyebrow_iou(grown.points, fibers, pred_counts=grown.counts),
+        "iou": eyebrow_iou(grown.points, fibers, pred_counts=grown.counts, **iou_settings(cfg.get("iou"))),
         "fdo": orientation.resampled_fdo(grown.points, grown.counts, fibers),
         "mean_level": float(torch.as_tensor(steps).double().mean()),
         "num_fibers": len(fibers),

@@ -97,6 +97,10 @@ def validate_evaluate(cfg) -> None:
 
     if cfg.stage != "roots":
         synthesis_settings(cfg.get("synthesis"))
+    if cfg.stage in ("length", "full"):
+        from ..evaluation.length import iou_settings
+
+        iou_settings(cfg.get("iou"))
     if "ender" in STAGE_KEYS[cfg.stage] and cfg.pipeline.ender.name == "lengths":
         _check_lengths_ender(cfg)
 
