@@ -570,3 +570,25 @@ def test_similarity_from_points_against_scikit_image():
     np.testing.assert_allclose(similarity_from_points(src, dst), reference[:2], atol=1e-9)
     with pytest.raises(ValueError, match="source points coincide"):
         similarity_from_points(np.zeros((2, 2)), eyes)
+
+
+def test_eye_box_sizes_are_the_detectors_eye_size_fractions_of_the_face_width():
+    """The eye cascades search boxes between ``eye_size`` = [lo, hi] face widths (lo at least 8 px)."""
+    seen = []
+
+    class _Cascade:
+        def detectMultiScale(self, roi, **kwargs):  # noqa: N802 (OpenCV's name)
+            seen.append((kwargs["minSize"], kwargs["maxSize"]))
+            return np.zeros((0, 4))
+
+    grey = np.zeros((400, 400), np.uint8)
+    for eye_size, expected in (((0.1, 0.5), ((20, 20), (100, 100))), ((0.2, 0.3), ((40, 40), (60, 60))),
+                               ((0.01, 0.5), ((8, 8), (100, 100)))):
+        detector = HaarFaceDetector(eye_size=eye_size)
+        detector.eye_cascades = [_Cascade()]
+        seen.clear()
+        detector.eye_candidates(grey, np.array([100.0, 100.0, 200.0, 200.0]))
+        assert seen == [expected]
+    for bad in ((0.5, 0.1), (0.1,), (0.1, 1.5)):
+        with pytest.raises(ConfigError, match=re.escape("prepare.detector.params.eye_size must be [lo, hi] with 0 <")):
+            HaarFaceDetector(eye_size=bad)

@@ -11,6 +11,7 @@ detector:                       # face_detectors: face box + two eye centres (ph
     min_neighbors: 5
     eye_scale_factor: 1.05
     eye_min_neighbors: 3
+    eye_size: [0.1, 0.5]        # smallest / largest eye box side / face width (smallest >= 8 px)
     min_face_frac: 0.08         # smallest face side / shorter image side
     max_side: 1024              # detect on a copy downscaled to this longer side
     equalize: false

@@ -119,6 +119,8 @@ class HaarFaceDetector:
         eye_cascades: eye cascade names; all run and their candidates are pooled.
         scale_factor, min_neighbors: ``detectMultiScale`` settings of the face cascade.
         eye_scale_factor, eye_min_neighbors: the same for the eye cascades.
+        eye_size: ``[lo, hi]`` smallest and largest eye box side as fractions of the face width (the
+            smallest is at least 8 px).
         min_face_frac: smallest face side as a fraction of the shorter image side.
         max_side: the photo is downscaled (area interpolation) so that its longer side is at
             most this many pixels before detection; results are in full-resolution pixels.
@@ -141,6 +143,7 @@ class HaarFaceDetector:
         min_neighbors: int = 5,
         eye_scale_factor: float = 1.05,
         eye_min_neighbors: int = 3,
+        eye_size: tuple[float, float] | list[float] = (0.1, 0.5),
         min_face_frac: float = 0.08,
         max_side: int = 1024,
         equalize: bool = False,
@@ -160,6 +163,9 @@ class HaarFaceDetector:
         need(eye_scale_factor > 1.0, "eye_scale_factor", "> 1", eye_scale_factor)
         need(min_neighbors >= 0, "min_neighbors", ">= 0", min_neighbors)
         need(eye_min_neighbors >= 0, "eye_min_neighbors", ">= 0", eye_min_neighbors)
+        eye_size = tuple(float(s) for s in eye_size)
+        need(len(eye_size) == 2 and 0 < eye_size[0] < eye_size[1] <= 1, "eye_size", "[lo, hi] with 0 < lo < hi <= 1",
+             eye_size)
         need(0.0 < min_face_frac < 1.0, "min_face_frac", "in (0, 1)", min_face_frac)
         need(max_side >= 64, "max_side", ">= 64", max_side)
         need(0.0 < max_eye_v <= 1.0, "max_eye_v", "in (0, 1]", max_eye_v)
@@ -180,6 +186,7 @@ class HaarFaceDetector:
         self.min_neighbors = int(min_neighbors)
         self.eye_scale_factor = float(eye_scale_factor)
         self.eye_min_neighbors = int(eye_min_neighbors)
+        self.eye_size = eye_size
         self.min_face_frac = float(min_face_frac)
         self.max_side = int(max_side)
         self.equalize = bool(equalize)
@@ -221,12 +228,12 @@ class HaarFaceDetector:
         """Eye boxes ``(K, 4)`` (x, y, w, h) of all eye cascades inside ``face``, in ``grey``'s pixels."""
         x, y, w, h = (int(round(v)) for v in face)
         roi = grey[max(y, 0): y + h, max(x, 0): x + w]
-        side = max(8, int(0.1 * w))
+        side, largest = max(8, int(self.eye_size[0] * w)), int(self.eye_size[1] * w)
         boxes = [
             np.asarray(
                 c.detectMultiScale(
                     roi, scaleFactor=self.eye_scale_factor, minNeighbors=self.eye_min_neighbors,
-                    minSize=(side, side), maxSize=(int(0.5 * w), int(0.5 * w)),
+                    minSize=(side, side), maxSize=(largest, largest),
                 ),
                 dtype=np.float64,
             ).reshape(-1, 4)
