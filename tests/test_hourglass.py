@@ -53,10 +53,16 @@ def test_odd_and_cpu_sizes_stride_4():
 
 
 def test_bilinear_upsampling():
+    """The same weights with bilinear instead of nearest upsampling: the same shapes, other features."""
+    torch.manual_seed(0)
     net = small_hg(upsample="bilinear").eval()
+    nearest = small_hg(upsample="nearest").eval()
+    nearest.load_state_dict(net.state_dict())
+    x = torch.randn(1, 3, 37, 53)
     with torch.no_grad():
-        outs = net(torch.randn(1, 3, 37, 53))
+        outs, ref = net(x), nearest(x)
     assert [o.shape for o in outs] == [(1, 8, 10, 14)] * 2
+    assert not torch.allclose(outs[-1], ref[-1], atol=1e-4)
 
 
 def test_gradients_flow_from_every_stack_output():
@@ -203,6 +209,14 @@ def test_point_mlp_points_are_independent_without_norm():
 def test_point_mlp_activation_and_norm(activation, norm):
     mlp = PointMLP([5, 12, 6, 2], activation=activation, norm=norm, num_groups=4)
     assert mlp(torch.randn(3, 5, 9)).shape == (3, 2, 9)
+    # a one-hidden-layer MLP with identity weights shows its activation: relu zeroes negatives, leaky keeps 1 %
+    probe = PointMLP([2, 2, 2], activation=activation)
+    with torch.no_grad():
+        for layer in probe.layers:
+            layer.weight.copy_(torch.eye(2)[:, :, None])
+            layer.bias.zero_()
+        y = probe(torch.tensor([[[-1.0], [2.0]]]))[0, :, 0]
+    torch.testing.assert_close(y, torch.tensor([0.0 if activation == "relu" else -0.01, 2.0]))
     gns = [m for m in mlp.modules() if isinstance(m, torch.nn.GroupNorm)]
     if norm == "group":
         assert [(g.num_groups, g.num_channels) for g in gns] == [(4, 12), (3, 6)]

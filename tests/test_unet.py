@@ -25,6 +25,8 @@ def test_norms_and_upsampling(norm, upsample):
     has_bn = any(isinstance(m, torch.nn.BatchNorm2d) for m in net.modules())
     has_gn = any(isinstance(m, torch.nn.GroupNorm) for m in net.modules())
     assert (has_bn, has_gn) == (norm == "batch", norm == "group")
+    transposed = [m for m in net.modules() if isinstance(m, torch.nn.ConvTranspose2d)]
+    assert len(transposed) == (3 if upsample == "transpose" else 0)  # one learned ×2 upsampling per level
 
 
 def test_large_size_and_replicate_padding():
