@@ -410,3 +410,21 @@ def test_tools_reading_user_files_answer_a_damaged_one_in_one_line(tmp_path, mon
     err = capsys.readouterr().err.strip()
     assert err.startswith("export_weights: error: ") and "bad.ckpt" in err and err.endswith("left as it was)")
     assert {p.name: p.read_bytes() for p in to.iterdir()} == before
+
+
+def test_train_once_copies_the_newest_best_checkpoint_then_marks_done_and_skips_a_done_network(tmp_path):
+    """tools/train_once.sh: best.ckpt is the newest best-*.ckpt, DONE holds the commit, no temporary is left,
+    and a second call with DONE present neither empties the folder nor runs the command."""
+    import subprocess
+
+    run = tmp_path / "net"
+    fake_train = (f"mkdir -p {run}/checkpoints && echo old > {run}/checkpoints/best-001.ckpt "
+                  f"&& echo new > {run}/checkpoints/best-002.ckpt")
+    script = f"source {TOOLS / 'train_once.sh'}; train_once net {run} abc123 bash -c '{fake_train}'"
+    first = subprocess.run(["bash", "-c", script], capture_output=True, text=True, check=True)
+    assert (run / "checkpoints/best.ckpt").read_text() == "new\n" and (run / "DONE").read_text() == "abc123\n"
+    assert sorted(p.name for p in run.rglob("*.tmp")) == [], first.stdout
+    (run / "checkpoints/best-003.ckpt").write_text("newer\n")
+    second = subprocess.run(["bash", "-c", script], capture_output=True, text=True, check=True)
+    assert "done earlier" in second.stdout and (run / "checkpoints/best-003.ckpt").is_file()
+    assert (run / "checkpoints/best.ckpt").read_text() == "new\n"

@@ -28,6 +28,7 @@ import numpy as np
 
 from ems_lightning.errors import EMSUserError
 from ems_lightning.prepare import load_image
+from ems_lightning.utils.atomic import atomic_path
 
 
 def _rotate(degrees: float) -> Callable[[np.ndarray, np.random.Generator], np.ndarray]:
@@ -89,8 +90,11 @@ def write_variants(photo: Path, out: Path, seed: int = 0) -> list[Path]:
     written = []
     for name, perturb in VARIANTS.items():
         path = out / f"{name}.png"
-        if not cv2.imwrite(str(path), _to_u8(np.ascontiguousarray(perturb(bgr, rng)))):
-            raise OSError(f"{path}: could not write")
+        ok, buf = cv2.imencode(".png", _to_u8(np.ascontiguousarray(perturb(bgr, rng))))
+        if not ok:
+            raise OSError(f"{path}: could not encode")
+        with atomic_path(path) as tmp:  # a killed run leaves no half-written variant
+            tmp.write_bytes(buf.tobytes())
         written.append(path)
     return written
 

@@ -84,7 +84,7 @@ stage() {  # stage NAME COMMAND... : run it; record its wall time (seconds) and 
     '$1 == n { print n, t, c; done = 1; next } { print } END { if (!done) print n, t, c }' \
     "$TIMINGS.new" > "$TIMINGS.tmp"
   mv "$TIMINGS.tmp" "$TIMINGS.new"
-  cp "$TIMINGS.new" "$TIMINGS"
+  cp "$TIMINGS.new" "$TIMINGS.tmp" && mv -f "$TIMINGS.tmp" "$TIMINGS"
   echo "== $name: ${took} s"
 }
 
@@ -144,7 +144,8 @@ HEADER="$OUT/header.md"
     echo "- $name: \`$(sha256sum "$f" | cut -c1-16)…\` ($(basename "$(ls "$OUT/train/$name"/checkpoints/best-*.ckpt | tail -n 1)"))"
   done
   echo
-} > "$HEADER"
+} > "$HEADER.tmp"
+mv -f "$HEADER.tmp" "$HEADER"  # tools/export_weights.py reads it: never a half-written one
 FOOTER=()  # hand-written notes on the orderings that fail, appended when present
 if [[ -f "docs/results_${PRESET}_notes.md" ]]; then FOOTER=(footer="docs/results_${PRESET}_notes.md"); fi
 "${EMS[@]}" tables dir="$OUT/tables/$PRESET" header="$HEADER" out="$RESULTS" overwrite=true ${FOOTER[@]+"${FOOTER[@]}"}

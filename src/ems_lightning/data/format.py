@@ -41,7 +41,6 @@ from ..utils.hashing import combined_sha256
 
 FORMAT_NAME = "ems-ebstore"
 FORMAT_VERSION = 1
-SPLITS = ("train", "val", "test")
 
 
 # ---------------------------------------------------------------- encoding
@@ -55,6 +54,7 @@ def png_bytes(image: np.ndarray, rgb: bool = False) -> bytes:
 
 
 def npy_bytes(array: np.ndarray) -> bytes:
+    """The ``.npy`` bytes of ``array`` (never pickled)."""
     bio = io.BytesIO()
     np.save(bio, array, allow_pickle=False)
     return bio.getvalue()
@@ -83,6 +83,7 @@ class ContentWriter:
 
 # ----------------------------------------------------------------- reading
 def read_json(path: Path) -> dict:
+    """A JSON object file as a dict; a missing, unreadable or non-object file is a :class:`DataError` naming it."""
     if not path.is_file():
         raise DataError(f"{path}: file not found")
     try:

@@ -35,10 +35,12 @@ from .views import EvalView
 
 
 def metric_keys(cfg) -> list[str]:
+    """The keys of ``metrics.json`` this stage averages over the views (the stage interface of ``evaluate``)."""
     return ["iou", "fdo", *roots_stage.metric_keys(cfg), "ori_l2"]
 
 
 def build(cfg, datamodule):
+    """What :func:`evaluate_view` needs, built once from the evaluate config (fitted on the training split)."""
     from ..data.dataset import EyebrowViews
 
     pipe = EyebrowPipeline.from_config(cfg.pipeline, cfg.synthesis)
@@ -47,6 +49,7 @@ def build(cfg, datamodule):
 
 
 def evaluate_view(built, view: EvalView, cfg) -> dict:
+    """One test view\'s row of ``per_view.csv``: the :func:`metric_keys` and the stage\'s extra columns."""
     pipe: EyebrowPipeline = built["pipeline"]
     fibers = view.item["fibers"].double()
     eyebrow = pipe.reconstruct(view.orientation, view.camera, view.head, gt_fibers=fibers)

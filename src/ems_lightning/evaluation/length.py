@@ -57,16 +57,19 @@ divides by ``Σ_i n_i``), so each view's value counts with its number of fibers.
 
 
 def metric_keys(cfg) -> list[str]:
+    """The keys of ``metrics.json`` this stage averages over the views (the stage interface of ``evaluate``)."""
     return list(KEYS)
 
 
 def build(cfg, datamodule):
+    """What :func:`evaluate_view` needs, built once from the evaluate config (fitted on the training split)."""
     ender = build_stage("ender", cfg.pipeline.ender)
     fit_on_training_split(ender, datamodule)
     return orientation.build(cfg, datamodule), ender
 
 
 def evaluate_view(built, view: EvalView, cfg) -> dict:
+    """One test view\'s row of ``per_view.csv``: the :func:`metric_keys` and the stage\'s extra columns."""
     orienter, ender = built
     fibers = view.item["fibers"].double()  # (N, 20, 3)
     kwargs = orientation.synthesis_kwargs(cfg)

@@ -36,10 +36,12 @@ KEYS = ["ori_l2", "ori_reversed", "fdo", "fdo_sum"]
 
 
 def metric_keys(cfg) -> list[str]:
+    """The keys of ``metrics.json`` this stage averages over the views (the stage interface of ``evaluate``)."""
     return list(KEYS)
 
 
 def build(cfg, datamodule):
+    """What :func:`evaluate_view` needs, built once from the evaluate config (fitted on the training split)."""
     orienter = build_stage("orienter", cfg.pipeline.orienter)
     fit_on_training_split(orienter, datamodule)
     return orienter
@@ -62,6 +64,7 @@ def resampled_fdo(points: torch.Tensor, counts: torch.Tensor, gt_fibers: torch.T
 
 
 def evaluate_view(orienter, view: EvalView, cfg) -> dict:
+    """One test view\'s row of ``per_view.csv``: the :func:`metric_keys` and the stage\'s extra columns."""
     fibers = view.item["fibers"].double()  # (N, 20, 3)
     start = time.perf_counter()
     field = orienter.bind(OrientationView(view.orientation, view.camera, view.head, gt_fibers=fibers))

@@ -17,16 +17,19 @@ from .views import EvalView, fit_on_training_split
 
 
 def metric_keys(cfg) -> list[str]:
+    """The keys of ``metrics.json`` this stage averages over the views (the stage interface of ``evaluate``)."""
     return [k for r in cfg.radii for k in (f"dcd@{float(r):g}", f"nde@{float(r):g}")]
 
 
 def build(cfg, datamodule):
+    """What :func:`evaluate_view` needs, built once from the evaluate config (fitted on the training split)."""
     strategy = build_stage("roots", cfg.pipeline.roots)
     fit_on_training_split(strategy, datamodule)
     return strategy
 
 
 def evaluate_view(strategy, view: EvalView, cfg) -> dict:
+    """One test view\'s row of ``per_view.csv``: the :func:`metric_keys` and the stage\'s extra columns."""
     item = view.item
     gt = item["fibers"][:, 0].double().numpy()
     start = time.perf_counter()

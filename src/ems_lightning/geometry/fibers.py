@@ -56,6 +56,7 @@ class PaddedFibers:
 
     @classmethod
     def full(cls, points) -> PaddedFibers:
+        """Fibers ``points (n, T, 3)`` (array or tensor) with all ``T`` points valid (``counts = T``)."""
         pts, _ = _as_tensor(points)
         return cls(pts, torch.full((pts.shape[0],), pts.shape[1], dtype=torch.long))
 
@@ -65,6 +66,7 @@ class PaddedFibers:
         return _valid_mask(self.points.shape[1], self.counts)
 
     def lengths(self) -> torch.Tensor:
+        """(n,) polyline length of each fiber over its valid points (world units)."""
         return fiber_lengths(self.points, self.counts)
 
     def tips(self) -> torch.Tensor:

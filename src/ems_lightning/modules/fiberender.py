@@ -148,6 +148,7 @@ class ThresholdGridMLE(Metric):
         self.count += target.numel()
 
     def compute(self) -> torch.Tensor:
+        """``(G,)`` mean absolute level error per threshold (NaN before any update)."""
         return self.err / self.count if float(self.count) > 0 else torch.full_like(self.err, float("nan"))
 
 

@@ -109,6 +109,14 @@ class _Lifting:
         self._lifters: dict[int, tuple[Head, RootLifter]] = {}
 
     def lift(self, head: Head, uv: np.ndarray, camera: Camera) -> np.ndarray:
+        """3D roots ``(n, 3)`` (world units, on the brow bone) of 2D roots ``uv (n, 2)`` (pixels of ``camera``).
+
+        Each root becomes the head's visible brow-region sample whose projection is nearest
+        (:class:`~ems_lightning.strategies.lifting.RootLifter`, built once per head).
+
+        Raises:
+            DataError: the camera sees none of the head's brow-region samples.
+        """
         entry = self._lifters.get(id(head))
         if entry is None or entry[0] is not head:
             entry = self._lifters[id(head)] = (head, RootLifter(head, num_samples=self.lift_samples, seed=self.seed))
