@@ -28,6 +28,23 @@ def config_resolvers() -> None:
     register_resolvers()
 
 
+@pytest.fixture(autouse=True)
+def signal_handlers():
+    """Every test starts with no recorded signal and leaves SIGINT/SIGTERM handled as it found them: a test
+    that runs the CLI in this process installs its handlers (utils/interrupts.py), one that signals itself
+    records a signal that would refuse every later atomic write."""
+    import signal
+
+    from ems_lightning.utils import interrupts
+
+    handlers = {sig: signal.getsignal(sig) for sig in (signal.SIGINT, signal.SIGTERM)}
+    interrupts.reset()
+    yield
+    interrupts.reset()
+    for sig, handler in handlers.items():
+        signal.signal(sig, handler)
+
+
 @pytest.fixture(scope="session")
 def tiny_config() -> SynthConfig:
     return TINY

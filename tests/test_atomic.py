@@ -85,6 +85,31 @@ def test_a_replace_killed_between_its_two_renames_is_undone_by_the_next_build(tm
     assert sorted(p.name for p in tmp_path.iterdir()) == ["out"]
 
 
+def test_a_replace_interrupted_between_its_two_renames_puts_the_old_folder_back(tmp_path, monkeypatch):
+    """Ctrl-C after the old folder moved aside and before the new one moved in: the old one is back at once."""
+    import os
+
+    from ems_lightning.utils import atomic
+
+    target = tmp_path / "out"
+    target.mkdir()
+    (target / "eyebrow.npz").write_text("previous")
+    real_replace, calls = os.replace, []
+
+    def interrupted_second_rename(src, dst):
+        calls.append(dst)
+        if len(calls) == 2:
+            raise KeyboardInterrupt
+        return real_replace(src, dst)
+
+    monkeypatch.setattr(atomic.os, "replace", interrupted_second_rename)
+    with pytest.raises(KeyboardInterrupt), atomic_directory(target, overwrite=True) as staging:
+        (staging / "eyebrow.npz").write_text("new")
+    assert len(calls) == 3  # aside, (interrupted) into place, back
+    assert (target / "eyebrow.npz").read_text() == "previous"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["out"]
+
+
 def _record_syncs_and_renames(monkeypatch) -> list[tuple[str, str]]:
     """Patch the atomic module's fsync/replace to log ("fsync", synced path) and ("replace", destination)."""
     import os

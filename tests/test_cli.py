@@ -108,7 +108,7 @@ def test_help_lists_every_task(isolated_env):
         (["evaluate", "pipeline/roots=random", f"data.root={'y' * 300}"], "y: File name too long"),
         (["evaluate", "pipeline/roots=random", "max_views=1,2"],  # Hydra's own is 5 lines of advice, exit 1
          "max_views=1,2: a comma-separated value is a sweep; add -m to run one job per value, or give a list "
-         "max_views=[1,2] or a string max_views='1,2'"),
+         "max_views=[1,2] or a string \"max_views='1,2'\" (the outer quotes keep the inner ones from the shell)"),
     ],
 )
 def test_user_errors_are_one_line_exit_2(args, needle, cli_check, tmp_path):
@@ -497,15 +497,53 @@ def test_sigterm_cleans_up_like_ctrl_c_and_exits_143(monkeypatch, capsys, tmp_pa
             os.kill(os.getpid(), signal.SIGTERM)
         raise AssertionError("not reached")
 
-    previous = signal.getsignal(signal.SIGTERM)
+    from ems_lightning.utils import interrupts
+
     monkeypatch.setattr(cli, "main", killed_while_writing)
-    signal.signal(signal.SIGTERM, cli._raise_terminated)  # what main() installs for every task but train
-    try:
-        assert cli.run_main() == 143
-    finally:
-        signal.signal(signal.SIGTERM, previous)
+    interrupts.install()  # what main() installs for every task but train (the conftest restores the handlers)
+    assert cli.run_main() == 143
     assert capsys.readouterr().err == "ems_lightning: terminated\n"
     assert list(tmp_path.iterdir()) == []  # neither out nor its staging folder
+
+
+def _swallowed(signum: int) -> None:
+    """A library's ``except BaseException`` around an import (trimesh's) catching a signal meant for the run."""
+    import os
+
+    try:
+        os.kill(os.getpid(), signum)
+    except BaseException:  # the defect being simulated
+        pass
+
+
+@pytest.mark.parametrize(("signum", "code", "line"), [(2, 130, "ems_lightning: interrupted"),
+                                                      (15, 143, "ems_lightning: terminated")])
+def test_a_signal_a_library_swallows_still_stops_the_run_before_it_writes(monkeypatch, capsys, tmp_path,
+                                                                         signum, code, line):
+    """Ctrl-C / SIGTERM caught by third-party code (``reconstruct`` importing trimesh) is not lost: the next
+    atomic write raises it with nothing moved into place, and a task that writes nothing after it still does
+    not exit 0."""
+    import sys
+
+    import ems_lightning.__main__ as cli
+    from ems_lightning.utils.atomic import atomic_directory, atomic_path
+
+    def swallow_then_write():
+        _swallowed(signum)
+        with atomic_directory(tmp_path / "out") as staging:
+            (staging / "eyebrow.npz").write_text("after the signal")
+        raise AssertionError("not reached")
+
+    monkeypatch.setattr(cli, "_run_with_hydra", lambda *args: swallow_then_write())
+    monkeypatch.setattr(sys, "argv", ["ems_lightning", "plugins"])
+    assert cli.run_main() == code
+    assert capsys.readouterr().err.strip().splitlines()[-1] == line
+    assert list(tmp_path.iterdir()) == []
+    with pytest.raises(KeyboardInterrupt), atomic_path(tmp_path / "metrics.json") as tmp:  # files too
+        tmp.write_text("{}")
+    assert list(tmp_path.iterdir()) == []
+    monkeypatch.setattr(cli, "_run_with_hydra", lambda *args: _swallowed(signum))  # writes nothing after it
+    assert cli.run_main() == code and capsys.readouterr().err.strip().splitlines()[-1] == line
 
 
 def test_a_folder_given_as_a_checkpoint_says_so(tmp_path):

@@ -387,8 +387,11 @@ def test_eye_fallback_and_no_eyes_error(astronaut):
         no_eyes(astronaut, "astro")
     fallback = HaarFaceDetector()
     fallback.eye_candidates = lambda grey, face: np.zeros((0, 4))
-    det = fallback(astronaut, "astro")
-    real = HaarFaceDetector()(astronaut, "astro")
+    with pytest.warns(UserWarning, match=r"astro: no eye pair found in the largest of its 1 face box\(es\); the eyes"):
+        det = fallback(astronaut, "astro")
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # eyes found: no warning
+        real = HaarFaceDetector()(astronaut, "astro")
     assert det.eyes_from == "face_box"
     assert np.abs(det.eyes - real.eyes).max() < 0.08 * det.face[2]
 

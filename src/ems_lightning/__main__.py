@@ -21,6 +21,7 @@ from pathlib import Path
 
 from .errors import EMSUserError, Terminated, did_you_mean, user_error_cause
 from .tasks import TASKS, TaskSpec
+from .utils import interrupts
 
 # Hydra command-line flags that take a value, and flags that disable pre-validation.
 _FLAGS_WITH_VALUE = {"--cfg", "-c", "--package", "-p", "--config-path", "-cp", "--config-name", "-cn",
@@ -322,7 +323,7 @@ def compose_config(spec: TaskSpec, overrides: list[str], multirun: bool = True):
         raw = next(o for o in overrides if o not in fixed)
         key, _, value = raw.partition("=")
         fail(f"{raw}: a comma-separated value is a sweep; add -m to run one job per value, or give a list "
-             f"{key}=[{value}] or a string {key}='{value}'")
+             f"{key}=[{value}] or a string \"{key}='{value}'\" (the outer quotes keep the inner ones from the shell)")
     _, config_sweep, folders = _compose_one(spec, _at_first_values(fixed, swept), validate=False)
     # keys the sweep's folders are made of (`tables_name`, `paths.log_dir`) give each value its own folder
     extra = [key for key in swept if key not in config_sweep and "${" + key not in folders]
@@ -509,11 +510,12 @@ def main(argv: list[str] | None = None) -> int:
     if spec.target is None:
         fail(f"task '{name}' is not available yet: {spec.pending}")
     if name != "train":
-        # SIGTERM as Ctrl-C. Not for train: Lightning's own handler (a graceful stop at the end of a batch,
-        # in step across DDP ranks) would call this one; run_train turns the stop into Terminated
-        import signal
-
-        signal.signal(signal.SIGTERM, _raise_terminated)
+        # SIGTERM as Ctrl-C, and both recorded, so that one a library swallows still stops the run before it
+        # commits an output (utils/interrupts.py). Not for train: Lightning's own handlers (a graceful stop at
+        # the end of a batch, in step across DDP ranks) would call these; run_train turns the stop into
+        # Terminated
+        interrupts.reset()
+        interrupts.install()
     overrides, flags, info, multirun = _split_flags(rest)
     from .config_paths import config_dir
 
@@ -527,11 +529,8 @@ def main(argv: list[str] | None = None) -> int:
         _compose_one(spec, _at_first_values(*_split_sweeps(overrides)), validate=False)
     os.environ.setdefault("HYDRA_FULL_ERROR", "0")
     _run_with_hydra(spec, [*flags, *overrides], original_argv)
+    interrupts.raise_if_interrupted()  # a signal some library swallowed: not a success
     return 0
-
-
-def _raise_terminated(signum, frame) -> None:
-    raise Terminated
 
 
 def run_main() -> int:

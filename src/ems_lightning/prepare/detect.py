@@ -30,6 +30,7 @@ With ``eye_fallback: false`` the detector raises ``"no eyes found in the face of
 from __future__ import annotations
 
 import math
+import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -307,6 +308,10 @@ class HaarFaceDetector:
             fx, fy, fw, fh = face
             pts = np.array([fx, fy]) + self.fallback_eyes * np.array([fw, fh]) - 0.5
             pair, eyes_from = (pts[0], pts[1]), "face_box"
+            # a face without eyes is also what the face cascade finds in a photo of no face (coins, a texture)
+            warnings.warn(f"{source}: no eye pair found in the largest of its {len(faces)} face box(es); the eyes are "
+                          "placed from the face box alone: check the region (reconstruct's prepared/region.png), "
+                          "or refuse such photos with prepare.detector.params.eye_fallback=false", stacklevel=2)
         else:
             eyes_from = "cascade"
 

@@ -12,6 +12,8 @@ import tempfile
 from collections.abc import Iterator
 from pathlib import Path
 
+from .interrupts import raise_if_interrupted
+
 
 def _umask() -> int:
     mask = os.umask(0o022)
@@ -80,6 +82,7 @@ def atomic_path(path: str | Path, suffix: str = "") -> Iterator[Path]:
             yield tmp_path
             _fsync(tmp_path)
         _usual_mode(tmp_path, 0o666)
+        raise_if_interrupted()  # a Ctrl-C / SIGTERM that some library swallowed: commit nothing after it
         os.replace(tmp_path, path)
     except BaseException:
         tmp_path.unlink(missing_ok=True)
@@ -149,9 +152,12 @@ def atomic_directory(path: str | Path, overwrite: bool = False) -> Iterator[Path
     An interrupted build leaves only a ``.<name>.partial-*`` folder, which never looks
     like a finished one and is removed by the next build of the same ``path``. Replacing an
     existing ``path`` (``overwrite``) takes two renames, the old folder to ``.<name>.old-<pid>``
-    and the new one into place; a process killed between them leaves no ``path``, and the next
-    build of it first moves that previous folder back (so nothing is lost), or removes it when a
-    newer ``path`` is already there. Every file and folder of the build is synced to disk before the
+    and the new one into place; an exception between them (Ctrl-C, SIGTERM) moves the old folder
+    back at once, and a process killed outright there leaves no ``path``, so the next build of it
+    first moves that previous folder back (nothing is lost), or removes it when a newer ``path`` is
+    already there. A Ctrl-C or SIGTERM that a library swallowed earlier
+    (:func:`~ems_lightning.utils.interrupts.raise_if_interrupted`) is raised before the move, as it is
+    by :func:`atomic_path`. Every file and folder of the build is synced to disk before the
     move, and the parent folder after it, so a power loss leaves the old state or the complete new one.
 
     A ``path`` that is a symbolic link to a folder stands for that folder: the build replaces the
@@ -176,11 +182,13 @@ def atomic_directory(path: str | Path, overwrite: bool = False) -> Iterator[Path
     if path.exists() and not overwrite:
         raise _exists(path)
     tmp = Path(tempfile.mkdtemp(prefix=f".{path.name}.partial-{os.getpid()}-", dir=path.parent))
+    old: Path | None = None
     try:
         with naming(path, staging=tmp):
             yield tmp
             _fsync_tree(tmp)
         _usual_mode(tmp, 0o777)
+        raise_if_interrupted()  # a Ctrl-C / SIGTERM that some library swallowed: commit nothing after it
         if path.exists():
             if not overwrite:
                 raise _exists(path)
@@ -191,6 +199,8 @@ def atomic_directory(path: str | Path, overwrite: bool = False) -> Iterator[Path
         else:
             os.replace(tmp, path)
     except BaseException:
+        if old is not None and old.exists() and not path.exists():  # stopped between the two renames
+            os.replace(old, path)
         shutil.rmtree(tmp, ignore_errors=True)
         _remove_if_empty(made)  # a failed build leaves no trace, not even the parents it made
         raise
