@@ -755,3 +755,19 @@ def test_task_help_without_its_mandatory_group_is_one_line(cli_check):
         code, err = cli_check(["train", *flags])
         assert code == 2 and err.strip().splitlines() == [err.strip()]
         assert err.strip().startswith("ems_lightning: error: You must specify 'module'")
+
+
+@pytest.mark.parametrize("args", [["--help"], ["plugins"]])
+def test_output_into_a_pipe_whose_reader_left_ends_quietly(isolated_env, args):
+    """``ems_lightning --help | head -1``: no BrokenPipeError traceback or error line, exit code 141."""
+    import subprocess
+    import sys
+
+    read, write = os.pipe()
+    os.close(read)  # the reader is gone before the first byte
+    try:
+        res = subprocess.run([sys.executable, "-m", "ems_lightning", *args], stdout=write, stderr=subprocess.PIPE,
+                             text=True, env=isolated_env, timeout=120)
+    finally:
+        os.close(write)
+    assert (res.returncode, res.stderr) == (141, "")

@@ -425,6 +425,8 @@ def _run_with_hydra(spec: TaskSpec, args: list[str], original_argv: list[str]) -
             global _interrupted_note
             _interrupted_note = _what_an_interrupt_left(spec.name, out_dir)
             raise
+        except BrokenPipeError:  # its output's reader left (`| head`): past Hydra's report, run_main ends quietly
+            raise _OutputReaderLeft from None
         except (EMSUserError, OSError, MemoryError) as err:  # OSError: a file or folder it could not read or write
             if isinstance(err, MemoryError):  # e.g. numpy's "Unable to allocate 74.5 GiB for an array ..."
                 message = f"out of memory: {' '.join(str(err).split()) or 'an allocation failed'}"
@@ -454,6 +456,11 @@ def _run_with_hydra(spec: TaskSpec, args: list[str], original_argv: list[str]) -
             os.environ.pop("HYDRA_FULL_ERROR", None)
         else:
             os.environ["HYDRA_FULL_ERROR"] = user_full_error
+
+
+class _OutputReaderLeft(BaseException):
+    """A task's stdout went into a pipe whose reader closed it. Not an ``Exception``, so Hydra lets it pass
+    without its "Error executing job" report, as it does Ctrl-C."""
 
 
 # what an interrupted task left, for run_main's line (set by _run_with_hydra's entry): "" when nothing
@@ -535,7 +542,7 @@ def main(argv: list[str] | None = None) -> int:
 
 def run_main() -> int:
     """``main`` with Ctrl-C as one line and exit code 130, SIGTERM as one line and 143 (128 + 15); writes are
-    atomic, so nothing half-written stays."""
+    atomic, so nothing half-written stays. Output into a pipe its reader closed ends quietly with 141."""
     global _interrupted_note
     _interrupted_note = ""
     try:
@@ -546,6 +553,9 @@ def run_main() -> int:
     except KeyboardInterrupt:
         print(f"ems_lightning: interrupted{_interrupted_note}", file=sys.stderr)
         return 130
+    except (BrokenPipeError, _OutputReaderLeft):  # `ems_lightning --help | head -1`: the reader left, say nothing
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())  # no second error at the final flush
+        return 141  # 128 + SIGPIPE, as a tool killed by the closed pipe
 
 
 if __name__ == "__main__":
