@@ -365,8 +365,8 @@ def test_resume_continues_from_the_checkpoint_epoch(isolated_env, tmp_path, tiny
     code, stderr = cli_check([*common, "module.params.depth=3", "trainer.max_epochs=2", f"ckpt_path={last}"])
     assert code == 2 and stderr.strip().splitlines() == [
         f"ems_lightning: error: ckpt_path: {last}: its weights do not fit module.params (20 missing tensors, first "
-        "net.downs.2.0.weight); the settings that differ: depth 2 in the checkpoint, 3 in module.params; "
-        "max_epochs 1 in the checkpoint, 2 in module.params"]
+        "net.downs.2.0.weight); the settings that differ: depth 2 in the checkpoint, 3 in module.params"]
+    # (max_epochs differs too, as a resume means it to: it is not named as a cause)
     weights = tmp_path / "weights.ckpt"
     state = torch.load(last, weights_only=True)
     torch.save({k: state[k] for k in ("state_dict", "hyper_parameters", "ems_module_type", "epoch")}, weights)

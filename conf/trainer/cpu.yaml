@@ -2,7 +2,7 @@ _target_: lightning.pytorch.Trainer
 accelerator: cpu
 devices: 1
 max_epochs: 20
-log_every_n_steps: 10
+log_every_n_steps: 1   # a CPU step takes ~1 s: every step costs nothing, and short runs still log train/*
 check_val_every_n_epoch: 1
 deterministic: ${deterministic}
 default_root_dir: ${hydra:runtime.output_dir}

@@ -78,11 +78,17 @@ def _load_failure_detail(err: Exception) -> str:
     return line
 
 
+RESUMABLE_PARAMS = frozenset({"max_epochs"})
+"""Module parameters a resume is meant to change (``max_epochs`` follows ``trainer.max_epochs``): never named
+as a cause when a checkpoint's weights do not fit."""
+
+
 def _differing_params(stored: dict, configured) -> str:
     """``"depth 4 in the checkpoint, 3 in module.params; ..."``: the hyper-parameters that the checkpoint and
-    the configured module both have but set differently (the first five), or ``""``."""
+    the configured module both have but set differently (the first five; not :data:`RESUMABLE_PARAMS`), or
+    ``""``."""
     differ = [f"{name} {stored[name]!r} in the checkpoint, {configured[name]!r} in module.params"
-              for name in sorted(set(stored) & set(configured)) if stored[name] != configured[name]]
+              for name in sorted(set(stored) & set(configured) - RESUMABLE_PARAMS) if stored[name] != configured[name]]
     return "; ".join(differ[:5]) + ("; ..." if len(differ) > 5 else "")
 
 
