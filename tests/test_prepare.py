@@ -501,7 +501,9 @@ def test_damaged_and_oversized_images_are_one_line_with_nothing_from_the_decoder
         with pytest.raises(DataError, match=re.escape(f"{path}: {message}")):
             load_image(path)
     assert capfd.readouterr().err == ""
-    assert cv2.utils.logging.getLogLevel() != cv2.utils.logging.LOG_LEVEL_SILENT  # restored after each read
+    from ems_lightning.prepare.image import CV_LOG_LEVEL_SILENT, cv_log_level
+
+    assert cv_log_level() != CV_LOG_LEVEL_SILENT  # restored after each read
 
 
 def test_config_errors():

@@ -167,11 +167,26 @@ def _check_whole_png(path: Path) -> None:
         raise DataError(f"{path}: a damaged PNG ({err})") from None
 
 
+_CV_LOGGING = getattr(cv2.utils, "logging", None)  # OpenCV 5; OpenCV 4 has cv2.getLogLevel / cv2.setLogLevel
+CV_LOG_LEVEL_SILENT = 0
+"""OpenCV's ``LOG_LEVEL_SILENT`` (0 in OpenCV 4 and 5)."""
+
+
+def cv_log_level() -> int:
+    """OpenCV's current log level (``cv2.utils.logging`` in OpenCV 5, ``cv2.getLogLevel`` in OpenCV 4)."""
+    return int(_CV_LOGGING.getLogLevel() if _CV_LOGGING is not None else cv2.getLogLevel())
+
+
+def set_cv_log_level(level: int) -> None:
+    """Set OpenCV's log level (see :func:`cv_log_level`)."""
+    (_CV_LOGGING.setLogLevel if _CV_LOGGING is not None else cv2.setLogLevel)(int(level))
+
+
 def _imread(path: Path, flags: int) -> np.ndarray | None:
     """``cv2.imread`` with OpenCV's own log lines silenced (its decoders print ``[ERROR:0@...]`` lines
     for damaged TIFF/BMP/JP2 files; the caller reports one line) and its exceptions as a DataError."""
-    level = cv2.utils.logging.getLogLevel()
-    cv2.utils.logging.setLogLevel(cv2.utils.logging.LOG_LEVEL_SILENT)
+    level = cv_log_level()
+    set_cv_log_level(CV_LOG_LEVEL_SILENT)
     try:
         return cv2.imread(str(path), flags)
     except cv2.error as err:  # e.g. a header claiming 100000x100000 px: OpenCV's size check
@@ -180,7 +195,7 @@ def _imread(path: Path, flags: int) -> np.ndarray | None:
                             "limit, CV_IO_MAX_IMAGE_PIXELS = 2**30)") from None
         raise DataError(f"{path}: not an image (cannot decode: {' '.join(str(err).split())})") from None
     finally:
-        cv2.utils.logging.setLogLevel(level)
+        set_cv_log_level(level)
 
 
 def load_image(path: str | Path, min_side: int = MIN_IMAGE_SIDE, keep_integer: bool = False) -> np.ndarray:
