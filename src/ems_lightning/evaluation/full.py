@@ -49,7 +49,7 @@ def build(cfg, datamodule):
 
 
 def evaluate_view(built, view: EvalView, cfg) -> dict:
-    """One test view\'s row of ``per_view.csv``: the :func:`metric_keys` and the stage\'s extra columns."""
+    """One test view's row of ``per_view.csv``: the :func:`metric_keys` and the stage's extra columns."""
     pipe: EyebrowPipeline = built["pipeline"]
     fibers = view.item["fibers"].double()
     eyebrow = pipe.reconstruct(view.orientation, view.camera, view.head, gt_fibers=fibers)

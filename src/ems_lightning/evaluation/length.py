@@ -69,7 +69,7 @@ def build(cfg, datamodule):
 
 
 def evaluate_view(built, view: EvalView, cfg) -> dict:
-    """One test view\'s row of ``per_view.csv``: the :func:`metric_keys` and the stage\'s extra columns."""
+    """One test view's row of ``per_view.csv``: the :func:`metric_keys` and the stage's extra columns."""
     orienter, ender = built
     fibers = view.item["fibers"].double()  # (N, 20, 3)
     kwargs = orientation.synthesis_kwargs(cfg)

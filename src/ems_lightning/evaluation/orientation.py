@@ -64,7 +64,7 @@ def resampled_fdo(points: torch.Tensor, counts: torch.Tensor, gt_fibers: torch.T
 
 
 def evaluate_view(orienter, view: EvalView, cfg) -> dict:
-    """One test view\'s row of ``per_view.csv``: the :func:`metric_keys` and the stage\'s extra columns."""
+    """One test view's row of ``per_view.csv``: the :func:`metric_keys` and the stage's extra columns."""
     fibers = view.item["fibers"].double()  # (N, 20, 3)
     start = time.perf_counter()
     field = orienter.bind(OrientationView(view.orientation, view.camera, view.head, gt_fibers=fibers))

@@ -29,7 +29,7 @@ def build(cfg, datamodule):
 
 
 def evaluate_view(strategy, view: EvalView, cfg) -> dict:
-    """One test view\'s row of ``per_view.csv``: the :func:`metric_keys` and the stage\'s extra columns."""
+    """One test view's row of ``per_view.csv``: the :func:`metric_keys` and the stage's extra columns."""
     item = view.item
     gt = item["fibers"][:, 0].double().numpy()
     start = time.perf_counter()

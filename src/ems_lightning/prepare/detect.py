@@ -22,8 +22,10 @@ Fallback (decided: **on** by default, ``eye_fallback: true``): when the face is 
 plausible pair is, the eyes are placed at the average proportions of a
 ``frontalface_default`` box, ``fallback_eyes = [[0.30, 0.38], [0.70, 0.38]]`` (fractions of the
 box width and height; measured on ``skimage.data.astronaut()``: 0.26/0.36 and 0.73/0.39), and
-the result says ``eyes_from="face_box"``. The cascade's box is consistent enough for a frontal,
-upright face that the crop still covers both brows; a tilted head is then *not* corrected.
+the result says ``eyes_from="face_box"``, with a ``UserWarning`` naming the photo (the face cascade also
+finds "faces" in photos of none, e.g. six in ``skimage.data.coins()``). The cascade's box is
+consistent enough for a frontal, upright face that the crop still covers both brows; a tilted head
+is then *not* corrected.
 With ``eye_fallback: false`` the detector raises ``"no eyes found in the face of X"``.
 """
 
