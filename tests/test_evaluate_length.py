@@ -47,7 +47,8 @@ def test_iou_settings_are_checked_before_any_work(tiny_dataset, cli_check, tmp_p
     base = ["evaluate", "stage=length", f"data.root={tiny_dataset}", "pipeline/orienter=oracle",
             "pipeline/ender=mean_length"]
     for override, message in (("iou.grid_spacing=0", "iou.grid_spacing must be a finite number > 0, got 0"),
-                              ("+iou.grid=1", "iou.grid is not a setting of the IoU (one of grid_spacing, ")):
+                              ("+iou.grid=1", "iou.grid is not a setting of the IoU (one of grid_spacing, "),
+                              ("iou=5", "iou must be a mapping of settings")):
         code, stderr = cli_check([*base, override])
         assert code == 2 and message in stderr.strip().splitlines()[-1], stderr
     assert not (tmp_path / "outputs").exists()

@@ -65,7 +65,7 @@ from .errors import ConfigError
 from .geometry.fibers import STEP_LENGTH, PaddedFibers
 from .utils.checks import config_float, config_int, config_mapping
 
-__all__ = ["grow", "grow_reference", "skin_clearance_setting", "synthesis_settings"]
+__all__ = ["checked_growth_settings", "grow", "grow_reference", "skin_clearance_setting", "synthesis_settings"]
 
 Orienter = Callable[[torch.Tensor], torch.Tensor]
 Constraint = Callable[[torch.Tensor, torch.Tensor], torch.Tensor]
@@ -98,7 +98,7 @@ def synthesis_settings(node: Any, key: str = "synthesis") -> dict:
     unknown = sorted(set(node) - {*names, "skin_clearance"})
     if unknown:
         raise ConfigError(f"{key}: unknown setting {unknown[0]!r} (has {', '.join(names)}, skin_clearance)")
-    values = _checked_settings(node.get("step_length", STEP_LENGTH), node.get("theta_deg", 30.0),
+    values = checked_growth_settings(node.get("step_length", STEP_LENGTH), node.get("theta_deg", 30.0),
                                node.get("max_steps", 64), prefix=f"{key}.")
     skin_clearance_setting(node, key)
     return dict(zip(names, values, strict=True))
@@ -116,8 +116,11 @@ def skin_clearance_setting(node: Any, key: str = "synthesis") -> float | None:
     return None if value is None else config_float(value, f"{key}.skin_clearance", minimum=0.0)
 
 
-def _checked_settings(step_length: Any, theta_deg: Any, max_steps: Any, prefix: str = "") -> tuple[float, float, int]:
-    """The one check of the growing settings (:func:`grow`'s arguments and :func:`synthesis_settings`).
+def checked_growth_settings(
+    step_length: Any, theta_deg: Any, max_steps: Any, prefix: str = ""
+) -> tuple[float, float, int]:
+    """The one check of the growing settings (:func:`grow`'s arguments, :func:`synthesis_settings` and
+    FiberEnder's training step and θ).
 
     ``prefix`` names their config node in the messages (``"synthesis."``).
 
@@ -139,7 +142,7 @@ def _check_args(roots: Any, step_length: float, theta_deg: float, max_steps: int
         raise ValueError(f"roots must have shape (n, 3), got {tuple(r.shape)}")
     if not r.dtype.is_floating_point:
         r = r.to(torch.get_default_dtype())
-    _checked_settings(step_length, theta_deg, max_steps)
+    checked_growth_settings(step_length, theta_deg, max_steps)
     return r.detach()
 
 

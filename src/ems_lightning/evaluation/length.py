@@ -40,11 +40,12 @@ def iou_settings(node) -> dict[str, float]:
     """The evaluate config's ``iou`` node as :func:`~ems_lightning.metrics.eyebrow_iou` kwargs (missing = its defaults).
 
     Raises:
-        ConfigError: an unknown key or a value that is not a finite number > 0, naming ``iou.<key>``.
+        ConfigError: not a mapping, an unknown key, or a value that is not a finite number > 0, naming
+            ``iou`` / ``iou.<key>``.
     """
-    from ..utils.checks import config_float
+    from ..utils.checks import config_float, config_mapping
 
-    node = {} if node is None else dict(node)
+    node = config_mapping(node, "iou")
     unknown = sorted(set(node) - set(IOU_KEYS))
     if unknown:
         raise ConfigError(f"iou.{unknown[0]} is not a setting of the IoU (one of {', '.join(IOU_KEYS)})")

@@ -99,6 +99,7 @@ from ..nets.hourglass import StackedHourglass
 from ..nets.mlp import PointMLP
 from ..nets.stacked_gru import StackedGRU
 from ..registry import MODULES
+from ..synthesis import checked_growth_settings
 from ..utils.checks import config_float, config_int
 from .checkpoints import MODULE_TYPE_KEY, load_module_checkpoint
 from .fiber_pairs import FiberPairs, extend_straight, fibers_at_levels, first_stop, length_error_image, make_pairs
@@ -242,12 +243,9 @@ class FiberEnderModule(pl.LightningModule):
             raise ConfigError(f"module.params.threshold must lie in (0, 1), got {threshold!r}")
         config_int(mle_margin, "module.params.mle_margin", minimum=0)
         config_int(mean_level, "module.params.mean_level", minimum=1)
-        config_float(step_length, "module.params.step_length", positive=True)
-        if not 0.0 <= config_float(theta_deg, "module.params.theta_deg") <= 180.0:
-            raise ConfigError(f"module.params.theta_deg must be in [0, 180], got {theta_deg!r}")
+        checked_growth_settings(step_length, theta_deg, 0, prefix="module.params.")
         multistep_milestones(self.hparams)  # validate now
         check_optimizer_settings(self.hparams, "lr_gamma")
-        self.pe_dim = pe_dim
         with params_named():
             encoder = StackedHourglass(
                 in_channels=3, num_stacks=num_stacks, depth=depth, width=width, out_channels=out_channels,
